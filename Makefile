@@ -1,0 +1,37 @@
+# forage: the two set-up commands are `make reproduce` and `make test` (see README.md).
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+STORE ?= outputs/store
+SEEDS ?= 20
+PYTEST_ARGS ?=
+
+.PHONY: help install test reproduce sweeps figures bench clean
+
+help: ## list the targets
+	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	@touch $(STAMP)
+
+install: $(STAMP) ## create .venv and install forage with its test extra (idempotent)
+
+test: install ## run the whole test suite
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+sweeps: install ## Set I and Set II, $(SEEDS) seeds each, into $(STORE)
+	$(BIN)/python -m forage +experiment=set1 -m 'seed=range($(SEEDS))' store.root=$(STORE)
+	$(BIN)/python -m forage +experiment=set2 -m 'seed=range($(SEEDS))' store.root=$(STORE)
+
+reproduce: sweeps ## the main job: both experiment sets, all figures and the report
+
+bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
+	$(BIN)/python bench/bench.py
+
+clean: ## remove generated outputs (keeps .venv)
+	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra

@@ -1,0 +1,380 @@
+"""Structured configuration of a forage run, and its validation.
+
+These dataclasses are the schema of the Hydra groups in ``conf/`` (registered with Hydra by
+``forage.__main__``, the only module that imports Hydra) and the plain parameter objects the
+simulator core reads. Field names mirror the override keys of the public interface
+(``algorithm.leave.p_initial``, ``swarm.robots``, ``timing.dt``, ...).
+
+``validate`` checks what types cannot: ranges, orderings and geometry. Every failure names the
+key, the value and the rule, so a bad sweep fails before anything is written.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+ALGORITHMS = ("original", "modified")
+ARENA_SHAPES = ("square", "circle")
+PICKUP_UPDATES = ("attempt", "trip")
+
+
+class ConfigError(ValueError):
+    """A configuration value breaks a rule. The message names the key, the value and the rule."""
+
+    def __init__(self, key: str, value: Any, rule: str):
+        self.key, self.value, self.rule = key, value, rule
+        super().__init__(f"invalid config: {key}={value!r}: {rule}")
+
+
+@dataclass
+class VDRRule:
+    """Variable Delta Rule parameters (paper Sec. IV-A, Algorithm 1; Tables IV, VIII, IX)."""
+
+    p_initial: float = 0.04
+    p_min: float = 0.002
+    p_max: float = 0.08
+    delta: float = 0.0003
+
+
+@dataclass
+class PickupRule:
+    """Per-type pick-up probabilities P_obj-1, P_obj-2 (paper Sec. IV-B, Algorithm 2; Table IX).
+
+    Each of p_initial, p_min, p_max, delta is one number shared by both types (as in the paper)
+    or a list of two, one per type. ``update`` says when P_obj-k is updated: ``attempt`` (at each
+    pick-up attempt) or ``trip`` (once per trip, at its end); see docs/model.md.
+    """
+
+    p_initial: Any = 0.075
+    p_min: Any = 0.002
+    p_max: Any = 0.15
+    delta: Any = 0.0025
+    update: str = "attempt"
+
+
+@dataclass
+class AlgorithmConfig:
+    name: str = "original"
+    leave: VDRRule = field(default_factory=VDRRule)
+    pickup: Optional[PickupRule] = None
+
+
+@dataclass
+class ArenaConfig:
+    """Arena centred on the origin with a circular nest at its centre. Metres."""
+
+    shape: str = "square"
+    side: Optional[float] = 3.0
+    radius: Optional[float] = None
+    nest_radius: float = 0.3
+
+
+@dataclass
+class SwarmConfig:
+    robots: int = 15
+    objects: list[int] = field(default_factory=lambda: [30, 35])
+    capability: list[float] = field(default_factory=lambda: [0.0, 1.0])
+    object_radius: float = 0.025
+
+
+@dataclass
+class TimingConfig:
+    duration: float = 180.0
+    search_time: float = 15.0
+    dt: float = 0.1
+
+
+@dataclass
+class RobotConfig:
+    """Robot body and kinematics (not given by the paper; see docs/model.md)."""
+
+    radius: float = 0.035
+    speed: float = 0.1
+    heading_noise: float = 0.15
+    clearance: float = 0.01
+
+
+@dataclass
+class RecordConfig:
+    every: float = 1.0
+
+
+@dataclass
+class StoreConfig:
+    root: str = "outputs/store"
+
+
+@dataclass
+class ForageConfig:
+    """A whole run: the model (everything but ``store``) plus where it is written."""
+
+    experiment: str = "default"
+    seed: int = 0
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    arena: ArenaConfig = field(default_factory=ArenaConfig)
+    swarm: SwarmConfig = field(default_factory=SwarmConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    record: RecordConfig = field(default_factory=RecordConfig)
+    store: StoreConfig = field(default_factory=StoreConfig)
+
+
+# ---------------------------------------------------------------------------------------------
+# Building from plain mappings (the entry point hands over ``OmegaConf.to_container`` output).
+
+
+def _build(cls, data: Any, prefix: str):
+    if not isinstance(data, dict):
+        raise ConfigError(prefix or "<root>", data, f"expected a mapping for {cls.__name__}")
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
+        raise ConfigError(key, data[unknown[0]], f"unknown key; valid keys here: {', '.join(names)}")
+    kwargs = {}
+    for name, value in data.items():
+        sub = _SUBCONFIGS.get((cls, name))
+        key = f"{prefix}.{name}" if prefix else name
+        kwargs[name] = _build(sub, value, key) if sub is not None and value is not None else value
+    return cls(**kwargs)
+
+
+_SUBCONFIGS = {
+    (ForageConfig, "algorithm"): AlgorithmConfig,
+    (ForageConfig, "arena"): ArenaConfig,
+    (ForageConfig, "swarm"): SwarmConfig,
+    (ForageConfig, "timing"): TimingConfig,
+    (ForageConfig, "robot"): RobotConfig,
+    (ForageConfig, "record"): RecordConfig,
+    (ForageConfig, "store"): StoreConfig,
+    (AlgorithmConfig, "leave"): VDRRule,
+    (AlgorithmConfig, "pickup"): PickupRule,
+}
+
+
+def from_dict(data: dict) -> ForageConfig:
+    """Build and validate a ForageConfig from a plain nested mapping."""
+    cfg = _build(ForageConfig, data, "")
+    validate(cfg)
+    return cfg
+
+
+def to_dict(cfg: ForageConfig) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def model_dict(cfg: ForageConfig) -> dict:
+    """The resolved config that determines the results: everything but where they are written."""
+    d = to_dict(cfg)
+    d.pop("store")
+    return d
+
+
+def config_hash(cfg: ForageConfig, n: int = 12) -> str:
+    """Short content hash of the model config including the seed: the run_id."""
+    text = json.dumps(model_dict(cfg), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:n]
+
+
+def per_type(value: Any, key: str) -> tuple[float, float]:
+    """A pick-up parameter as one value per object type."""
+    if isinstance(value, (list, tuple)):
+        if len(value) != 2:
+            raise ConfigError(key, value, "give one number or a list of two (one per object type)")
+        return float(value[0]), float(value[1])
+    return float(value), float(value)
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation: ranges and consistency, each failure naming key, value and rule.
+
+
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, value, "must be a number")
+    if not math.isfinite(value):
+        raise ConfigError(key, value, "must be finite")
+    return float(value)
+
+
+def _positive_int(key: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ConfigError(key, value, "must be a positive integer")
+    return value
+
+
+def _probability(key: str, value: Any) -> float:
+    v = _number(key, value)
+    if not 0.0 <= v <= 1.0:
+        raise ConfigError(key, value, "must be a probability in [0, 1]")
+    return v
+
+
+def _check_rule(prefix: str, p_initial, p_min, p_max, delta) -> None:
+    lo = _probability(f"{prefix}.p_min", p_min)
+    hi = _probability(f"{prefix}.p_max", p_max)
+    p0 = _probability(f"{prefix}.p_initial", p_initial)
+    d = _number(f"{prefix}.delta", delta)
+    if lo > hi:
+        raise ConfigError(f"{prefix}.p_min", p_min, f"must be <= {prefix}.p_max ({p_max})")
+    if not lo <= p0 <= hi:
+        raise ConfigError(f"{prefix}.p_initial", p_initial, f"must lie in [p_min, p_max] = [{lo}, {hi}]")
+    if d < 0:
+        raise ConfigError(f"{prefix}.delta", delta, "must be >= 0")
+
+
+def validate(cfg: ForageConfig) -> None:
+    """Raise ConfigError on the first value that breaks a rule."""
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
+        raise ConfigError("seed", cfg.seed, "must be a non-negative integer")
+    if not isinstance(cfg.experiment, str) or not cfg.experiment or "/" in cfg.experiment or "=" in cfg.experiment:
+        raise ConfigError("experiment", cfg.experiment, "must be a non-empty name without '/' or '='")
+
+    alg = cfg.algorithm
+    if alg.name not in ALGORITHMS:
+        raise ConfigError("algorithm.name", alg.name, f"unknown algorithm; valid: {', '.join(ALGORITHMS)}")
+    lv = alg.leave
+    _check_rule("algorithm.leave", lv.p_initial, lv.p_min, lv.p_max, lv.delta)
+    if alg.name == "modified":
+        if alg.pickup is None:
+            raise ConfigError("algorithm.pickup", None, "the modified algorithm needs pick-up parameters")
+        pk = alg.pickup
+        values = {k: per_type(getattr(pk, k), f"algorithm.pickup.{k}") for k in ("p_initial", "p_min", "p_max", "delta")}
+        for t in range(2):
+            _check_rule("algorithm.pickup", *(values[k][t] for k in ("p_initial", "p_min", "p_max", "delta")))
+        if values["p_min"][0] + values["p_min"][1] <= 0:
+            raise ConfigError("algorithm.pickup.p_min", pk.p_min, "P_obj-1 + P_obj-2 must stay > 0 (type assignment divides by it)")
+        if pk.update not in PICKUP_UPDATES:
+            raise ConfigError("algorithm.pickup.update", pk.update, f"valid: {', '.join(PICKUP_UPDATES)}")
+    elif alg.pickup is not None:
+        raise ConfigError("algorithm.pickup", "<set>", "pick-up probabilities apply only to algorithm=modified")
+
+    sw = cfg.swarm
+    _positive_int("swarm.robots", sw.robots)
+    if not isinstance(sw.objects, (list, tuple)) or len(sw.objects) != 2:
+        raise ConfigError("swarm.objects", sw.objects, "must be a list of two counts (objects of type 1, of type 2)")
+    for i, n in enumerate(sw.objects):
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ConfigError(f"swarm.objects[{i}]", n, "must be a non-negative integer")
+    if sum(sw.objects) == 0:
+        raise ConfigError("swarm.objects", sw.objects, "at least one object is needed")
+    if not isinstance(sw.capability, (list, tuple)) or len(sw.capability) != 2:
+        raise ConfigError("swarm.capability", sw.capability, "must be a range [low, high]")
+    c_lo = _probability("swarm.capability[0]", sw.capability[0])
+    c_hi = _probability("swarm.capability[1]", sw.capability[1])
+    if c_lo > c_hi:
+        raise ConfigError("swarm.capability", sw.capability, "low must be <= high")
+    if _number("swarm.object_radius", sw.object_radius) <= 0:
+        raise ConfigError("swarm.object_radius", sw.object_radius, "must be > 0")
+
+    tm = cfg.timing
+    dt = _number("timing.dt", tm.dt)
+    if dt <= 0:
+        raise ConfigError("timing.dt", tm.dt, "must be > 0")
+    dur = _number("timing.duration", tm.duration)
+    if dur <= 0:
+        raise ConfigError("timing.duration", tm.duration, "must be > 0")
+    st = _number("timing.search_time", tm.search_time)
+    if st <= 0:
+        raise ConfigError("timing.search_time", tm.search_time, "must be > 0")
+    if st > dur:
+        raise ConfigError("timing.search_time", tm.search_time, f"must be <= timing.duration ({tm.duration})")
+    _multiple_of_dt("timing.duration", dur, dt)
+    _multiple_of_dt("timing.search_time", st, dt)
+    every = _number("record.every", cfg.record.every)
+    if every <= 0:
+        raise ConfigError("record.every", cfg.record.every, "must be > 0")
+    _multiple_of_dt("record.every", every, dt)
+
+    rb = cfg.robot
+    for key in ("radius", "speed"):
+        if _number(f"robot.{key}", getattr(rb, key)) <= 0:
+            raise ConfigError(f"robot.{key}", getattr(rb, key), "must be > 0")
+    for key in ("heading_noise", "clearance"):
+        if _number(f"robot.{key}", getattr(rb, key)) < 0:
+            raise ConfigError(f"robot.{key}", getattr(rb, key), "must be >= 0")
+    if rb.speed * dt > rb.radius:
+        raise ConfigError("robot.speed", rb.speed, f"one step (speed*dt={rb.speed * dt:g} m) must not exceed robot.radius, or contacts are missed")
+
+    ar = cfg.arena
+    if ar.shape not in ARENA_SHAPES:
+        raise ConfigError("arena.shape", ar.shape, f"unknown arena; valid: {', '.join(ARENA_SHAPES)}")
+    used, unused = ("side", "radius") if ar.shape == "square" else ("radius", "side")
+    size = getattr(ar, used)
+    if size is None or _number(f"arena.{used}", size) <= 0:
+        raise ConfigError(f"arena.{used}", size, f"a {ar.shape} arena needs arena.{used} > 0")
+    if getattr(ar, unused) is not None:
+        raise ConfigError(f"arena.{unused}", getattr(ar, unused), f"not used by a {ar.shape} arena; leave it null")
+    nest = _number("arena.nest_radius", ar.nest_radius)
+    if nest <= rb.radius:
+        raise ConfigError("arena.nest_radius", ar.nest_radius, f"must exceed robot.radius ({rb.radius})")
+    half = size / 2 if ar.shape == "square" else size
+    if nest + 2 * (sw.object_radius + rb.radius) >= half:
+        raise ConfigError("arena.nest_radius", ar.nest_radius, f"the nest leaves no floor for objects in a {ar.shape} arena of {used} {size}")
+    # Objects must fit without overlapping: ask for at most a third of the free floor (random
+    # sequential packing jams near 55 %).
+    floor = (size * size if ar.shape == "square" else math.pi * size * size) - math.pi * nest * nest
+    need = sum(sw.objects) * math.pi * (sw.object_radius + rb.clearance) ** 2
+    if need > floor / 3:
+        raise ConfigError("swarm.objects", sw.objects, f"{sum(sw.objects)} objects of radius {sw.object_radius} do not fit on {floor:.3g} m^2 of floor")
+
+
+def _multiple_of_dt(key: str, value: float, dt: float) -> None:
+    k = value / dt
+    if abs(k - round(k)) > 1e-6 * max(1.0, k):
+        raise ConfigError(key, value, f"must be a multiple of timing.dt ({dt})")
+
+
+# ---------------------------------------------------------------------------------------------
+# The parameters the core reads, in control steps.
+
+
+@dataclass(frozen=True)
+class Model:
+    """Derived, validated parameters in the units of the step loop."""
+
+    cfg: ForageConfig
+    n_robots: int
+    n_objects: tuple[int, int]
+    n_steps: int
+    search_steps: int
+    record_every: int
+    modified: bool
+    pickup_per_attempt: bool
+    pobj_initial: tuple[float, float]
+    pobj_min: tuple[float, float]
+    pobj_max: tuple[float, float]
+    pobj_delta: tuple[float, float]
+
+    @classmethod
+    def from_config(cls, cfg: ForageConfig) -> "Model":
+        validate(cfg)
+        alg = cfg.algorithm
+        modified = alg.name == "modified"
+        pk = alg.pickup if modified else PickupRule(p_initial=math.nan, p_min=math.nan, p_max=math.nan, delta=0.0)
+        dt = cfg.timing.dt
+        return cls(
+            cfg=cfg,
+            n_robots=cfg.swarm.robots,
+            n_objects=(int(cfg.swarm.objects[0]), int(cfg.swarm.objects[1])),
+            n_steps=round(cfg.timing.duration / dt),
+            search_steps=round(cfg.timing.search_time / dt),
+            record_every=round(cfg.record.every / dt),
+            modified=modified,
+            pickup_per_attempt=modified and pk.update == "attempt",
+            pobj_initial=per_type(pk.p_initial, "algorithm.pickup.p_initial"),
+            pobj_min=per_type(pk.p_min, "algorithm.pickup.p_min"),
+            pobj_max=per_type(pk.p_max, "algorithm.pickup.p_max"),
+            pobj_delta=per_type(pk.delta, "algorithm.pickup.delta"),
+        )
+
+    def batch_key(self) -> str:
+        """Runs whose model differs only in the seed share this key and can run as one batch."""
+        d = model_dict(self.cfg)
+        d.pop("seed")
+        d.pop("experiment")
+        return json.dumps(d, sort_keys=True)
