@@ -5,13 +5,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 STORE ?= outputs/store
+OUT ?= outputs
 SEEDS ?= 20
 PYTEST_ARGS ?=
 
-.PHONY: help install test reproduce sweeps figures bench clean
+.PHONY: help install test reproduce sweeps figures check-outputs bench clean
 
 help: ## list the targets
-	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-10s %s\n", $$1, $$2}'
+	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -28,7 +29,14 @@ sweeps: install ## Set I and Set II, $(SEEDS) seeds each, into $(STORE)
 	$(BIN)/python -m forage +experiment=set1 -m 'seed=range($(SEEDS))' store.root=$(STORE)
 	$(BIN)/python -m forage +experiment=set2 -m 'seed=range($(SEEDS))' store.root=$(STORE)
 
-reproduce: sweeps ## the main job: both experiment sets, all figures and the report
+reproduce: sweeps ## the main job: both experiment sets, 20 seeds each, all figures and the report
+	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
+
+figures: install ## figures, summaries and report from the store in $(STORE) (no simulation)
+	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
+
+check-outputs: install ## fail if a figure, a summary key or the report is missing in $(OUT)
+	$(BIN)/python -m pipelines --out $(OUT) --check
 
 bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
 	$(BIN)/python bench/bench.py
