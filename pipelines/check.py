@@ -1,0 +1,90 @@
+"""Verify that an output folder holds every figure, every required summary key and the report.
+
+``problems(out, experiments)`` lists what is missing or malformed (empty list: all there).
+It checks presence and form only, never whether a claim of the paper holds.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from . import layout
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def lookup(d: dict, dotted: str):
+    """The value at a dotted key path; raises KeyError naming the first missing part."""
+    cur = d
+    for part in dotted.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            raise KeyError(part)
+        cur = cur[part]
+    return cur
+
+
+def _png_problem(path: Path):
+    if not path.is_file():
+        return f"missing figure {path}"
+    with open(path, "rb") as fh:
+        if fh.read(8) != PNG_SIGNATURE:
+            return f"not a PNG file: {path}"
+    return None
+
+
+def summary_problems(s: dict, experiment: str) -> list[str]:
+    out = []
+    modified = s.get("algorithm") == "modified"
+    for key in layout.required_keys(modified):
+        try:
+            lookup(s, key)
+        except KeyError:
+            out.append(f"{experiment}: summary.json lacks {key}")
+    try:
+        counts, n_runs = lookup(s, "foragers.counts"), lookup(s, "n_runs")
+        if len(counts) != n_runs:
+            out.append(f"{experiment}: foragers.counts has {len(counts)} values for {n_runs} runs")
+    except KeyError:
+        pass
+    if modified:
+        try:
+            conf = lookup(s, "preference.confusion")
+            for e in layout.CLASSES:
+                for o in layout.CLASSES:
+                    if not isinstance(conf.get(e, {}).get(o), int):
+                        out.append(f"{experiment}: preference.confusion lacks the count {e} -> {o}")
+        except KeyError:
+            pass
+    return out
+
+
+def problems(out, experiments: list[str]) -> list[str]:
+    """Everything missing under ``out`` for ``experiments``."""
+    found = []
+    for e in experiments:
+        path = layout.summary_path(out, e)
+        if not path.is_file():
+            found.append(f"{e}: missing {path}")
+            continue
+        try:
+            s = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            found.append(f"{e}: {path} is not valid JSON ({err})")
+            continue
+        found += summary_problems(s, e)
+        for kind in layout.figure_kinds(s.get("algorithm") == "modified"):
+            p = _png_problem(layout.figure_path(out, layout.figure_name(kind, e)))
+            if p:
+                found.append(f"{e}: {p}")
+        for table in ("tables.md", "bimodality.csv", "foragers_per_run.csv", "verdicts.csv"):
+            if not (layout.analysis_dir(out, e) / table).is_file():
+                found.append(f"{e}: missing table {layout.analysis_dir(out, e) / table}")
+    if experiments:
+        p = _png_problem(layout.figure_path(out, layout.ENVIRONMENT))
+        if p:
+            found.append(p)
+    for name in ("index.html", "index.md"):
+        path = layout.report_dir(out) / name
+        if not path.is_file():
+            found.append(f"missing report {path}")
+    return found

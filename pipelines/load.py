@@ -1,0 +1,159 @@
+"""Loading one experiment of the results store into DataFrames (no simulator import).
+
+``load(root, name)`` reads the five tables of ``forage.store`` for one experiment, keeps only
+the runs the store marks complete, checks that every run shares one model configuration
+(apart from the seed) and returns an ``Experiment``. Rows are ordered by seed, then by their
+natural order (robot; event ``seq``; sampled ``step`` and robot; object log order).
+
+A store without the experiment, or with incomplete runs or mixed configurations, raises
+``MissingData`` naming what is missing (a run is complete when ``forage.store.run_status`` says
+so; a run with some tables written and others not counts as incomplete): a pipeline never turns a bad store into a plausible
+figure.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from forage import store
+
+log = logging.getLogger(__name__)
+
+
+class MissingData(RuntimeError):
+    """The store lacks what an analysis needs; the message says what and where."""
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """All complete runs of one experiment. DataFrames, one row per run / robot / event / sample."""
+
+    name: str
+    config: dict                # the resolved model config shared by the runs (``seed`` dropped)
+    runs: pd.DataFrame          # (R rows) ordered by seed
+    robots: pd.DataFrame        # (R * N rows)
+    events: pd.DataFrame
+    trajectories: pd.DataFrame
+    objects: pd.DataFrame
+
+    @property
+    def algorithm(self) -> str:
+        return self.config["algorithm"]["name"]
+
+    @property
+    def modified(self) -> bool:
+        return self.algorithm == "modified"
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.runs)
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.config["swarm"]["robots"])
+
+    @property
+    def seeds(self) -> list[int]:
+        return [int(s) for s in self.runs["seed"]]
+
+    @property
+    def leave(self) -> dict:
+        """P1 rule: p_initial, p_min, p_max, delta (Tables IV, VIII)."""
+        return {k: float(v) for k, v in self.config["algorithm"]["leave"].items()}
+
+    def pickup(self, k: int) -> dict:
+        """P_obj-k rule (Table IX); each value may be one number or one per type."""
+        pk = self.config["algorithm"]["pickup"]
+        if pk is None:
+            raise MissingData(f"experiment {self.name}: algorithm {self.algorithm} has no pick-up rule")
+        one = lambda v: float(v[k - 1]) if isinstance(v, (list, tuple)) else float(v)
+        return {key: one(pk[key]) for key in ("p_initial", "p_min", "p_max", "delta")}
+
+    @property
+    def pickup_update(self) -> str:
+        return self.config["algorithm"]["pickup"]["update"]
+
+
+def experiments_in(root) -> list[str]:
+    """Names of the experiments with at least one ``runs`` file in the store."""
+    base = Path(root) / "runs"
+    return sorted(p.name.split("=", 1)[1] for p in base.glob("experiment=*") if any(p.glob("*.parquet")))
+
+
+def run_ids_on_disk(root, name: str) -> list[str]:
+    """Every run id with a file of any table of experiment ``name`` (complete or not)."""
+    ids = set()
+    for t in store.TABLES:
+        ids |= {p.stem for p in (Path(root) / t / f"experiment={name}").glob("*.parquet") if not p.name.startswith((".", "_"))}
+    return sorted(ids)
+
+
+def _read(root, table: str, name: str, run_ids: list[str]) -> pd.DataFrame:
+    df = store.read(root, table, filters=[("experiment", "==", name), ("run_id", "in", run_ids)])
+    return df.reset_index(drop=True)
+
+
+def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    keys = sorted(set(a) | set(b))
+    out = []
+    for k in keys:
+        va, vb = a.get(k), b.get(k)
+        key = f"{prefix}{k}"
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _differences(va, vb, key + ".")
+        elif va != vb:
+            out.append(key)
+    return out
+
+
+def load(root, name: str) -> Experiment:
+    """Read every complete run of experiment ``name`` from the store at ``root``.
+
+    Raises:
+        MissingData: no store, no runs of ``name``, an incomplete run, or runs whose model
+            configurations differ (other than in the seed).
+    """
+    root = Path(root)
+    if not (root / "runs").exists():
+        raise MissingData(f"no results store at {root} (no {root / 'runs'} folder)")
+    bad = [rid for rid in run_ids_on_disk(root, name) if store.run_status(root, name, rid) != "complete"]
+    if bad:
+        raise MissingData(f"experiment '{name}' in {root}: {len(bad)} incomplete run(s): {', '.join(bad[:5])}"
+                          f"{' ...' if len(bad) > 5 else ''}; check with: python -m forage.store verify {root}, "
+                          f"then rerun the sweep (complete runs are skipped)")
+    runs = store.read(root, "runs", filters=[("experiment", "==", name)])
+    if runs.empty:
+        have = experiments_in(root)
+        raise MissingData(
+            f"store {root} has no runs of experiment '{name}' (nothing under {root / 'runs' / f'experiment={name}'}); "
+            f"experiments present: {', '.join(have) or 'none'}; make them with: "
+            f"python -m forage +experiment={name} -m 'seed=range(20)' store.root={root}")
+    configs = [json.loads(c) for c in runs["config"]]
+    for c in configs:
+        c.pop("seed", None)
+    diff = sorted({k for c in configs[1:] for k in _differences(configs[0], c)})
+    if diff:
+        raise MissingData(f"experiment '{name}' in {root} mixes model configurations (they differ in {', '.join(diff)}); "
+                          f"pooling them would mix experiments: use one store or experiment name per configuration")
+    if runs["seed"].duplicated().any():
+        raise MissingData(f"experiment '{name}' in {root} has several runs with one seed")
+
+    runs = runs.sort_values("seed", kind="stable").reset_index(drop=True)
+    ids = list(runs["run_id"])
+    order = {rid: i for i, rid in enumerate(ids)}
+
+    def ordered(df: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+        df = df.assign(_run=df["run_id"].map(order), _row=df.groupby("run_id", sort=False).cumcount())
+        return df.sort_values(["_run"] + keys + ["_row"], kind="stable").drop(columns=["_run", "_row"]).reset_index(drop=True)
+
+    robots = ordered(_read(root, "robots", name, ids), ["robot"])
+    events = ordered(_read(root, "events", name, ids), ["seq"])
+    trajectories = ordered(_read(root, "trajectories", name, ids), ["step", "robot"])
+    objects = ordered(_read(root, "objects", name, ids), ["step"])
+    log.info("experiment %s: %d runs, %d robots, %d events, %d samples, %d object-log rows",
+             name, len(runs), len(robots), len(events), len(trajectories), len(objects))
+    return Experiment(name, configs[0], runs, robots, events, trajectories, objects)

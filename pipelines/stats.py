@@ -1,0 +1,460 @@
+"""The statistics of the analysis: pure functions on numpy arrays, no pandas, no I/O.
+
+Every random draw comes from a ``numpy.random.Generator`` passed in by the caller, so a
+summary computed twice from the same store is the same, bit for bit. Shapes are given in the
+docstrings: R runs, N robots per run, M = R * N robots in all, B Monte-Carlo replicates.
+
+Methods (docs/analysis.md states the same):
+
+- Sarle's bimodality coefficient uses the bias-corrected sample skewness and excess kurtosis;
+  BC > 5/9 (the value of a uniform distribution) suggests bimodality.
+- Hartigan's dip test uses the ``diptest`` package with its tabulated p-values; on lattice data
+  the p-value is the median over seeded jitters (uniform in [-delta/2, +delta/2]).
+- Goodness of fit of the forager counts: a parametric-bootstrap (Monte-Carlo) test of the
+  Pearson statistic over pooled bins, with the model re-fitted in every replicate, so the
+  parameters estimated from the data are accounted for; a classical chi-square on bins pooled
+  to expected >= 5 with ``bins - 1 - n_params`` degrees of freedom is reported beside it.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import special
+from scipy import stats as sps
+
+BC_UNIFORM = 5.0 / 9.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Bimodality
+
+
+def bimodality_coefficient(x) -> float:
+    """Sarle's bimodality coefficient (g^2 + 1) / (k + 3 (n-1)^2 / ((n-2)(n-3))).
+
+    g and k are the bias-corrected sample skewness and excess kurtosis.
+
+    Args:
+        x: (n,) sample, n >= 4.
+
+    Returns:
+        BC in (0, 1]; NaN when n < 4 or the sample is constant (no shape to measure).
+    """
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    if n < 4 or np.ptp(x) == 0:
+        return math.nan
+    g = sps.skew(x, bias=False)
+    k = sps.kurtosis(x, fisher=True, bias=False)
+    return float((g * g + 1) / (k + 3 * (n - 1) ** 2 / ((n - 2) * (n - 3))))
+
+
+def dip_test(x) -> tuple[float, float]:
+    """Hartigan's dip statistic and its tabulated p-value (H0: unimodal).
+
+    Args:
+        x: (n,) sample.
+
+    Returns:
+        (dip, p_value); a constant sample gives dip 0 and p-value 1.
+    """
+    import diptest
+
+    x = np.asarray(x, dtype=float)
+    if len(x) < 4 or np.ptp(x) == 0:
+        return 0.0, 1.0
+    dip, p = diptest.diptest(x)
+    return float(dip), float(p)
+
+
+def jittered_dip_pvalue(x, delta: float, rng: np.random.Generator, n_jitter: int = 25) -> tuple[float, np.ndarray]:
+    """Median dip-test p-value over ``n_jitter`` copies of ``x`` plus U(-delta/2, delta/2) noise.
+
+    Values on a lattice of step ``delta`` have ties that the dip test reads as modes; spreading
+    each value over its lattice cell removes the ties without moving any value to another cell.
+
+    Args:
+        x: (n,) sample.
+        delta: lattice step (the rule's delta).
+        rng: source of the jitter.
+
+    Returns:
+        (median p-value, (n_jitter,) p-values).
+    """
+    x = np.asarray(x, dtype=float)
+    noise = rng.uniform(-delta / 2, delta / 2, size=(n_jitter, len(x)))
+    ps = np.array([dip_test(x + e)[1] for e in noise])
+    return float(np.median(ps)), ps
+
+
+def bound_counts(x, lo: float, hi: float, near: float) -> dict:
+    """Robots at and near each bound of a rule.
+
+    Args:
+        x: (n,) final probabilities.
+        lo, hi: the rule's p_min and p_max.
+        near: a value within ``near`` of a bound counts as near it.
+    """
+    x = np.asarray(x, dtype=float)
+    eps = 1e-12
+    return {
+        "at_min": int(np.sum(x <= lo + eps)), "at_max": int(np.sum(x >= hi - eps)),
+        "near_min": int(np.sum(x <= lo + near + eps)), "near_max": int(np.sum(x >= hi - near - eps)),
+        "near_tolerance": float(near),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Counts against a model: pooling, Pearson, Monte-Carlo goodness of fit
+
+
+def pooled_bins(expected, min_expected: float) -> np.ndarray:
+    """Membership matrix of adjacent bins pooled until each pool expects >= ``min_expected``.
+
+    Greedy from the left; a short remainder at the right joins the last pool.
+
+    Args:
+        expected: (K,) expected counts per bin.
+
+    Returns:
+        (K, G) 0/1 matrix: bin k belongs to pool g.
+    """
+    e = np.asarray(expected, dtype=float)
+    K = len(e)
+    pools, start, acc = [], 0, 0.0
+    for k in range(K):
+        acc += e[k]
+        if acc >= min_expected:
+            pools.append((start, k + 1))
+            start, acc = k + 1, 0.0
+    if start < K:
+        if pools:
+            pools[-1] = (pools[-1][0], K)
+        else:
+            pools.append((0, K))
+    m = np.zeros((K, len(pools)))
+    for g, (a, b) in enumerate(pools):
+        m[a:b, g] = 1.0
+    return m
+
+
+def pearson(observed, expected, pools) -> float:
+    """Pearson chi-square sum (O - E)^2 / E over pooled bins.
+
+    Args:
+        observed, expected: (K,) counts per bin; pools: (K, G) from ``pooled_bins``.
+    """
+    o = np.asarray(observed, float) @ pools
+    e = np.asarray(expected, float) @ pools
+    keep = e > 0
+    return float(np.sum((o[keep] - e[keep]) ** 2 / e[keep]))
+
+
+def histogram(counts, n: int) -> np.ndarray:
+    """(n + 1,) number of runs with 0..n foragers."""
+    return np.bincount(np.asarray(counts, dtype=int), minlength=n + 1)[: n + 1].astype(float)
+
+
+def binomial_pmf(n: int, p: float) -> np.ndarray:
+    """(n + 1,) Binomial(n, p) probabilities."""
+    return sps.binom.pmf(np.arange(n + 1), n, p)
+
+
+def _mc_pvalue(observed: float, replicates: np.ndarray) -> float:
+    """Upper-tail Monte-Carlo p-value (1 + #{T* >= T}) / (B + 1)."""
+    return float((1 + np.sum(replicates >= observed - 1e-12)) / (len(replicates) + 1))
+
+
+def dispersion_index(counts, n: int) -> float:
+    """Var(counts) / (n p_hat (1 - p_hat)), sample variance with ddof 1; 1 under a binomial.
+
+    Args:
+        counts: (R,) successes per run out of ``n``.
+    """
+    k = np.asarray(counts, float)
+    p = k.mean() / n
+    denom = n * p * (1 - p)
+    if len(k) < 2 or denom == 0:
+        return math.nan
+    return float(k.var(ddof=1) / denom)
+
+
+def binomial_gof(counts, n: int, rng: np.random.Generator, n_boot: int = 10000,
+                 mc_min_expected: float = 1.0, chi2_min_expected: float = 5.0) -> dict:
+    """Goodness of fit of per-run counts to Binomial(n, p_hat), p_hat = mean(counts) / n.
+
+    Monte-Carlo test: the Pearson statistic over bins pooled to expected >= ``mc_min_expected``
+    is compared with ``n_boot`` samples of R counts drawn from Binomial(n, p_hat), each with its
+    own p_hat and pooling (the parametric bootstrap). The dispersion index gets the same
+    treatment (two-sided). A classical chi-square over bins pooled to ``chi2_min_expected``
+    with ``G - 2`` degrees of freedom is reported beside it (NaN when G < 3).
+
+    Args:
+        counts: (R,) counts per run, each in 0..n.
+
+    Returns:
+        dict of p_hat, statistic, gof_pvalue, dispersion_index, dispersion_pvalue, chi2_* keys,
+        expected (n + 1,) expected number of runs per count.
+    """
+    k = np.asarray(counts, dtype=int)
+    R = len(k)
+    p_hat = float(k.mean() / n)
+    exp = R * binomial_pmf(n, p_hat)
+    t_obs = pearson(histogram(k, n), exp, pooled_bins(exp, mc_min_expected))
+    d_obs = dispersion_index(k, n)
+
+    sims = rng.binomial(n, p_hat, size=(n_boot, R))
+    totals = sims.sum(axis=1)
+    t_sim = np.empty(n_boot)
+    hist = np.zeros((n_boot, n + 1))
+    np.add.at(hist, (np.repeat(np.arange(n_boot), R), sims.ravel()), 1.0)
+    for tot in np.unique(totals):
+        rows = totals == tot
+        e = R * binomial_pmf(n, tot / (R * n))
+        pools = pooled_bins(e, mc_min_expected)
+        o = hist[rows] @ pools
+        ee = e @ pools
+        keep = ee > 0
+        t_sim[rows] = ((o[:, keep] - ee[keep]) ** 2 / ee[keep]).sum(axis=1)
+    ps = totals / (R * n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d_sim = sims.var(axis=1, ddof=1) / (n * ps * (1 - ps))
+    d_sim = d_sim[np.isfinite(d_sim)]
+    if math.isnan(d_obs) or len(d_sim) == 0:
+        d_p = math.nan
+    else:
+        d_p = float(min(1.0, 2 * min((1 + np.sum(d_sim >= d_obs)) / (len(d_sim) + 1),
+                                    (1 + np.sum(d_sim <= d_obs)) / (len(d_sim) + 1))))
+
+    pools5 = pooled_bins(exp, chi2_min_expected)
+    chi2 = pearson(histogram(k, n), exp, pools5)
+    dof = pools5.shape[1] - 2
+    return {
+        "p_hat": p_hat, "statistic": t_obs, "gof_pvalue": _mc_pvalue(t_obs, t_sim),
+        "dispersion_index": d_obs, "dispersion_pvalue": d_p,
+        "chi2_statistic": chi2, "chi2_dof": int(dof), "chi2_bins": int(pools5.shape[1]),
+        "chi2_pvalue": float(sps.chi2.sf(chi2, dof)) if dof > 0 else math.nan,
+        "expected": exp,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Logistic regression and the Poisson-binomial null
+
+
+def fit_logistic(X, y, ridge: float = 1e-3, n_iter: int = 50) -> np.ndarray:
+    """Newton-Raphson fit of P(y = 1) = sigmoid(X beta), batched over replicates.
+
+    A small L2 penalty on the slopes (not the intercept, column 0) keeps beta finite when
+    the classes are separable.
+
+    Args:
+        X: (M, P) design with a leading column of ones.
+        y: (M,) or (B, M) 0/1 outcomes.
+
+    Returns:
+        (P,) or (B, P) coefficients.
+    """
+    X = np.asarray(X, float)
+    Y = np.atleast_2d(np.asarray(y, float))
+    B, P = Y.shape[0], X.shape[1]
+    pen = np.full(P, ridge)
+    pen[0] = 0.0
+    beta = np.zeros((B, P))
+    for _ in range(n_iter):
+        mu = special.expit(beta @ X.T)
+        grad = (Y - mu) @ X - pen * beta
+        H = np.einsum("bm,mi,mj->bij", mu * (1 - mu), X, X) + np.diag(pen + 1e-12)
+        step = np.linalg.solve(H, grad[..., None])[..., 0]
+        beta = beta + step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    return beta[0] if np.ndim(y) == 1 else beta
+
+
+def log_likelihood(p, y) -> float:
+    """Bernoulli log-likelihood of 0/1 outcomes ``y`` (M,) under probabilities ``p`` (M,)."""
+    p = np.clip(np.asarray(p, float), 1e-300, 1 - 1e-16)
+    y = np.asarray(y, float)
+    return float(np.sum(y * np.log(p) + (1 - y) * np.log1p(-p)))
+
+
+def poisson_binomial_pmf(p) -> np.ndarray:
+    """Distribution of the number of successes of independent Bernoulli(p_i) trials.
+
+    Args:
+        p: (..., N) success probabilities.
+
+    Returns:
+        (..., N + 1) probabilities of 0..N successes.
+    """
+    p = np.asarray(p, float)
+    N = p.shape[-1]
+    pmf = np.zeros(p.shape[:-1] + (N + 1,))
+    pmf[..., 0] = 1.0
+    for j in range(N):
+        pj = p[..., j : j + 1]
+        shifted = np.concatenate([np.zeros(p.shape[:-1] + (1,)), pmf[..., :-1]], axis=-1)
+        pmf = pmf * (1 - pj) + shifted * pj
+    return pmf
+
+
+def poisson_binomial_gof(status, covariates, rng: np.random.Generator, n_boot: int = 2000,
+                         mc_min_expected: float = 1.0, ridge: float = 1e-3) -> dict:
+    """Per-run counts against a Poisson-binomial null with per-robot p from a logistic fit.
+
+    The fit is pooled over runs: logit P(forager) = b0 + b . covariates. Under the null run r
+    has PB(p_r1..p_rN) foragers; the expected histogram is the sum of the runs' PB pmfs. The
+    Pearson statistic over pooled bins is compared with ``n_boot`` parametric-bootstrap
+    replicates (statuses drawn from the fitted p, the model re-fitted each time).
+
+    Args:
+        status: (R, N) 0/1 forager status.
+        covariates: (R, N, C) robot covariates (capabilities).
+
+    Returns:
+        dict of coefficients, gof_pvalue, statistic, expected (N + 1,), capability_lr_pvalue
+        (likelihood ratio of the fit against a constant p, chi-square with C dof), aic_constant,
+        aic_logistic.
+    """
+    y = np.asarray(status, float)
+    R, N = y.shape
+    C = covariates.shape[-1]
+    X = np.concatenate([np.ones((R * N, 1)), np.asarray(covariates, float).reshape(R * N, C)], axis=1)
+    beta = fit_logistic(X, y.ravel(), ridge)
+    p = special.expit(X @ beta).reshape(R, N)
+    exp = poisson_binomial_pmf(p).sum(axis=0)
+    counts = y.sum(axis=1).astype(int)
+    t_obs = pearson(histogram(counts, N), exp, pooled_bins(exp, mc_min_expected))
+
+    ysim = (rng.random((n_boot, R * N)) < p.ravel()).astype(float)
+    bsim = fit_logistic(X, ysim, ridge)
+    psim = special.expit(bsim @ X.T).reshape(n_boot, R, N)
+    esim = poisson_binomial_pmf(psim).sum(axis=1)
+    csim = ysim.reshape(n_boot, R, N).sum(axis=2).astype(int)
+    t_sim = np.array([pearson(histogram(csim[b], N), esim[b], pooled_bins(esim[b], mc_min_expected))
+                      for b in range(n_boot)])
+
+    ll_fit = log_likelihood(p.ravel(), y.ravel())
+    p0 = y.mean()
+    ll_const = log_likelihood(np.full(R * N, p0), y.ravel())
+    lr = max(0.0, 2 * (ll_fit - ll_const))
+    return {
+        "coefficients": beta, "statistic": t_obs, "gof_pvalue": _mc_pvalue(t_obs, t_sim), "expected": exp,
+        "capability_lr_statistic": lr, "capability_lr_pvalue": float(sps.chi2.sf(lr, C)),
+        "aic_constant": 2 * 1 - 2 * ll_const, "aic_logistic": 2 * (C + 1) - 2 * ll_fit,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Agreement of classes
+
+
+def confusion_matrix(expected, observed, classes) -> np.ndarray:
+    """(K, K) counts: row = expected class, column = observed class, in ``classes`` order."""
+    idx = {c: i for i, c in enumerate(classes)}
+    m = np.zeros((len(classes), len(classes)), dtype=int)
+    for e, o in zip(expected, observed):
+        m[idx[e], idx[o]] += 1
+    return m
+
+
+def accuracy(table) -> float:
+    t = np.asarray(table, float)
+    return float(np.trace(t) / t.sum()) if t.sum() else math.nan
+
+
+def cohen_kappa(table) -> float:
+    """Cohen's kappa (p_o - p_e) / (1 - p_e) of a (K, K) confusion table."""
+    t = np.asarray(table, float)
+    n = t.sum()
+    if n == 0:
+        return math.nan
+    po = np.trace(t) / n
+    pe = float(np.sum(t.sum(axis=0) * t.sum(axis=1))) / n**2
+    return float((po - pe) / (1 - pe)) if pe < 1 else math.nan
+
+
+def kappa_permutation_pvalue(expected, observed, groups, classes, rng: np.random.Generator,
+                             n_perm: int = 2000) -> float:
+    """P(kappa* >= kappa) when observed labels are shuffled within each group (run).
+
+    Args:
+        expected, observed: (M,) class labels; groups: (M,) run of each robot (any labels).
+    """
+    expected, observed = np.asarray(expected), np.asarray(observed)
+    groups = np.unique(np.asarray(groups), return_inverse=True)[1].astype(float)
+    k_obs = cohen_kappa(confusion_matrix(expected, observed, classes))
+    if math.isnan(k_obs):
+        return math.nan
+    idx = {c: i for i, c in enumerate(classes)}
+    e = np.array([idx[c] for c in expected])
+    o = np.array([idx[c] for c in observed])
+    K = len(classes)
+    # Shuffle by sorting random keys within each group.
+    keys = rng.random((n_perm, len(o))) + groups[None, :] * 2.0
+    order = np.argsort(keys, axis=1, kind="stable")
+    base = np.argsort(groups, kind="stable")
+    perm_o = np.empty((n_perm, len(o)), dtype=int)
+    perm_o[:, base] = o[order]
+    cells = e[None, :] * K + perm_o
+    tables = np.stack([np.bincount(c, minlength=K * K) for c in cells]).reshape(n_perm, K, K).astype(float)
+    n = len(o)
+    po = np.trace(tables, axis1=1, axis2=2) / n
+    pe = np.einsum("bi,bi->b", tables.sum(axis=1), tables.sum(axis=2)) / n**2
+    ks = (po - pe) / (1 - pe)
+    return _mc_pvalue(k_obs, ks)
+
+
+def spearman(x, y) -> dict:
+    """Spearman rank correlation with its two-sided p-value (ties get average ranks)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return {"rho": math.nan, "pvalue": math.nan, "n": int(len(x))}
+    r = sps.spearmanr(x, y)
+    return {"rho": float(r.statistic), "pvalue": float(r.pvalue), "n": int(len(x))}
+
+
+# ---------------------------------------------------------------------------------------------
+# Streaks and the Variable Delta Rule
+
+
+def streak_to_bound(distance: float, delta: float) -> int:
+    """Smallest k with delta k (k + 1) / 2 >= distance: consecutive outcomes to reach a bound.
+
+    0 when already there; -1 when delta is 0 (the bound is never reached).
+    """
+    if distance <= 1e-15:
+        return 0
+    if delta <= 0:
+        return -1
+    k = max(0, int(math.floor((-1 + math.sqrt(1 + 8 * distance / delta)) / 2)) - 1)
+    while delta * k * (k + 1) / 2 < distance - 1e-12:
+        k += 1
+    return k
+
+
+def longest_streaks(outcomes) -> tuple[int, int]:
+    """(longest run of True, longest run of False) in a sequence of booleans."""
+    best = {True: 0, False: 0}
+    cur, last = 0, None
+    for v in outcomes:
+        v = bool(v)
+        cur = cur + 1 if v == last else 1
+        last = v
+        best[v] = max(best[v], cur)
+    return best[True], best[False]
+
+
+def vdr_replay(outcomes, p_initial: float, p_min: float, p_max: float, delta: float) -> float:
+    """P after replaying outcomes (True = success) through the VDR of paper Algorithm 1."""
+    p, n_s, n_f = p_initial, 0, 0
+    for ok in outcomes:
+        if ok:
+            n_s, n_f = n_s + 1, 0
+            p = min(p_max, p + n_s * delta)
+        else:
+            n_f, n_s = n_f + 1, 0
+            p = max(p_min, p - n_f * delta)
+    return p

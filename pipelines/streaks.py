@@ -1,0 +1,109 @@
+"""Was there time to allocate? Trips, streaks and the streak a bound needs (beyond the paper).
+
+Under the VDR (paper Algorithm 1) k consecutive successes raise P by delta k (k + 1) / 2, so a
+robot needs a streak of k_up = min{k : delta k (k + 1) / 2 >= p_max - p_initial} successes to
+reach p_max from p_initial, and k_down failures to reach p_min. A robot's outcomes come from
+the event log: for P1, a trip ends in success when it delivers an object (``arrive`` carrying
+one) and in failure at a search ``timeout``; for P_obj-k (Algorithm 2), each pick-up attempt of
+type k is an outcome (``update: attempt``), or each trip assigned type k (``update: trip``).
+If few robots ever string together k_up or k_down outcomes, the final distribution cannot
+reach the bounds in the time given, whatever the rule could do in a longer run.
+
+Replaying every robot's outcomes through the VDR must give its stored final value: the summary
+reports the largest difference as a consistency check of the log.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from . import plotting, stats
+from .allocation import LABELS, quantities, rule
+from .load import Experiment
+
+
+def outcomes(exp: Experiment, quantity: str) -> pd.DataFrame:
+    """One row per outcome that updates ``quantity``: run_id, seed, robot, seq, success."""
+    ev = exp.events
+    if quantity == "p1":
+        m = (ev["kind"] == "timeout") | ((ev["kind"] == "arrive") & (ev["object_type"] > 0))
+        ok = ev["kind"] == "arrive"
+    else:
+        k = int(quantity[-1])
+        if exp.pickup_update == "attempt":
+            m = ev["kind"].isin(["pickup_success", "pickup_failure"]) & (ev["object_type"] == k)
+            ok = ev["kind"] == "pickup_success"
+        else:
+            m = ((ev["kind"] == "timeout") | (ev["kind"] == "arrive")) & (ev["object_type"] == k)
+            ok = ev["kind"] == "arrive"
+    return ev.loc[m, ["run_id", "seed", "robot", "seq"]].assign(success=ok[m].to_numpy())
+
+
+def per_robot(exp: Experiment, quantity: str) -> pd.DataFrame:
+    """One row per robot: outcomes, longest success and failure streaks, replayed final value."""
+    r = rule(exp, quantity)
+    oc = outcomes(exp, quantity)
+    seqs = {key: g["success"].to_numpy(bool) for key, g in oc.groupby(["run_id", "robot"], sort=False)}
+    rb = exp.robots[["run_id", "seed", "robot", "trips", f"{quantity}_final"]].copy()
+    rows = [seqs.get((rid, int(n)), np.zeros(0, bool)) for rid, n in zip(rb["run_id"], rb["robot"])]
+    streak = [stats.longest_streaks(s) for s in rows]
+    rb["outcomes"] = [len(s) for s in rows]
+    rb["longest_success"] = [a for a, _ in streak]
+    rb["longest_failure"] = [b for _, b in streak]
+    rb["replayed"] = [stats.vdr_replay(s, r["p_initial"], r["p_min"], r["p_max"], r["delta"]) for s in rows]
+    return rb
+
+
+def summarise(exp: Experiment) -> dict:
+    """Per learned probability: streaks needed, streaks seen, fraction at the bounds."""
+    out = {}
+    for q in quantities(exp):
+        r = rule(exp, q)
+        t = per_robot(exp, q)
+        up = stats.streak_to_bound(r["p_max"] - r["p_initial"], r["delta"])
+        down = stats.streak_to_bound(r["p_initial"] - r["p_min"], r["delta"])
+        final = t[f"{q}_final"]
+        out[q] = {
+            "needed_success_streak": up, "needed_failure_streak": down,
+            "outcomes_per_robot": {"mean": float(t["outcomes"].mean()), "median": float(t["outcomes"].median()),
+                                   "max": int(t["outcomes"].max())},
+            "trips_per_robot": {"mean": float(t["trips"].mean()), "median": float(t["trips"].median()),
+                                "max": int(t["trips"].max())},
+            "longest_success": {"median": float(t["longest_success"].median()), "max": int(t["longest_success"].max())},
+            "longest_failure": {"median": float(t["longest_failure"].median()), "max": int(t["longest_failure"].max())},
+            "fraction_success_streak_reaching_max": float((t["longest_success"] >= up).mean()),
+            "fraction_failure_streak_reaching_min": float((t["longest_failure"] >= down).mean()),
+            "fraction_at_max": float((final >= r["p_max"] - 1e-12).mean()),
+            "fraction_at_min": float((final <= r["p_min"] + 1e-12).mean()),
+            "replay_max_abs_error": float((t["replayed"] - final).abs().max()),
+        }
+    return out
+
+
+def plot(exp: Experiment, summary: dict, caption: str):
+    """Per learned probability: longest streaks against outcomes per robot, with the needed streaks."""
+    qs = quantities(exp)
+    fig, axes = plotting.figure(1, len(qs), size=(5.2 * len(qs), 4.2), squeeze=False)
+    jitter = np.random.default_rng(0)  # display only: spreads coincident integer points
+    for ax, q in zip(axes[0], qs):
+        t = per_robot(exp, q)
+        s = summary[q]
+        x = t["outcomes"].to_numpy(float)
+        for col, colour, need, name, bound in (
+                ("longest_success", "tab:green", s["needed_success_streak"], "success", "max"),
+                ("longest_failure", "tab:red", s["needed_failure_streak"], "failure", "min")):
+            ax.scatter(x + jitter.uniform(-0.2, 0.2, len(x)), t[col] + jitter.uniform(-0.2, 0.2, len(x)), s=8,
+                       color=colour, alpha=0.5, label=f"longest {name} streak")
+            plural = "successes" if name == "success" else "failures"
+            ax.axhline(need, color=colour, ls="--", lw=1.2, label=f"{plural} needed to reach p_{bound}: {need}")
+        hi = max(x.max(), s["needed_success_streak"], s["needed_failure_streak"]) + 1
+        ax.plot([0, hi], [0, hi], color="grey", lw=0.8, ls=":")
+        ax.set_xlim(-0.5, hi)
+        ax.set_ylim(-0.5, hi)
+        ax.set_xlabel(f"outcomes per robot that update {LABELS[q]}")
+        ax.set_ylabel("streak length")
+        ax.set_title(f"{LABELS[q]}: reaching max {100 * s['fraction_success_streak_reaching_max']:.0f} %, "
+                     f"min {100 * s['fraction_failure_streak_reaching_min']:.0f} %", fontsize=10)
+        ax.legend(loc="upper left", fontsize=7.5)
+    fig.suptitle(f"{caption} ({exp.name})", fontsize=11)
+    return fig

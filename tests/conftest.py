@@ -1,0 +1,224 @@
+"""Shared fixtures: configs composed from the real ``conf/``, observed rollouts, a small store, the CLI.
+
+Configs are composed with Hydra's compose API from the package's own ``conf/`` (the same files the
+CLI reads), so tests use the public override keys (``timing.duration=30``, ...). Rollouts and the
+store are built once per session and shared, to keep the suite quick on a 2-core machine.
+"""
+from __future__ import annotations
+
+import copy
+import functools
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+import forage.__main__  # noqa: F401  registers the config schema and forage's Hydra launcher
+from forage import runs, trial
+from forage.config import ForageConfig, Model, from_dict, validate
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Short runs for tests that do not need the paper's durations (both multiples of timing.dt=0.1).
+SHORT = ("timing.duration=30", "timing.search_time=10")
+
+
+@functools.lru_cache(maxsize=None)
+def _composed(overrides: tuple[str, ...]) -> dict:
+    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+        cfg = compose("config", overrides=list(overrides))
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def compose_config(*overrides: str) -> ForageConfig:
+    """The validated ForageConfig the CLI would build from these overrides (a fresh object)."""
+    return from_dict(copy.deepcopy(_composed(tuple(overrides))))
+
+
+@pytest.fixture(name="compose", scope="session")
+def compose_fixture():
+    """``compose(*overrides) -> ForageConfig`` from the real conf/ (e.g. ``"+experiment=set2"``)."""
+    return compose_config
+
+
+@pytest.fixture(scope="session")
+def repo() -> Path:
+    """The repository root, from this file's location (CI runs from a fresh clone elsewhere)."""
+    return REPO
+
+
+# ---------------------------------------------------------------------------------------------
+# Observed rollouts: trial.run with an observer that snapshots the state after every step.
+
+
+@dataclass
+class Rollout:
+    """Snapshots after steps 1..T of B trials (T = model.n_steps).
+
+    pos: (T, B, N, 2); phase, carrying, carried, assigned: (T, B, N);
+    on_floor: (T, B, M); opos: (T, B, M, 2); kind: (M,) object types.
+    """
+
+    model: Model
+    seeds: tuple[int, ...]
+    records: list
+    steps: np.ndarray
+    pos: np.ndarray
+    phase: np.ndarray
+    carrying: np.ndarray
+    carried: np.ndarray
+    assigned: np.ndarray
+    on_floor: np.ndarray
+    opos: np.ndarray
+    kind: np.ndarray
+
+
+def observe(model: Model, seeds) -> Rollout:
+    """Run ``trial.run`` on ``seeds`` and keep a copy of the state after every step."""
+    snaps: dict[str, list] = {k: [] for k in ("steps", "pos", "phase", "carrying", "carried", "assigned", "on_floor", "opos")}
+    kinds = []
+
+    def observer(step, swarm, objects):
+        # Copies: the loop updates some arrays (objects.on_floor, objects.pos) in place.
+        snaps["steps"].append(step)
+        snaps["pos"].append(swarm.pos.copy())
+        snaps["phase"].append(swarm.phase.copy())
+        snaps["carrying"].append(swarm.carrying.copy())
+        snaps["carried"].append(swarm.carried.copy())
+        snaps["assigned"].append(swarm.assigned.copy())
+        snaps["on_floor"].append(objects.on_floor.copy())
+        snaps["opos"].append(objects.pos.copy())
+        if not kinds:
+            kinds.append(objects.kind.copy())
+
+    records = trial.run(model, list(seeds), observer=observer)
+    arrays = {k: np.asarray(v) for k, v in snaps.items()}
+    return Rollout(model=model, seeds=tuple(seeds), records=records, kind=kinds[0], **arrays)
+
+
+# Named rollouts shared by test_arena.py and test_trial.py: the paper's two experiment sets as
+# configured, the trip update mode, the circular arena and a crowded arena with many contacts.
+ROLLOUTS = {
+    "set1": (("+experiment=set1",), (0, 1)),
+    "set2": (("+experiment=set2",), (0, 1)),
+    "set2-trip": (("+experiment=set2", "algorithm.pickup.update=trip"), (0, 1)),
+    "set2-circle": (("+experiment=set2", "arena=circle", "timing.duration=60"), (0, 1)),
+    "crowded": (("+experiment=set2", "arena.side=1.6", "swarm.robots=30", "swarm.objects=[12,12]",
+                 "swarm.capability=[0.8,1.0]", "algorithm.leave.p_initial=0.08",
+                 "timing.duration=60", "timing.search_time=10"), (0, 1)),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def _rollout(name: str) -> Rollout:
+    overrides, seeds = ROLLOUTS[name]
+    return observe(Model.from_config(compose_config(*overrides)), seeds)
+
+
+@pytest.fixture(scope="session")
+def rollout():
+    """``rollout(name) -> Rollout`` for a name in ROLLOUTS, simulated once per session."""
+    return _rollout
+
+
+# ---------------------------------------------------------------------------------------------
+# A small store written once through runs.execute (the code path the CLI uses).
+
+# experiment name -> (overrides, seeds). Real paper configs: long enough for the rules to reach
+# their bounds, so the replay exercises the clamping. The experiment name is set on the config
+# object: on the command line ``experiment=...`` selects a file of the experiment/ group.
+NARROW = ("+experiment=set2", "timing.duration=120", "algorithm.leave.p_min=0.037", "algorithm.leave.p_max=0.043",
+          "algorithm.pickup.p_min=0.07", "algorithm.pickup.p_max=0.08")
+STORE_RUNS = {
+    "set1": (("+experiment=set1",), (0, 1)),
+    "set2": (("+experiment=set2",), (0, 1)),
+    "set2-trip": (("+experiment=set2", "algorithm.pickup.update=trip"), (0, 1)),
+    # In the paper's 180 s / 300 s runs P1 and P_obj-k (almost) never reach their bounds: narrow
+    # bounds make the clamping happen, in both update modes.
+    "narrow": (NARROW, (0, 1)),
+    "narrow-trip": (NARROW + ("algorithm.pickup.update=trip",), (0, 1)),
+}
+
+
+def store_configs(root, names=tuple(STORE_RUNS), seeds=None) -> list[ForageConfig]:
+    """The configs of STORE_RUNS (for ``names``, and ``seeds`` if given) writing into ``root``."""
+    cfgs = []
+    for name in names:
+        overrides, all_seeds = STORE_RUNS[name]
+        for s in all_seeds if seeds is None else seeds:
+            cfg = compose_config(*overrides, f"seed={s}", f"store.root={root}")
+            cfg.experiment = name
+            validate(cfg)
+            cfgs.append(cfg)
+    return cfgs
+
+
+@dataclass
+class Store:
+    """The shared store: ``root``, and the experiments whose writing failed (name -> error)."""
+
+    root: Path
+    errors: dict
+
+    def require(self, *names: str) -> None:
+        """Fail the calling test if any of these experiments could not be written."""
+        for name in names:
+            if name in self.errors:
+                pytest.fail(f"writing experiment {name} to the store failed: {self.errors[name]}")
+
+
+@pytest.fixture(scope="session")
+def shared_store(tmp_path_factory) -> Store:
+    """A store holding the runs of STORE_RUNS, written once (treat as read-only).
+
+    Each experiment is written separately, so a failure in one fails only the tests that need it.
+    """
+    root = tmp_path_factory.mktemp("store")
+    errors = {}
+    for name in STORE_RUNS:
+        try:
+            outcomes = runs.execute(store_configs(root, (name,)))
+            assert all(o.status == "done" for o in outcomes), outcomes
+        except Exception as e:  # reported by Store.require in the tests that read it
+            errors[name] = f"{type(e).__name__}: {e}"
+    return Store(root, errors)
+
+
+# ---------------------------------------------------------------------------------------------
+# The command line, as a user runs it: a subprocess in a scratch working directory.
+
+
+def run_forage(*args: str, cwd, env=None, check: bool = True) -> subprocess.CompletedProcess:
+    """``python -m forage *args`` in ``cwd``; fails the test with its output if it exits non-zero."""
+    res = subprocess.run([sys.executable, "-m", "forage", *args], cwd=cwd, env=env,
+                         capture_output=True, text=True, timeout=600)
+    if check and res.returncode != 0:
+        pytest.fail(f"python -m forage {' '.join(args)} exited {res.returncode}\n"
+                    f"stdout:\n{res.stdout}\nstderr:\n{res.stderr}")
+    return res
+
+
+@pytest.fixture(scope="session")
+def forage_cli():
+    """``forage_cli(*args, cwd=..., env=None, check=True) -> CompletedProcess``."""
+    return run_forage
+
+
+def assert_quiet(res: subprocess.CompletedProcess, *scrub: os.PathLike) -> None:
+    """No warning text in the output of a run (paths under test, which may contain any word, removed)."""
+    text = res.stdout + res.stderr
+    for p in scrub:
+        text = text.replace(str(p), "<path>")
+    assert "warn" not in text.lower(), f"warning text in the output:\n{text}"
+
+
+@pytest.fixture(scope="session")
+def quiet():
+    """``quiet(result, *paths_to_scrub)``: assert that a run printed no warning."""
+    return assert_quiet

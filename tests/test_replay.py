@@ -1,0 +1,201 @@
+"""Replaying the stored event log with the rules reproduces the stored P1 and P_obj values.
+
+Only the store is read: the parameters come from the ``config`` JSON of the ``runs`` table, the
+outcomes from the ``events`` table, and the reference rule is the scalar ``rules.vdr_sequence``.
+Outcomes (paper Sec. IV, Algorithms 1-2; docs/model.md):
+
+* P1: failure at ``timeout``, success at the ``arrive`` that delivers an object (object_type > 0).
+* P_obj-k, ``algorithm.pickup.update=attempt``: success/failure at ``pickup_success`` /
+  ``pickup_failure`` of type k.
+* P_obj-k, ``trip``: failure at ``timeout`` for the trip's assigned type (the object_type of the
+  robot's preceding ``leave``), success at the delivering ``arrive`` of the delivered type.
+
+Every event carries the values after its own update, and ``robots`` holds the final values.
+"""
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from forage import rules, store
+
+EXPERIMENTS = ["set1", "set2", "set2-trip", "narrow", "narrow-trip"]
+MODES = {"set1": None, "set2": "attempt", "set2-trip": "trip", "narrow": "attempt", "narrow-trip": "trip"}
+CODE = {"leave": "L", "pickup_failure": "F", "pickup_success": "S", "timeout": "T", "arrive": "A"}
+# A robot's life: trips "leave, failed attempts, then a success or a timeout, then arrive"; the
+# trial may end during the last trip.
+TRIPS = re.compile(r"(LF*[ST]A)*(LF*[ST]?)?")
+
+
+class _Tables:
+    def __init__(self, shared):
+        self.shared = shared
+
+    def __getitem__(self, exp):
+        """(runs, events, robots) of one experiment, events in seq order."""
+        self.shared.require(exp)
+        root, f = self.shared.root, [("experiment", "==", exp)]
+        runs = store.read(root, "runs", filters=f)
+        events = store.read(root, "events", filters=f).sort_values(["run_id", "seq"], ignore_index=True)
+        robots = store.read(root, "robots", filters=f).sort_values(["run_id", "robot"], ignore_index=True)
+        return runs, events, robots
+
+
+@pytest.fixture(scope="module")
+def tables(shared_store):
+    return _Tables(shared_store)
+
+
+def _after_each(n: int, at: np.ndarray, ok: list, rule: dict) -> np.ndarray:
+    """Value after each of n events, given outcomes ``ok`` at event indices ``at`` (increasing)."""
+    values = [rule["p_initial"]] + rules.vdr_sequence(ok, rule["p_initial"], rule["p_min"], rule["p_max"], rule["delta"])
+    count = np.zeros(n, int)
+    np.add.at(count, at, 1)
+    return np.asarray(values)[np.cumsum(count)]
+
+
+def _pickup_rule(cfg: dict, k: int) -> dict:
+    pk = cfg["algorithm"]["pickup"]
+    pick = lambda v: v[k - 1] if isinstance(v, list) else v
+    return {name: pick(pk[name]) for name in ("p_initial", "p_min", "p_max", "delta")}
+
+
+def replay(ev, cfg: dict, mode: str | None):
+    """Replayed (p1, pobj1, pobj2) after each event of one robot (pobj None for the original).
+
+    Args:
+        ev: the robot's events in seq order; cfg: the run's stored config; mode: 'attempt',
+            'trip' or None (original algorithm).
+    """
+    kind, otype = ev["kind"].to_numpy(), ev["object_type"].to_numpy()
+    n = len(kind)
+    idx = np.arange(n)
+    deliver = (kind == "arrive") & (otype > 0)
+    timeout = kind == "timeout"
+    p1_at = idx[timeout | deliver]
+    p1 = _after_each(n, p1_at, list(deliver[p1_at]), cfg["algorithm"]["leave"])
+    if mode is None:
+        return p1, None, None
+    last_leave = np.maximum.accumulate(np.where(kind == "leave", idx, 0))
+    trip_type = otype[last_leave]
+    pobj = []
+    for k in (1, 2):
+        if mode == "attempt":
+            succ = (kind == "pickup_success") & (otype == k)
+            fail = (kind == "pickup_failure") & (otype == k)
+        else:
+            succ = deliver & (otype == k)
+            fail = timeout & (trip_type == k)
+        at = idx[succ | fail]
+        pobj.append(_after_each(n, at, list(succ[at]), _pickup_rule(cfg, k)))
+    return p1, pobj[0], pobj[1]
+
+
+def _mode(cfg: dict):
+    return cfg["algorithm"]["pickup"]["update"] if cfg["algorithm"]["name"] == "modified" else None
+
+
+def _check_run(run, events, robots, mode):
+    """Assert the replay of one run; returns the number of events checked."""
+    cfg = json.loads(run["config"])
+    ev_run = events[events.run_id == run["run_id"]]
+    rb = robots[robots.run_id == run["run_id"]].set_index("robot")
+    assert len(rb) == cfg["swarm"]["robots"]
+    for r in rb.index:
+        ev = ev_run[ev_run.robot == r]
+        p1, pobj1, pobj2 = replay(ev, cfg, mode)
+        np.testing.assert_array_equal(ev["p1"].to_numpy(), p1, err_msg=f"P1 of robot {r}")
+        final = {"p1": p1}
+        assert rb.loc[r, "p1_initial"] == cfg["algorithm"]["leave"]["p_initial"]
+        if mode is not None:
+            np.testing.assert_array_equal(ev["pobj1"].to_numpy(), pobj1, err_msg=f"P_obj-1 of robot {r}")
+            np.testing.assert_array_equal(ev["pobj2"].to_numpy(), pobj2, err_msg=f"P_obj-2 of robot {r}")
+            final.update(pobj1=pobj1, pobj2=pobj2)
+            assert rb.loc[r, "pobj1_initial"] == _pickup_rule(cfg, 1)["p_initial"]
+            assert rb.loc[r, "pobj2_initial"] == _pickup_rule(cfg, 2)["p_initial"]
+        for col, values in final.items():
+            expect = values[-1] if len(values) else rb.loc[r, f"{col}_initial"]
+            assert rb.loc[r, f"{col}_final"] == expect, f"{col}_final of robot {r}"
+    return len(ev_run)
+
+
+@pytest.mark.parametrize("exp", EXPERIMENTS)
+def test_replay_reproduces_stored_values(tables, exp):
+    runs, events, robots = tables[exp]
+    assert len(runs) >= 2
+    checked = 0
+    for _, run in runs.iterrows():
+        cfg = json.loads(run["config"])
+        mode = _mode(cfg)
+        assert mode == MODES[exp]
+        checked += _check_run(run, events, robots, mode)
+    assert checked == len(events) > 0
+
+
+def test_original_algorithm_has_no_pobj(tables):
+    _, events, robots = tables["set1"]
+    assert events[["pobj1", "pobj2"]].isna().all().all()
+    assert robots[["pobj1_initial", "pobj1_final", "pobj2_initial", "pobj2_final"]].isna().all().all()
+
+
+@pytest.mark.parametrize("exp", ["set1", "set2", "set2-trip"])
+def test_replay_covers_the_rules(tables, exp):
+    # The data exercise what the replay checks: both trip outcomes, and in the modified runs
+    # many distinct P_obj values of both types.
+    runs, events, _ = tables[exp]
+    assert (events.kind == "timeout").any() and ((events.kind == "arrive") & (events.object_type > 0)).any()
+    assert events.p1.nunique() > 5
+    if MODES[exp] is not None:
+        assert events.pobj1.nunique() > 5 and events.pobj2.nunique() > 5
+
+
+@pytest.mark.parametrize("exp", ["narrow", "narrow-trip"])
+def test_replay_covers_the_bounds(tables, exp):
+    # With narrow bounds the clamping happens: P1 and P_obj-k sit at both of their bounds.
+    runs, events, _ = tables[exp]
+    cfg = json.loads(runs["config"].iloc[0])
+    lv = cfg["algorithm"]["leave"]
+    assert (events.p1 == lv["p_min"]).any() and (events.p1 == lv["p_max"]).any()
+    for k in (1, 2):
+        rule = _pickup_rule(cfg, k)
+        col = events[f"pobj{k}"]
+        assert (col == rule["p_min"]).any() and (col == rule["p_max"]).any()
+
+
+def test_replay_tells_the_update_modes_apart(tables):
+    # Replaying with the other mode's rule fails: the check is sensitive to when P_obj changes.
+    for exp, wrong in (("set2", "trip"), ("set2-trip", "attempt"), ("narrow", "trip"), ("narrow-trip", "attempt")):
+        runs, events, robots = tables[exp]
+        run = runs.iloc[0]
+        with pytest.raises(AssertionError):
+            _check_run(run, events, robots, wrong)
+
+
+@pytest.mark.parametrize("exp", EXPERIMENTS)
+def test_event_log_is_ordered_and_well_formed(tables, exp):
+    runs, events, _ = tables[exp]
+    assert set(events.kind) <= set(CODE)
+    for _, run in runs.iterrows():
+        ev = events[events.run_id == run["run_id"]]
+        np.testing.assert_array_equal(ev.seq.to_numpy(), np.arange(len(ev)))
+        assert (np.diff(ev.step.to_numpy()) >= 0).all()
+        np.testing.assert_allclose(ev.t.to_numpy(), ev.step.to_numpy() * run["dt"])
+        assert (ev.seed == run["seed"]).all()
+        for r, mine in ev.groupby("robot"):
+            life = "".join(CODE[k] for k in mine.kind)
+            assert TRIPS.fullmatch(life), f"robot {r}: impossible event order {life}"
+            otype = mine.object_type.to_numpy()
+            kinds = mine.kind.to_numpy()
+            # An arrive delivers the object of the trip's pickup_success, or nothing after a timeout.
+            arrive = np.nonzero(kinds == "arrive")[0]
+            before = kinds[arrive - 1]
+            np.testing.assert_array_equal(otype[arrive], np.where(before == "pickup_success", otype[arrive - 1], 0))
+            if MODES[exp] is not None:
+                # The timeout of a trip names the type assigned at its leave.
+                leave_type = otype[np.maximum.accumulate(np.where(kinds == "leave", np.arange(len(kinds)), 0))]
+                timeout = kinds == "timeout"
+                np.testing.assert_array_equal(otype[timeout], leave_type[timeout])
+                assert set(otype[kinds == "leave"]) <= {1, 2}

@@ -1,0 +1,219 @@
+"""Each statistic of pipelines.stats against a known answer."""
+import math
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from pipelines import stats
+
+
+def rng(seed=0):
+    return np.random.default_rng(seed)
+
+
+# --- bimodality -------------------------------------------------------------------------------
+
+def test_bimodality_coefficient_by_hand():
+    # x = 0,0,0,1,1,1: skewness 0; g2 = m4/m2^2 - 3 = -2; G2 = ((n+1) g2 + 6)(n-1)/((n-2)(n-3)) = -10/3;
+    # BC = 1 / (-10/3 + 3 * 25 / 12) = 12/35.
+    assert stats.bimodality_coefficient([0, 0, 0, 1, 1, 1]) == pytest.approx(12 / 35)
+
+
+def test_bimodality_coefficient_of_known_shapes():
+    g = rng(1)
+    assert stats.bimodality_coefficient(g.normal(size=20000)) == pytest.approx(1 / 3, abs=0.02)
+    assert stats.bimodality_coefficient(g.uniform(size=20000)) == pytest.approx(5 / 9, abs=0.02)
+    two_peaks = np.concatenate([g.normal(0, 1, 500), g.normal(8, 1, 500)])
+    assert stats.bimodality_coefficient(two_peaks) > 0.8
+
+
+def test_bimodality_coefficient_undefined_for_constant_or_tiny_samples():
+    assert math.isnan(stats.bimodality_coefficient([0.04] * 50))
+    assert math.isnan(stats.bimodality_coefficient([1.0, 2.0, 3.0]))
+
+
+def test_dip_test_separates_one_and_two_peaks():
+    g = rng(2)
+    _, p_one = stats.dip_test(g.normal(size=300))
+    _, p_two = stats.dip_test(np.concatenate([g.normal(0, 1, 150), g.normal(6, 1, 150)]))
+    assert p_one > 0.2
+    assert p_two < 0.001
+    assert stats.dip_test([0.04] * 30) == (0.0, 1.0)
+
+
+def test_jitter_removes_lattice_ties_without_hiding_two_peaks():
+    g = rng(3)
+    delta = 0.0003
+    lattice = 0.04 + delta * (g.binomial(20, 0.5, size=300) - 10)  # one peak, heavy ties
+    _, p_raw = stats.dip_test(lattice)
+    p_jit, ps = stats.jittered_dip_pvalue(lattice, delta, rng(4))
+    assert p_raw < 0.05 < p_jit
+    assert len(ps) == 25 and p_jit == np.median(ps)
+    peaks = 0.04 + delta * np.concatenate([g.binomial(6, 0.5, 150) - 40, g.binomial(6, 0.5, 150) + 40])
+    assert stats.jittered_dip_pvalue(peaks, delta, rng(5))[0] < 0.01
+
+
+def test_jitter_is_seeded():
+    x = np.repeat([0.01, 0.02, 0.03], 20)
+    assert stats.jittered_dip_pvalue(x, 0.001, rng(7))[0] == stats.jittered_dip_pvalue(x, 0.001, rng(7))[0]
+
+
+def test_bound_counts():
+    c = stats.bound_counts([0.002, 0.002, 0.005, 0.04, 0.075, 0.08], 0.002, 0.08, 0.0078)
+    assert (c["at_min"], c["near_min"], c["at_max"], c["near_max"]) == (2, 3, 1, 2)
+
+
+# --- counts against a model -------------------------------------------------------------------
+
+def test_pooled_bins_by_hand():
+    m = stats.pooled_bins([0.5, 0.6, 5, 2, 2, 0.2], 1.0)
+    assert m.tolist() == [[1, 0, 0, 0], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 0, 0, 1]]
+    assert stats.pooled_bins([0.1, 0.1], 5.0).tolist() == [[1], [1]]
+
+
+def test_pearson_by_hand():
+    pools = np.eye(3)
+    assert stats.pearson([3, 5, 2], [2, 6, 2], pools) == pytest.approx(1 / 2 + 1 / 6)
+    merged = stats.pooled_bins([2, 6, 2], 8)  # first two pooled, the last joins them
+    assert stats.pearson([3, 5, 2], [2, 6, 2], merged) == pytest.approx(0.0)
+
+
+def test_dispersion_index_by_hand():
+    # counts 0 and 15 of 15: mean 7.5, p 0.5, sample variance 112.5, N p (1 - p) 3.75.
+    assert stats.dispersion_index([0, 15], 15) == pytest.approx(30.0)
+    assert math.isnan(stats.dispersion_index([0, 0, 0], 15))
+
+
+def test_binomial_gof_accepts_a_binomial_sample_and_rejects_an_overdispersed_one():
+    g = rng(10)
+    sample = g.binomial(15, 0.4, size=200)
+    ok = stats.binomial_gof(sample, 15, rng(11), n_boot=2000)
+    assert ok["p_hat"] == pytest.approx(sample.mean() / 15)
+    assert ok["gof_pvalue"] > 0.05 and ok["dispersion_pvalue"] > 0.05
+    assert ok["dispersion_index"] == pytest.approx(1.0, abs=0.25)
+    mixed = np.concatenate([g.binomial(15, 0.1, 100), g.binomial(15, 0.8, 100)])
+    bad = stats.binomial_gof(mixed, 15, rng(12), n_boot=2000)
+    assert bad["gof_pvalue"] < 0.01 and bad["dispersion_pvalue"] < 0.01 and bad["dispersion_index"] > 3
+    assert bad["p_hat"] == pytest.approx(mixed.mean() / 15)
+    assert bad["expected"].sum() == pytest.approx(200)
+
+
+def test_binomial_gof_is_calibrated_under_the_null():
+    # With p re-estimated in every replicate, p-values under H0 fall below 0.1 about 10 % of the time.
+    g = rng(20)
+    ps = [stats.binomial_gof(g.binomial(15, 0.45, size=20), 15, g, n_boot=300)["gof_pvalue"] for _ in range(150)]
+    assert 0.03 < np.mean(np.array(ps) < 0.1) < 0.2
+
+
+def test_binomial_pmf_and_chi2_dof():
+    assert stats.binomial_pmf(3, 0.5).tolist() == pytest.approx([1 / 8, 3 / 8, 3 / 8, 1 / 8])
+    r = stats.binomial_gof(rng(0).binomial(15, 0.5, size=400), 15, rng(1), n_boot=200)
+    assert r["chi2_dof"] == r["chi2_bins"] - 2 and r["chi2_dof"] > 3
+
+
+# --- logistic fit and Poisson-binomial --------------------------------------------------------
+
+def test_fit_logistic_recovers_coefficients():
+    g = rng(30)
+    X = np.column_stack([np.ones(20000), g.uniform(size=(20000, 2))])
+    beta = np.array([-1.0, 2.0, -0.5])
+    y = (g.random(20000) < 1 / (1 + np.exp(-X @ beta))).astype(float)
+    assert stats.fit_logistic(X, y, ridge=0.0) == pytest.approx(beta, abs=0.12)
+
+
+def test_fit_logistic_batched_equals_one_by_one():
+    g = rng(31)
+    X = np.column_stack([np.ones(200), g.uniform(size=(200, 2))])
+    Y = (g.random((3, 200)) < 0.4).astype(float)
+    batched = stats.fit_logistic(X, Y)
+    for b in range(3):
+        assert batched[b] == pytest.approx(stats.fit_logistic(X, Y[b]), abs=1e-8)
+
+
+def test_fit_logistic_stays_finite_when_separable():
+    X = np.column_stack([np.ones(6), [0.1, 0.2, 0.3, 0.7, 0.8, 0.9]])
+    assert np.isfinite(stats.fit_logistic(X, [0, 0, 0, 1, 1, 1])).all()
+
+
+def test_poisson_binomial_pmf_by_hand_and_binomial_limit():
+    assert stats.poisson_binomial_pmf([0.5, 0.2]).tolist() == pytest.approx([0.4, 0.5, 0.1])
+    assert stats.poisson_binomial_pmf(np.full(15, 0.3)) == pytest.approx(sps.binom.pmf(np.arange(16), 15, 0.3))
+    batch = stats.poisson_binomial_pmf(np.array([[[0.5, 0.2]], [[1.0, 0.0]]]))
+    assert batch.shape == (2, 1, 3) and batch[1, 0].tolist() == [0.0, 1.0, 0.0]
+
+
+def test_poisson_binomial_gof_on_data_from_its_own_model():
+    g = rng(40)
+    caps = g.uniform(size=(40, 15, 2))
+    p = 1 / (1 + np.exp(-(-2 + 3 * caps[..., 0] + 1 * caps[..., 1])))
+    status = (g.random((40, 15)) < p).astype(float)
+    r = stats.poisson_binomial_gof(status, caps, rng(41), n_boot=300)
+    assert r["gof_pvalue"] > 0.05
+    assert r["capability_lr_pvalue"] < 1e-6
+    assert r["aic_logistic"] < r["aic_constant"]
+    assert r["expected"].sum() == pytest.approx(40)
+    flat = (g.random((40, 15)) < 0.4).astype(float)
+    assert stats.poisson_binomial_gof(flat, caps, rng(42), n_boot=100)["capability_lr_pvalue"] > 0.01
+
+
+# --- agreement --------------------------------------------------------------------------------
+
+def test_confusion_matrix_accuracy_and_kappa_by_hand():
+    classes = ("a", "b", "c")
+    cells = [("a", "a", 10), ("a", "b", 2), ("a", "c", 3), ("b", "a", 1), ("b", "b", 12), ("b", "c", 2),
+             ("c", "b", 3), ("c", "c", 17)]
+    exp = [e for e, o, n in cells for _ in range(n)]
+    obs = [o for e, o, n in cells for _ in range(n)]
+    t = stats.confusion_matrix(exp, obs, classes)
+    assert t.tolist() == [[10, 2, 3], [1, 12, 2], [0, 3, 17]]
+    assert stats.accuracy(t) == pytest.approx(39 / 50)
+    # p_o = 0.78; p_e = (15*11 + 15*17 + 20*22) / 50^2 = 0.344; kappa = 0.436 / 0.656.
+    assert stats.cohen_kappa(t) == pytest.approx(0.436 / 0.656)
+    assert stats.cohen_kappa([[20, 5], [10, 15]]) == pytest.approx(0.4)
+    assert stats.cohen_kappa([[5, 0], [0, 5]]) == pytest.approx(1.0)
+
+
+def test_kappa_permutation_pvalue():
+    g = rng(50)
+    classes = ("a", "b", "c")
+    exp = g.choice(classes, size=150)
+    runs = np.repeat(np.arange(10), 15).astype(str)
+    assert stats.kappa_permutation_pvalue(exp, exp, runs, classes, rng(51), 500) == pytest.approx(1 / 501)
+    noise = g.choice(classes, size=150)
+    assert stats.kappa_permutation_pvalue(exp, noise, runs, classes, rng(52), 500) > 0.05
+
+
+def test_kappa_permutation_keeps_each_runs_labels():
+    # One run all "a", one all "b", expected equal observed: shuffling within runs changes nothing.
+    exp = np.array(["a"] * 5 + ["b"] * 5)
+    runs = np.array(["r1"] * 5 + ["r2"] * 5)
+    assert stats.kappa_permutation_pvalue(exp, exp, runs, ("a", "b"), rng(0), 100) == pytest.approx(1.0)
+
+
+def test_spearman():
+    r = stats.spearman([1, 2, 3, 4, 5], [2, 4, 8, 16, 32])
+    assert r["rho"] == pytest.approx(1.0) and r["n"] == 5
+    assert math.isnan(stats.spearman([1, 2, 3], [5, 5, 5])["rho"])
+
+
+# --- streaks ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("distance, delta, k", [(0.04, 0.0003, 16), (0.038, 0.0003, 16), (0.04, 0.0015, 7),
+                                                (0.075, 0.0025, 8), (0.0018, 0.0003, 3), (0.0, 0.001, 0), (0.01, 0.0, -1)])
+def test_streak_to_bound(distance, delta, k):
+    assert stats.streak_to_bound(distance, delta) == k
+    if k > 0:
+        assert delta * k * (k + 1) / 2 >= distance - 1e-12 > delta * (k - 1) * k / 2
+
+
+def test_longest_streaks():
+    assert stats.longest_streaks([True, True, False, True, True, True, False, False]) == (3, 2)
+    assert stats.longest_streaks([]) == (0, 0)
+    assert stats.longest_streaks([False]) == (0, 1)
+
+
+def test_vdr_replay_by_hand():
+    out = [stats.vdr_replay(s, 0.04, 0.0, 0.08, 0.01) for s in ([True], [True] * 2, [True] * 3, [True] * 3 + [False],
+                                                               [True] * 3 + [False] * 2)]
+    assert out == pytest.approx([0.05, 0.07, 0.08, 0.07, 0.05])

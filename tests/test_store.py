@@ -1,0 +1,186 @@
+"""The results store as users query it (issue 2, section 5): layout, columns, run_id, determinism."""
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from forage import runs, store
+from forage.config import config_hash, from_dict
+from conftest import STORE_RUNS, store_configs
+
+# The column names issues 2 and 3 promise (the store may add more). ``experiment`` comes from
+# the partition folder.
+REQUIRED = {
+    "runs": ["run_id", "experiment", "algorithm", "seed", "config", "schema_version", "forage_version",
+             "created_at", "wall_s", "n_steps", "delivered_1", "delivered_2"],
+    "robots": ["run_id", "experiment", "algorithm", "seed", "robot", "capability_1", "capability_2",
+               "p1_initial", "p1_final", "pobj1_initial", "pobj1_final", "pobj2_initial", "pobj2_final",
+               "trips", "successes", "failures"],
+    "events": ["run_id", "experiment", "seed", "robot", "seq", "step", "t", "kind", "object_type",
+               "p1", "pobj1", "pobj2"],
+    "trajectories": ["run_id", "experiment", "seed", "robot", "step", "t", "x", "y", "phase", "carrying",
+                     "p1", "pobj1", "pobj2"],
+}
+# Columns that legitimately differ between two executions of the same config.
+VOLATILE = {"created_at", "wall_s", "git_revision", "git_dirty", "versions", "command", "forage_version"}
+ORIGINAL = ["set1"]
+# Row order of each table for comparisons.
+KEYS = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
+        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
+
+
+@pytest.fixture(scope="module")
+def root(shared_store):
+    shared_store.require(*STORE_RUNS)
+    return shared_store.root
+
+
+@pytest.mark.parametrize("table", list(REQUIRED))
+def test_tables_have_the_promised_columns(root, table):
+    df = pd.read_parquet(f"{root}/{table}")
+    missing = [c for c in REQUIRED[table] if c not in df.columns]
+    assert not missing, f"{table} lacks {missing}"
+    assert len(df) > 0
+
+
+def test_layout_is_one_file_per_run_per_table(root):
+    run_ids = pd.read_parquet(f"{root}/runs")[["experiment", "run_id"]].astype(str)
+    for table in store.TABLES:
+        files = sorted((root / table).glob("experiment=*/*.parquet"))
+        found = sorted((f.parent.name.removeprefix("experiment="), f.stem) for f in files)
+        assert found == sorted(map(tuple, run_ids.to_numpy().tolist())), table
+
+
+@pytest.mark.parametrize("table", list(REQUIRED))
+def test_pandas_reads_every_run(root, table):
+    runs_df = pd.read_parquet(f"{root}/runs")
+    df = pd.read_parquet(f"{root}/{table}")
+    assert set(df.run_id) == set(runs_df.run_id)
+    assert len(runs_df) == sum(len(seeds) for _, seeds in STORE_RUNS.values())
+    assert set(df.experiment.astype(str)) == set(STORE_RUNS)
+    if table == "robots":
+        assert len(df) == 15 * len(runs_df)
+
+
+@pytest.mark.parametrize("reader", ["pandas", "store.read"])
+def test_filter_on_experiment(root, reader):
+    flt = [("experiment", "==", "set1")]
+    if reader == "pandas":
+        df = pd.read_parquet(f"{root}/robots", filters=flt)
+    else:
+        df = store.read(root, "robots", filters=flt)
+    everything = pd.read_parquet(f"{root}/robots")
+    assert set(df.experiment.astype(str)) == {"set1"}
+    assert len(df) == (everything.experiment.astype(str) == "set1").sum() == 15 * len(STORE_RUNS["set1"][1])
+    assert set(df.algorithm) == {"original"}
+
+
+def test_store_read_matches_pandas(root):
+    for table in REQUIRED:
+        a = store.read(root, table).sort_values(KEYS[table], ignore_index=True)
+        b = pd.read_parquet(f"{root}/{table}").sort_values(KEYS[table], ignore_index=True)
+        assert len(a) == len(b) > 0
+        for col in REQUIRED[table]:
+            pd.testing.assert_series_equal(a[col].astype(object) if col == "experiment" else a[col],
+                                           b[col].astype(str).astype(object) if col == "experiment" else b[col],
+                                           check_dtype=False, obj=f"{table}.{col}")
+
+
+def test_pobj_columns_null_for_original_filled_for_modified(root):
+    for table, cols in (("robots", ["pobj1_initial", "pobj1_final", "pobj2_initial", "pobj2_final"]),
+                        ("events", ["pobj1", "pobj2"]), ("trajectories", ["pobj1", "pobj2"])):
+        df = pd.read_parquet(f"{root}/{table}")
+        orig = df.experiment.astype(str).isin(ORIGINAL)
+        assert df.loc[orig, cols].isna().all().all(), table
+        assert df.loc[~orig, cols].notna().all().all(), table
+
+
+def test_trajectories_are_sampled_every_record_interval(root):
+    runs_df = pd.read_parquet(f"{root}/runs")
+    tr = pd.read_parquet(f"{root}/trajectories")
+    assert set(tr.phase) <= {"resting", "searching", "returning"} and set(tr.phase) >= {"resting", "searching"}
+    assert set(tr.carrying) == {0, 1, 2}
+    assert not ((tr.carrying > 0) & (tr.phase != "returning")).any()  # only returning robots carry
+    for _, run in runs_df.iterrows():
+        cfg = json.loads(run.config)
+        mine = tr[tr.run_id == run.run_id]
+        every, duration = cfg["record"]["every"], cfg["timing"]["duration"]
+        ts = np.sort(mine.t.unique())
+        np.testing.assert_allclose(ts, np.arange(0, duration + every / 2, every))
+        assert len(mine) == len(ts) * cfg["swarm"]["robots"]
+        assert (mine.groupby("t").robot.nunique() == cfg["swarm"]["robots"]).all()
+
+
+def test_runs_table_agrees_with_events(root):
+    runs_df = pd.read_parquet(f"{root}/runs")
+    ev = pd.read_parquet(f"{root}/events")
+    deliver = ev[(ev.kind == "arrive") & (ev.object_type > 0)]
+    for _, run in runs_df.iterrows():
+        cfg = json.loads(run.config)
+        mine = deliver[deliver.run_id == run.run_id]
+        assert run.delivered_1 == (mine.object_type == 1).sum()
+        assert run.delivered_2 == (mine.object_type == 2).sum()
+        assert run.n_steps == round(cfg["timing"]["duration"] / cfg["timing"]["dt"])
+        assert run.schema_version == store.SCHEMA_VERSION
+        assert run.algorithm == cfg["algorithm"]["name"]
+
+
+# ---------------------------------------------------------------------------------------------
+# run_id: a short content hash of the resolved model config including the seed.
+
+
+def test_run_id_is_the_hash_of_the_stored_config(root):
+    runs_df = pd.read_parquet(f"{root}/runs")
+    for _, run in runs_df.iterrows():
+        assert re.fullmatch(r"[0-9a-f]{8,16}", run.run_id)
+        cfg = json.loads(run.config)
+        assert cfg["seed"] == run.seed
+        assert "store" not in cfg  # where results are written does not change them
+        assert config_hash(from_dict(dict(cfg, store={"root": "/elsewhere"}))) == run.run_id
+
+
+def test_run_id_is_stable_and_content_addressed(compose, tmp_path):
+    a = compose("+experiment=set2", "seed=3", f"store.root={tmp_path / 'a'}")
+    b = compose("+experiment=set2", "seed=3", f"store.root={tmp_path / 'b'}")
+    assert config_hash(a) == config_hash(b)
+    assert config_hash(a) == config_hash(compose("+experiment=set2", "seed=3"))  # run again, same id
+    assert config_hash(a) != config_hash(compose("+experiment=set2", "seed=4"))
+    assert config_hash(a) != config_hash(compose("+experiment=set2", "seed=3", "algorithm.pickup.update=trip"))
+    assert config_hash(a) != config_hash(compose("+experiment=set1", "seed=3"))
+
+
+def test_every_run_is_complete(root):
+    runs_df = pd.read_parquet(f"{root}/runs")
+    for _, run in runs_df.iterrows():
+        assert store.run_status(root, str(run.experiment), run.run_id) == "complete"
+    rep = store.verify(root)
+    assert len(rep["complete"]) == len(runs_df)
+    assert not any(rep[k] for k in rep if k != "complete")
+
+
+# ---------------------------------------------------------------------------------------------
+# Determinism: the same config and seed give the same tables, bit for bit.
+
+
+def test_same_config_same_tables(root, tmp_path):
+    again = tmp_path / "again"
+    outcomes = runs.execute(store_configs(again, ("set1", "set2-trip"), seeds=(1,)))
+    assert [o.status for o in outcomes] == ["done", "done"]
+    flt = [("run_id", "in", [o.run_id for o in outcomes])]
+    for table in store.TABLES:
+        a = pd.read_parquet(f"{root}/{table}", filters=flt).sort_values(KEYS[table], ignore_index=True)
+        b = pd.read_parquet(f"{again}/{table}").sort_values(KEYS[table], ignore_index=True)
+        cols = [c for c in a.columns if c not in VOLATILE]
+        assert set(a.experiment.astype(str)) == {"set1", "set2-trip"}
+        pd.testing.assert_frame_equal(a[cols].astype({"experiment": str}), b[cols].astype({"experiment": str}), obj=table)
+
+
+def test_rerun_skips_complete_runs(root):
+    before = {f: f.stat().st_mtime_ns for f in root.glob("*/experiment=set1/*.parquet")}
+    outcomes = runs.execute(store_configs(root, ("set1",)))
+    assert [o.status for o in outcomes] == ["skipped"] * len(STORE_RUNS["set1"][1])
+    assert {f: f.stat().st_mtime_ns for f in root.glob("*/experiment=set1/*.parquet")} == before
