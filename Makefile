@@ -9,7 +9,7 @@ OUT ?= outputs
 SEEDS ?= 20
 PYTEST_ARGS ?=
 
-.PHONY: help install test reproduce sweeps figures check-outputs bench clean
+.PHONY: help install test reproduce sweeps figures check-outputs verify bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -37,6 +37,9 @@ figures: install ## figures, summaries and report from the store in $(STORE) (no
 
 check-outputs: install ## fail if a figure, a summary key or the report is missing in $(OUT)
 	$(BIN)/python -m pipelines --out $(OUT) --check
+
+verify: install ## check the store: incomplete, missing, corrupt, orphaned runs
+	$(BIN)/python -m forage.store verify $(STORE)
 
 bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
 	$(BIN)/python bench/bench.py

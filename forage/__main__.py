@@ -2,16 +2,29 @@
 
 argv is normalised first: hydra-core 1.3.8 rejects ``-m``/``--multirun`` placed after an
 override (Hydra issue 3053), so the flag is moved to the front wherever it is written.
-A single run validates its config, simulates and writes one run to the store; a sweep goes
-through forage's launcher (forage.launcher), which validates every job first and batches by seed.
+
+Before Hydra composes anything, ``check_overrides`` pre-flights the command line against the
+schema: an unknown key (also one added with ``+`` or ``++``, which Hydra accepts), an unknown
+group option (``algorithm=foo``) or a misspelt experiment is rejected with one line naming the
+key, the value and the rule. A single run then validates its config, simulates and writes one
+run to the store; a sweep goes through forage's launcher (forage.launcher), which validates
+every job first and batches by seed.
+
+Exit status: 0 success; 2 the configuration was rejected (nothing was written to the store);
+1 a run failed (store not writable, simulation error). Either failure prints one line on stderr,
+``forage: ...``, instead of a traceback; ``HYDRA_FULL_ERROR=1`` restores Hydra's tracebacks.
 """
 from __future__ import annotations
 
+import fnmatch
 import logging
+import os
 import sys
+from importlib import resources
 from pathlib import Path
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
+EXIT_FAILED, EXIT_REJECTED = 1, 2
 
 
 def normalise_argv(argv: list[str]) -> list[str]:
@@ -26,10 +39,18 @@ sys.path.append(str(Path(__file__).resolve().parent / "_plugins"))
 
 import hydra  # noqa: E402
 from hydra.core.config_store import ConfigStore  # noqa: E402
+from hydra.core.hydra_config import HydraConfig  # noqa: E402
+from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: E402
+from hydra.core.override_parser.types import ChoiceSweep, Glob, Override, RangeSweep  # noqa: E402
+from hydra.errors import HydraException  # noqa: E402
+from hydra.types import RunMode  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from omegaconf.errors import OmegaConfBaseException  # noqa: E402
 
 from forage import launcher, runs  # noqa: E402
-from forage.config import ConfigError, ForageConfig, from_dict  # noqa: E402
+from forage.config import ConfigError, ForageConfig, check_key, from_dict  # noqa: E402
+from forage.store import StoreError  # noqa: E402
+from forage.trial import SimulationError  # noqa: E402
 
 ConfigStore.instance().store(name="forage_schema", node=ForageConfig, provider="forage")
 log = logging.getLogger("forage")
@@ -37,18 +58,171 @@ log = logging.getLogger("forage")
 
 @hydra.main(version_base="1.3", config_path="pkg://forage.conf", config_name="config")
 def main(cfg: DictConfig) -> None:
+    """One job: validate the composed config, simulate and write the run (skipped if complete)."""
     try:
         fc = from_dict(launcher.job_config(cfg) if "hydra" in cfg else OmegaConf.to_container(cfg, resolve=True))
     except ConfigError as e:
         print(f"forage: {e}", file=sys.stderr)
-        raise SystemExit(2)
-    for out in runs.execute([fc]):
+        raise SystemExit(EXIT_REJECTED)
+    try:
+        outcomes = runs.execute([fc])
+    except (StoreError, SimulationError) as e:
+        if HydraConfig.get().mode != RunMode.RUN:
+            raise  # a job of a sweep: Hydra records it and the sweep goes on
+        print(f"forage: run failed: {type(e).__name__}: {e}", file=sys.stderr)
+        raise SystemExit(EXIT_FAILED) from None
+    for out in outcomes:
         log.info("forage: run %s %s; store: %s", out.run_id, out.status, fc.store.root)
 
 
+# ---------------------------------------------------------------------------------------------
+# Pre-flight of the command line.
+
+
+def config_groups() -> dict[str, list[str]]:
+    """The config groups under conf/ and their options: {"algorithm": ["modified", "original"], ...}."""
+    conf = resources.files("forage.conf")
+    return {d.name: sorted(f.name[:-5] for f in d.iterdir() if f.name.endswith(".yaml"))
+            for d in sorted(conf.iterdir(), key=lambda d: d.name)
+            if d.is_dir() and d.name != "hydra" and not d.name.startswith("_")}
+
+
+def default_groups() -> list[str]:
+    """Groups chosen in the defaults list of conf/config.yaml (changed with ``group=option``)."""
+    defaults = OmegaConf.to_container(OmegaConf.create(resources.files("forage.conf").joinpath("config.yaml").read_text()))["defaults"]
+    return [k for d in defaults if isinstance(d, dict) for k in d if not k.startswith("override")]
+
+
+def _choices(o: Override, options: list[str]) -> list:
+    """The options an override of a config group asks for (every one of a sweep)."""
+    v = o.value()
+    if isinstance(v, ChoiceSweep):
+        return list(v.list)
+    if isinstance(v, Glob):
+        return [x for x in options if any(fnmatch.fnmatch(x, g) for g in v.include)] or v.include
+    if isinstance(v, RangeSweep):
+        return list(o.sweep_string_iterator())
+    return [v]
+
+
+def _shown(o: Override) -> str:
+    """The value of an override as written (a sweep as its expression)."""
+    return o.get_value_string() if o.is_sweep_override() else o.get_value_element_as_str()
+
+
+def check_overrides(overrides: list[str]) -> None:
+    """Reject an override that names no key of the schema or no option of a group.
+
+    Args:
+        overrides: command-line overrides (``key=value``, ``+key=value``, ``group=option``,
+            sweeps such as ``seed=range(20)``); ``hydra.*`` and ``hydra/...`` are left to Hydra.
+    Raises:
+        ConfigError: naming the key, the value and the rule (valid keys or options).
+    """
+    groups = config_groups()
+    in_defaults = default_groups()
+    for o in OverridesParser.create().parse_overrides(overrides):
+        key = o.key_or_group
+        if key == "hydra" or key.startswith(("hydra.", "hydra/")) or o.is_delete():
+            continue
+        if key in groups:
+            options = groups[key]
+            for choice in _choices(o, options):
+                if choice is not None and choice not in options:
+                    raise ConfigError(key, choice, f"unknown {key}; valid: {', '.join(options)}")
+            if key not in in_defaults and not (o.is_add() or o.is_force_add()):
+                raise ConfigError(key, _shown(o), f"{key} files are added, not overridden: write +{key}={_shown(o)} "
+                                                  f"(valid: {', '.join(options)})")
+        elif "/" in key:
+            raise ConfigError(key, _shown(o), f"unknown config group; valid: {', '.join(groups)}")
+        else:
+            check_key(key, _shown(o) if o.is_sweep_override() else o.value())
+
+
+# ---------------------------------------------------------------------------------------------
+# One line instead of a traceback.
+
+
+def one_line(exc: BaseException) -> str:
+    """Hydra's and OmegaConf's multi-line error messages (and their causes) as one line."""
+    parts: list[str] = []
+    e: BaseException | None = exc
+    while e is not None and len(parts) < 4:
+        text = getattr(e, "msg", None) if isinstance(e, OmegaConfBaseException) else None
+        out: list[str] = []
+        for line in (text or str(e)).splitlines():
+            if line.startswith("Config search path:") or line.startswith("Set the environment variable"):
+                break
+            s = line.strip()
+            if not s or s.startswith(("full_key:", "reference_type=", "object_type=", "See https://hydra.cc")):
+                continue
+            if line.startswith("\t") and out:
+                out[-1] += (" " if out[-1].endswith(":") else ", ") + s
+            else:
+                out.append(s)
+        msg = "; ".join(out)
+        if msg and msg not in parts:
+            parts.append(msg)
+        e = e.__cause__
+    return ": ".join(parts) or type(exc).__name__
+
+
+def _in_composition(exc: BaseException) -> bool:
+    """True if ``exc`` was raised while Hydra applied the overrides to the config."""
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_name == "_apply_overrides_to_config":
+            return True
+        tb = tb.tb_next
+    return False
+
+
+def _rejected(message: str) -> SystemExit:
+    print(f"forage: {message}", file=sys.stderr)
+    return SystemExit(EXIT_REJECTED)
+
+
 def cli() -> None:
+    """``python -m forage``: pre-flight the overrides, run Hydra, turn its errors into one line."""
+    from hydra._internal.utils import get_args_parser
+
     sys.argv[1:] = normalise_argv(sys.argv[1:])
-    main()
+    args, _ = get_args_parser().parse_known_args(sys.argv[1:])
+    user_full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
+    if not (args.shell_completion or args.config_name or args.config_path or args.config_dir):
+        try:
+            check_overrides(args.overrides)
+        except ConfigError as e:
+            raise _rejected(str(e)) from None
+        except HydraException as e:  # a malformed override
+            raise _rejected(f"invalid override: {one_line(e)}") from None
+    if user_full_error:
+        main()
+        return
+    # Hydra prints its errors over several lines (or as a traceback) unless HYDRA_FULL_ERROR is
+    # set, in which case it re-raises them: set it and print them here as one line.
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        main()
+    except (HydraException, OmegaConfBaseException) as e:  # composition: before any job ran
+        raise _rejected(f"invalid config: {one_line(e)}") from None
+    except AssertionError as e:
+        # OmegaConf asserts when an override reaches below a null node; in forage's schema the
+        # only optional group is algorithm.pickup (null for the original algorithm).
+        if not _in_composition(e):
+            raise
+        pickup = [o for o in args.overrides if o.lstrip("+~").startswith("algorithm.pickup.")]
+        if pickup:
+            key, _, value = pickup[0].lstrip("+").partition("=")
+            raise _rejected(str(ConfigError(key, value, "algorithm.pickup is null here: pick-up parameters apply only "
+                                                          "to algorithm=modified (select it with algorithm=modified or "
+                                                          "+experiment=set2)"))) from None
+        raise _rejected(f"invalid config: an override reaches below a null key ({' '.join(args.overrides)})") from None
+    except (StoreError, SimulationError, OSError) as e:
+        print(f"forage: run failed: {type(e).__name__}: {e}", file=sys.stderr)
+        raise SystemExit(EXIT_FAILED) from None
+    finally:
+        os.environ.pop("HYDRA_FULL_ERROR", None)
 
 
 if __name__ == "__main__":

@@ -14,12 +14,14 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
 ALGORITHMS = ("original", "modified")
 ARENA_SHAPES = ("square", "circle")
 PICKUP_UPDATES = ("attempt", "trip")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
 class ConfigError(ValueError):
@@ -134,13 +136,64 @@ def _build(cls, data: Any, prefix: str):
     unknown = sorted(set(data) - set(names))
     if unknown:
         key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
-        raise ConfigError(key, data[unknown[0]], f"unknown key; valid keys here: {', '.join(names)}")
+        raise ConfigError(key, data[unknown[0]], _unknown_rule(cls, prefix))
     kwargs = {}
     for name, value in data.items():
         sub = _SUBCONFIGS.get((cls, name))
         key = f"{prefix}.{name}" if prefix else name
-        kwargs[name] = _build(sub, value, key) if sub is not None and value is not None else value
+        if sub is not None and value is not None:
+            kwargs[name] = _build(sub, value, key)
+        else:
+            kwargs[name] = _as_float(value) if names[name].type in _FLOAT_TYPES else value
     return cls(**kwargs)
+
+
+def _unknown_rule(cls, prefix: str) -> str:
+    where = f"in {prefix}" if prefix else "at the top level"
+    return f"unknown key; valid keys {where}: {', '.join(f.name for f in dataclasses.fields(cls))}"
+
+
+# Field annotations (strings: ``from __future__ import annotations``) whose ints become floats,
+# so ``timing.duration=20`` from a plain dict hashes like ``20.0`` composed by Hydra.
+_FLOAT_TYPES = ("float", "Optional[float]", "list[float]", "Any")
+
+
+def _as_float(value: Any) -> Any:
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return float(value)
+    if isinstance(value, (list, tuple)):
+        return [_as_float(v) for v in value]
+    return value
+
+
+def check_key(key: str, value: Any = None) -> None:
+    """Raise ConfigError unless the dotted ``key`` names a field of the schema.
+
+    Used on command-line overrides before Hydra composes anything: Hydra's own check misses keys
+    added with ``+`` or ``++`` and reports the rest over several lines.
+
+    Args:
+        key: dotted override key, e.g. ``swarm.robots`` or ``algorithm.pickup.p_min``.
+        value: the override's value, only for the message.
+    """
+    cls, prefix = ForageConfig, ""
+    parts = key.split(".")
+    for i, part in enumerate(parts):
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        if part not in names:
+            raise ConfigError(key, value, _unknown_rule(cls, prefix))
+        prefix = f"{prefix}.{part}" if prefix else part
+        if i == len(parts) - 1:
+            return
+        sub = _SUBCONFIGS.get((cls, part))
+        if sub is None:
+            rest = parts[i + 1:]
+            if names[part].type.startswith(("list", "Any")) and len(rest) == 1 and rest[0].isdigit():
+                return  # an element of a list, e.g. swarm.objects.0
+            raise ConfigError(key, value, f"{prefix} is a value, it has no keys below it")
+        cls = sub
 
 
 _SUBCONFIGS = {
@@ -181,12 +234,19 @@ def config_hash(cfg: ForageConfig, n: int = 12) -> str:
 
 
 def per_type(value: Any, key: str) -> tuple[float, float]:
-    """A pick-up parameter as one value per object type."""
+    """A pick-up parameter as one number per object type (Sec. IV-B: P_obj-1, P_obj-2)."""
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
             raise ConfigError(key, value, "give one number or a list of two (one per object type)")
-        return float(value[0]), float(value[1])
-    return float(value), float(value)
+        return _float(f"{key}[0]", value[0]), _float(f"{key}[1]", value[1])
+    return _float(key, value), _float(key, value)
+
+
+def _float(key: str, value: Any) -> float:
+    """A number as float (NaN allowed: Model uses NaN for 'no pick-up rule'; validate rejects it)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, value, "must be a number")
+    return float(value)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -214,25 +274,34 @@ def _probability(key: str, value: Any) -> float:
     return v
 
 
-def _check_rule(prefix: str, p_initial, p_min, p_max, delta) -> None:
-    lo = _probability(f"{prefix}.p_min", p_min)
-    hi = _probability(f"{prefix}.p_max", p_max)
-    p0 = _probability(f"{prefix}.p_initial", p_initial)
-    d = _number(f"{prefix}.delta", delta)
+def _check_rule(prefix: str, p_initial, p_min, p_max, delta, key=None) -> None:
+    """Algorithm 1's parameters: probabilities with p_min <= p_initial <= p_max, delta >= 0.
+
+    ``key(name)`` spells the key of a parameter in messages (default ``<prefix>.<name>``).
+    """
+    key = key or (lambda name: f"{prefix}.{name}")
+    lo = _probability(key("p_min"), p_min)
+    hi = _probability(key("p_max"), p_max)
+    p0 = _probability(key("p_initial"), p_initial)
+    d = _number(key("delta"), delta)
     if lo > hi:
-        raise ConfigError(f"{prefix}.p_min", p_min, f"must be <= {prefix}.p_max ({p_max})")
+        raise ConfigError(key("p_min"), p_min, f"must be <= {key('p_max')} ({p_max})")
     if not lo <= p0 <= hi:
-        raise ConfigError(f"{prefix}.p_initial", p_initial, f"must lie in [p_min, p_max] = [{lo}, {hi}]")
+        raise ConfigError(key("p_initial"), p_initial, f"must lie in [p_min, p_max] = [{lo}, {hi}]")
     if d < 0:
-        raise ConfigError(f"{prefix}.delta", delta, "must be >= 0")
+        raise ConfigError(key("delta"), delta, "must be >= 0")
 
 
 def validate(cfg: ForageConfig) -> None:
     """Raise ConfigError on the first value that breaks a rule."""
-    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
-        raise ConfigError("seed", cfg.seed, "must be a non-negative integer")
-    if not isinstance(cfg.experiment, str) or not cfg.experiment or "/" in cfg.experiment or "=" in cfg.experiment:
-        raise ConfigError("experiment", cfg.experiment, "must be a non-empty name without '/' or '='")
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
+        raise ConfigError("seed", cfg.seed, "must be an integer in [0, 2**63) (stored as int64)")
+    if not isinstance(cfg.experiment, str) or not _NAME.fullmatch(cfg.experiment):
+        raise ConfigError("experiment", cfg.experiment,
+                          "must be letters, digits, '_', '.', '-', starting with a letter or digit "
+                          "(it names a folder of the store)")
+    if not isinstance(cfg.store.root, str) or not cfg.store.root.strip():
+        raise ConfigError("store.root", cfg.store.root, "must be a non-empty path")
 
     alg = cfg.algorithm
     if alg.name not in ALGORITHMS:
@@ -245,13 +314,16 @@ def validate(cfg: ForageConfig) -> None:
         pk = alg.pickup
         values = {k: per_type(getattr(pk, k), f"algorithm.pickup.{k}") for k in ("p_initial", "p_min", "p_max", "delta")}
         for t in range(2):
-            _check_rule("algorithm.pickup", *(values[k][t] for k in ("p_initial", "p_min", "p_max", "delta")))
+            # A per-type list names its element: algorithm.pickup.p_min[1] is P_obj-2's p_min.
+            key = lambda name, t=t: f"algorithm.pickup.{name}" + (f"[{t}]" if isinstance(getattr(pk, name), (list, tuple)) else "")
+            _check_rule("algorithm.pickup", *(values[k][t] for k in ("p_initial", "p_min", "p_max", "delta")), key=key)
         if values["p_min"][0] + values["p_min"][1] <= 0:
             raise ConfigError("algorithm.pickup.p_min", pk.p_min, "P_obj-1 + P_obj-2 must stay > 0 (type assignment divides by it)")
         if pk.update not in PICKUP_UPDATES:
             raise ConfigError("algorithm.pickup.update", pk.update, f"valid: {', '.join(PICKUP_UPDATES)}")
     elif alg.pickup is not None:
-        raise ConfigError("algorithm.pickup", "<set>", "pick-up probabilities apply only to algorithm=modified")
+        raise ConfigError("algorithm.pickup", "<set>", "pick-up probabilities apply only to algorithm=modified "
+                          "(select it with algorithm=modified or +experiment=set2)")
 
     sw = cfg.swarm
     _positive_int("swarm.robots", sw.robots)

@@ -2,7 +2,9 @@
 
 ``execute(cfgs)`` groups the validated configs whose models differ only in the seed, simulates
 each group as one batch (``trial.run``), and writes one run per seed to the store. Runs already
-complete in the store are skipped, so a rerun of a sweep redoes only what is missing.
+complete in the store are skipped (logged), so a rerun of a sweep redoes only what is missing or
+incomplete; since a trial's values do not depend on its batch, the rerun writes exactly the
+values an uninterrupted sweep would have.
 """
 from __future__ import annotations
 
@@ -81,20 +83,37 @@ def batches(cfgs: list[ForageConfig]) -> list[list[ForageConfig]]:
 
 
 def execute(cfgs: list[ForageConfig], max_batch: int = 256) -> list[Outcome]:
-    """Simulate and store every config (validated before the first is run); skip complete runs."""
-    models = [Model.from_config(c) for c in cfgs]  # pre-flight: all configs valid before any work
-    del models
+    """Simulate and store every config; skip the runs already complete in the store.
+
+    Every config is validated and every store root checked writable before the first trial
+    runs; orphaned temporary files of dead writers are removed. A run that is present but
+    incomplete (killed writer, truncated file, wrong row count) is simulated and written again.
+
+    Raises:
+        ConfigError: a config breaks a rule (nothing simulated or written).
+        StoreError: a store root is not writable, or a write failed (that run is left absent).
+    """
+    for c in cfgs:  # pre-flight: all configs valid before any work
+        Model.from_config(c)
+    for root in sorted({c.store.root for c in cfgs}):
+        store.check_writable(root)
+        for orphan in store.clean_orphans(root):
+            log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
     prov = provenance.collect()
     out: list[Outcome] = []
     for group in batches(cfgs):
         todo = []
         for cfg in group:
             rid = config_hash(cfg)
-            if store.run_status(cfg.store.root, cfg.experiment, rid, rid) == "complete":
+            problems = store.run_problems(cfg.store.root, cfg.experiment, rid, rid)
+            if not problems:
                 log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
                 out.append(Outcome(rid, cfg.experiment, cfg.seed, "skipped"))
-            else:
-                todo.append(cfg)
+                continue
+            if store.run_status(cfg.store.root, cfg.experiment, rid) != "missing":
+                log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
+                         cfg.store.root, "; ".join(problems))
+            todo.append(cfg)
         for i in range(0, len(todo), max_batch):
             chunk = todo[i:i + max_batch]
             model = Model.from_config(chunk[0])

@@ -1,0 +1,247 @@
+"""Validation before anything is written (issue 6): every rule names key, value and rule.
+
+Three layers are tested: ``config.validate`` (ranges, orderings, geometry) through
+``from_dict``; the command-line pre-flight ``forage.__main__.check_overrides`` (unknown keys,
+also added with ``+``; unknown group options listed); and the CLI itself, which must exit
+non-zero with one line on stderr, no traceback, and leave the store byte-for-byte untouched,
+for single runs and for sweeps.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+
+import pytest
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import ConfigKeyError
+
+from forage import runs
+from forage.__main__ import check_overrides, config_groups, one_line
+from forage.config import ConfigError, check_key, config_hash, from_dict, to_dict
+
+SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
+
+
+@pytest.fixture(scope="module")
+def base(compose) -> dict:
+    """A valid Set II config as the plain dict the entry point hands to from_dict."""
+    return to_dict(compose(*SMALL))
+
+
+def _with(d: dict, path: tuple, value) -> dict:
+    d = copy.deepcopy(d)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    return d
+
+
+# (path, value, key named in the error, fragment of the rule)
+BAD = [
+    (("swarm", "robots"), 0, "swarm.robots", "positive integer"),
+    (("swarm", "robots"), 2.5, "swarm.robots", "positive integer"),
+    (("swarm", "robots"), True, "swarm.robots", "positive integer"),
+    (("swarm", "objects"), [3], "swarm.objects", "list of two"),
+    (("swarm", "objects"), [-1, 3], "swarm.objects[0]", "non-negative integer"),
+    (("swarm", "objects"), [2, 1.5], "swarm.objects[1]", "non-negative integer"),
+    (("swarm", "objects"), [0, 0], "swarm.objects", "at least one"),
+    (("swarm", "objects"), [3000, 3000], "swarm.objects", "do not fit"),
+    (("swarm", "capability"), [0.6, 0.2], "swarm.capability", "low must be <= high"),
+    (("swarm", "capability"), [0.0, 1.5], "swarm.capability[1]", "[0, 1]"),
+    (("swarm", "object_radius"), 0.0, "swarm.object_radius", "> 0"),
+    (("algorithm", "leave", "p_min"), 1.5, "algorithm.leave.p_min", "probability in [0, 1]"),
+    (("algorithm", "leave", "p_min"), -0.1, "algorithm.leave.p_min", "probability in [0, 1]"),
+    (("algorithm", "leave", "p_min"), math.nan, "algorithm.leave.p_min", "finite"),
+    (("algorithm", "leave", "p_max"), math.inf, "algorithm.leave.p_max", "finite"),
+    (("algorithm", "leave", "p_min"), "abc", "algorithm.leave.p_min", "number"),
+    (("algorithm", "leave", "p_min"), 0.09, "algorithm.leave.p_min", "<= algorithm.leave.p_max"),
+    (("algorithm", "leave", "p_initial"), 0.001, "algorithm.leave.p_initial", "[p_min, p_max]"),
+    (("algorithm", "leave", "p_initial"), 0.5, "algorithm.leave.p_initial", "[p_min, p_max]"),
+    (("algorithm", "leave", "delta"), -0.001, "algorithm.leave.delta", ">= 0"),
+    (("algorithm", "leave", "delta"), math.nan, "algorithm.leave.delta", "finite"),
+    (("algorithm", "name"), "foo", "algorithm.name", "valid: original, modified"),
+    (("algorithm", "pickup", "p_max"), 1.2, "algorithm.pickup.p_max", "probability in [0, 1]"),
+    (("algorithm", "pickup", "p_min"), [0.002, 0.5], "algorithm.pickup.p_min[1]", "<= algorithm.pickup.p_max"),
+    (("algorithm", "pickup", "p_initial"), [0.075], "algorithm.pickup.p_initial", "list of two"),
+    (("algorithm", "pickup", "delta"), "x", "algorithm.pickup.delta", "number"),
+    (("algorithm", "pickup", "delta"), True, "algorithm.pickup.delta", "number"),
+    (("algorithm", "pickup", "update"), "sometimes", "algorithm.pickup.update", "valid: attempt, trip"),
+    (("algorithm", "pickup"), None, "algorithm.pickup", "needs pick-up parameters"),
+    (("timing", "dt"), 0.0, "timing.dt", "> 0"),
+    (("timing", "dt"), -0.1, "timing.dt", "> 0"),
+    (("timing", "dt"), math.nan, "timing.dt", "finite"),
+    (("timing", "duration"), 0.0, "timing.duration", "> 0"),
+    (("timing", "duration"), 20.05, "timing.duration", "multiple of timing.dt"),
+    (("timing", "search_time"), 25.0, "timing.search_time", "<= timing.duration"),
+    (("timing", "search_time"), 5.05, "timing.search_time", "multiple of timing.dt"),
+    (("record", "every"), 0.15, "record.every", "multiple of timing.dt"),
+    (("record", "every"), 0.0, "record.every", "> 0"),
+    (("robot", "speed"), 1.0, "robot.speed", "must not exceed robot.radius"),
+    (("robot", "radius"), 0.0, "robot.radius", "> 0"),
+    (("robot", "heading_noise"), -0.1, "robot.heading_noise", ">= 0"),
+    (("arena", "shape"), "hex", "arena.shape", "valid: square, circle"),
+    (("arena", "side"), None, "arena.side", "needs arena.side > 0"),
+    (("arena", "side"), -3.0, "arena.side", "needs arena.side > 0"),
+    (("arena", "radius"), 1.0, "arena.radius", "leave it null"),
+    (("arena", "nest_radius"), 1.45, "arena.nest_radius", "no floor"),
+    (("arena", "nest_radius"), 0.01, "arena.nest_radius", "must exceed robot.radius"),
+    (("seed",), -1, "seed", "[0, 2**63)"),
+    (("seed",), 2**63, "seed", "[0, 2**63)"),
+    (("seed",), True, "seed", "[0, 2**63)"),
+    (("experiment",), "a/b", "experiment", "names a folder"),
+    (("experiment",), "", "experiment", "names a folder"),
+    (("experiment",), "_hidden", "experiment", "names a folder"),
+    (("store", "root"), "", "store.root", "non-empty path"),
+    (("typo",), 5, "typo", "unknown key; valid keys at the top level: experiment, seed"),
+    (("swarm", "typo"), 5, "swarm.typo", "unknown key; valid keys in swarm: robots, objects"),
+    (("algorithm", "pickup", "typo"), 5, "algorithm.pickup.typo", "valid keys in algorithm.pickup"),
+    (("swarm",), [1, 2], "swarm", "expected a mapping"),
+]
+
+
+@pytest.mark.parametrize("path,value,key,rule", BAD, ids=[f"{'.'.join(b[0])}={b[1]!r}" for b in BAD])
+def test_bad_value_names_key_value_and_rule(base, path, value, key, rule):
+    with pytest.raises(ConfigError) as err:
+        from_dict(_with(base, path, value))
+    e = err.value
+    assert e.key == key
+    assert rule in e.rule
+    assert str(e).startswith(f"invalid config: {key}=")
+    if key == ".".join(path) and not (isinstance(value, float) and math.isnan(value)):
+        assert e.value == value
+
+
+def test_pickup_with_the_original_algorithm_is_rejected(compose):
+    d = to_dict(compose("+experiment=set1"))
+    d["algorithm"]["pickup"] = to_dict(compose("+experiment=set2"))["algorithm"]["pickup"]
+    with pytest.raises(ConfigError, match="apply only to algorithm=modified"):
+        from_dict(d)
+
+
+@pytest.mark.parametrize("overrides", [
+    ("+experiment=set1",), ("+experiment=set2",), ("+experiment=set2", "algorithm.pickup.update=trip"),
+    ("+experiment=set2", "arena=circle"), ("+experiment=set2", "algorithm.pickup.p_initial=[0.05,0.1]"),
+    ("+experiment=set1", "swarm.objects=[0,10]"),
+])
+def test_valid_configs_pass(compose, overrides):
+    cfg = compose(*overrides)
+    assert from_dict(to_dict(cfg)) == cfg
+
+
+def test_ints_hash_like_floats(base, compose):
+    """timing.duration=20 from a plain dict is the run the CLI writes for timing.duration=20."""
+    as_int = _with(_with(base, ("timing", "duration"), 20), ("arena", "side"), 3)
+    assert isinstance(from_dict(as_int).timing.duration, float)
+    assert config_hash(from_dict(as_int)) == config_hash(compose(*SMALL))
+
+
+# ---------------------------------------------------------------------------------------------
+# The command-line pre-flight.
+
+
+@pytest.mark.parametrize("overrides,key,rule", [
+    (["+typo=5"], "typo", "unknown key; valid keys at the top level"),
+    (["++typo=5"], "typo", "unknown key"),
+    (["swarm.typo=5"], "swarm.typo", "valid keys in swarm: robots, objects, capability, object_radius"),
+    (["+swarm.typo=5"], "swarm.typo", "valid keys in swarm"),
+    (["+algorithm.pickup.typo=1"], "algorithm.pickup.typo", "valid keys in algorithm.pickup"),
+    (["swarm.robots.x=1"], "swarm.robots.x", "is a value"),
+    (["algorithm=foo"], "algorithm", "unknown algorithm; valid: modified, original"),
+    (["algorithm=original,foo"], "algorithm", "unknown algorithm; valid: modified, original"),
+    (["arena=hex"], "arena", "unknown arena; valid: circle, square"),
+    (["+experiment=set9"], "experiment", "unknown experiment; valid: "),
+    (["experiment=set2"], "experiment", "write +experiment=set2"),
+    (["foo/bar=x"], "foo/bar", "unknown config group"),
+    (["seed=range(3)", "swarm.typ=1,2"], "swarm.typ", "unknown key"),
+])
+def test_check_overrides_rejects(overrides, key, rule):
+    with pytest.raises(ConfigError) as err:
+        check_overrides(overrides)
+    assert err.value.key == key
+    assert rule in err.value.rule
+
+
+def test_check_overrides_accepts_the_public_keys():
+    check_overrides(["+experiment=set2", "seed=range(20)", "hydra/launcher=basic", "hydra.job.chdir=false",
+                     "store.root=/tmp/x", "algorithm.pickup.p_min=0.01", "swarm.objects=[3,4]", "swarm.objects.0=3",
+                     "algorithm=original,modified", "arena=glob(*)", "timing.duration=20", "record.every=0.5",
+                     "~robot.clearance", "++seed=3"])
+
+
+def test_groups_match_the_schema_choices():
+    groups = config_groups()
+    assert groups["algorithm"] == ["modified", "original"]
+    assert groups["arena"] == ["circle", "square"]
+    assert {"set1", "set2"} <= set(groups["experiment"])
+
+
+@pytest.mark.parametrize("key", ["seed", "swarm.robots", "algorithm.leave.p_min", "algorithm.pickup.update",
+                                 "arena.nest_radius", "store.root", "record.every"])
+def test_check_key_accepts(key):
+    check_key(key)
+
+
+def test_one_line_flattens_hydra_errors():
+    cause = ConfigKeyError("Key 'typo' not in 'SwarmConfig'\n    full_key: swarm.typo\n    object_type=SwarmConfig")
+    exc = ConfigCompositionException("Could not override 'swarm.typo'.\nTo append to your config use +swarm.typo=5")
+    exc.__cause__ = cause
+    line = one_line(exc)
+    assert "\n" not in line
+    assert "Could not override 'swarm.typo'" in line and "Key 'typo' not in 'SwarmConfig'" in line
+    assert "full_key" not in line
+
+
+# ---------------------------------------------------------------------------------------------
+# Through the CLI: one line, non-zero exit, the store untouched.
+
+
+def _snapshot(root) -> dict:
+    out = {}
+    for dirpath, _, files in os.walk(root):
+        for f in files:
+            st = os.stat(os.path.join(dirpath, f))
+            out[os.path.join(dirpath, f)] = (st.st_size, st.st_mtime_ns, st.st_ino)
+    return out
+
+
+@pytest.fixture(scope="module")
+def existing_store(tmp_path_factory, compose):
+    """A store holding one complete run, to check that rejected commands leave it untouched."""
+    root = tmp_path_factory.mktemp("cfgstore") / "store"
+    runs.execute([compose(*SMALL, f"store.root={root}")])
+    return root
+
+
+CLI_BAD = [
+    (["+typo=5"], "typo=5", "unknown key"),
+    (["swarm.typo=5"], "swarm.typo=5", "unknown key"),
+    (["algorithm=foo"], "algorithm='foo'", "valid: modified, original"),
+    (["algorithm.leave.p_min=1.5"], "algorithm.leave.p_min=1.5", "probability"),
+    (["swarm.robots=abc"], "swarm.robots=abc", "could not be converted to Integer"),
+    (["+experiment=set1", "algorithm.pickup.p_min=0.5"], "algorithm.pickup.p_min", "only to algorithm=modified"),
+    (["-m", "seed=0,1", "algorithm.leave.p_min=0.001,1.5"], "algorithm.leave.p_min=1.5", "before any job ran"),
+    (["-m", "seed=0,abc"], "seed=abc", "could not be converted to Integer"),
+]
+
+
+@pytest.mark.parametrize("args,named,rule", CLI_BAD, ids=[" ".join(c[0]) for c in CLI_BAD])
+def test_cli_rejects_with_one_line_and_writes_nothing(forage_cli, tmp_path, existing_store, args, named, rule):
+    before = _snapshot(existing_store)
+    given = {a.split("=")[0].lstrip("+") for a in args}
+    small = [a for a in SMALL if a.split("=")[0].lstrip("+") not in given]
+    res = forage_cli(*small, *args, f"store.root={existing_store}", cwd=tmp_path, check=False)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("forage: ") and named in lines[0] and rule in lines[0], lines[0]
+    assert "Traceback" not in res.stdout + res.stderr
+    assert _snapshot(existing_store) == before
+
+
+def test_cli_rejects_before_creating_a_new_store(forage_cli, tmp_path):
+    root = tmp_path / "new-store"
+    res = forage_cli(*SMALL, "-m", "seed=range(3)", "timing.search_time=30", f"store.root={root}", cwd=tmp_path, check=False)
+    assert res.returncode == 2 and "timing.search_time=30.0" in res.stderr
+    assert not root.exists()

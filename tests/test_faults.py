@@ -1,0 +1,318 @@
+"""Fault injection (issue 6): kills, failed writes, unwritable stores, concurrent sweeps.
+
+Faults are real where a test can make them real: a sweep is SIGKILLed (by itself, after a chosen
+number of runs or in the middle of writing a file, so the outcome does not depend on timing),
+two sweeps write into one store at the same time. A full or read-only disk is simulated: the
+tests run as root, and root may write into a chmod-read-only directory, so "read-only" is a store
+root whose parent is a regular file (a real NotADirectoryError) or an ``os.replace`` that raises
+EROFS, and "full" is a Parquet write that writes part of the file and raises ENOSPC.
+
+Every scenario ends with the same checks: every visible file readable, ``verify`` clean after
+the rerun, and values identical to an uninterrupted sweep (apart from times and provenance).
+"""
+from __future__ import annotations
+
+import errno
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from forage import runs, store, trial
+from forage.arena import Arena
+from forage.config import config_hash
+
+SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
+SWEEP = ("-m", "seed=range(4)")
+# Columns that legitimately differ between two writes of the same run.
+VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"}
+SORT = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
+        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
+
+# A child process that runs the CLI with a fault planted in the store (no test hook in forage):
+#   kill-after-runs N   SIGKILL itself right after the N-th run is written;
+#   kill-in-write N     SIGKILL itself half-way through writing the N-th Parquet file;
+#   fail-delta D,...    trial.run raises for models with algorithm.leave.delta in D.
+CHILD = r"""
+import io, os, signal, sys
+import forage.store as store
+import forage.trial as trial
+mode, arg = os.environ["FAULT"].split(" ", 1)
+if mode == "kill-after-runs":
+    real, count = store.write_run, [0]
+    def write_run(*a, **k):
+        real(*a, **k)
+        count[0] += 1
+        if count[0] == int(arg):
+            os.kill(os.getpid(), signal.SIGKILL)
+    store.write_run = write_run
+elif mode == "kill-in-write":
+    real, count = store.pq.write_table, [0]
+    def write_table(table, where, **k):
+        count[0] += 1
+        if count[0] < int(arg):
+            return real(table, where, **k)
+        buf = io.BytesIO()
+        real(table, buf, **k)
+        data = buf.getvalue()
+        where.write(data[: len(data) // 2])
+        where.flush()
+        os.fsync(where.fileno())
+        os.kill(os.getpid(), signal.SIGKILL)
+    store.pq.write_table = write_table
+elif mode == "fail-delta":
+    real, bad = trial.run, {float(d) for d in arg.split(",")}
+    def run(model, seeds, **k):
+        if model.cfg.algorithm.leave.delta in bad:
+            raise trial.SimulationError(f"planted failure for delta={model.cfg.algorithm.leave.delta}")
+        return real(model, seeds, **k)
+    trial.run = run
+sys.argv = ["forage", *sys.argv[1:]]
+from forage.__main__ import cli
+cli()
+"""
+
+
+def _child(fault: str, *args: str, cwd) -> subprocess.CompletedProcess:
+    env = dict(os.environ, FAULT=fault)
+    return subprocess.run([sys.executable, "-c", CHILD, *args], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=600)
+
+
+def tables_of(root) -> dict[str, pd.DataFrame]:
+    """Every table of the store without the volatile columns, in a canonical row order."""
+    out = {}
+    for t in store.TABLES:
+        df = store.read(root, t)
+        df = df.drop(columns=[c for c in df.columns if c in VOLATILE])
+        out[t] = df.sort_values(SORT[t], ignore_index=True)
+    return out
+
+
+def assert_same_values(a: dict, b: dict, run_ids=None) -> None:
+    for t in store.TABLES:
+        x, y = a[t], b[t]
+        if run_ids is not None:
+            x = x[x.run_id.isin(run_ids)].reset_index(drop=True)
+            y = y[y.run_id.isin(run_ids)].reset_index(drop=True)
+        assert len(x) > 0
+        pd.testing.assert_frame_equal(x, y, check_exact=True, obj=t)
+
+
+def assert_sound(root, n_runs: int) -> None:
+    """Every file readable, one file per run per table, no temporaries, verify clean."""
+    for t in store.TABLES:
+        files = list((Path(root) / t).glob("experiment=*/*.parquet"))
+        assert len(files) == n_runs, (t, files)
+        for f in files:
+            pq.read_table(f)
+    assert store.temporaries(root) == []
+    assert store.main(["verify", str(root)]) == 0
+
+
+def visible_files_readable(root) -> None:
+    for f in Path(root).glob("*/experiment=*/*.parquet"):
+        pq.read_table(f)  # raises on a torn file
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, forage_cli):
+    """An uninterrupted CLI sweep over seeds 0..3: (root, tables)."""
+    tmp = tmp_path_factory.mktemp("reference")
+    forage_cli(*SMALL, *SWEEP, f"store.root={tmp / 'store'}", cwd=tmp)
+    assert_sound(tmp / "store", 4)
+    return tmp / "store", tables_of(tmp / "store")
+
+
+def test_sigkill_midway_then_rerun(tmp_path, forage_cli, reference):
+    root = tmp_path / "store"
+    res = _child("kill-after-runs 2", *SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    assert res.returncode == -9, res.stdout + res.stderr
+    visible_files_readable(root)
+    assert len(store.read(root, "runs")) == 2
+    rerun = forage_cli(*SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    log = rerun.stdout + rerun.stderr
+    assert log.count(") already complete in") == 2 and log.count(") written to") == 2
+    assert_sound(root, 4)
+    assert_same_values(tables_of(root), reference[1])
+
+
+def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference):
+    root = tmp_path / "store"
+    # Parquet file 8 is the trajectories file of the second run (5 files per run, runs last).
+    res = _child("kill-in-write 8", *SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    assert res.returncode == -9, res.stdout + res.stderr
+    visible_files_readable(root)  # the torn file is only the temporary
+    [torn] = store.temporaries(root)
+    assert torn.name.startswith(".") and torn.parent.parent.name == "trajectories"
+    rep = store.verify(root)
+    assert len(rep["complete"]) == 1 and len(rep["incomplete"]) == 1 and rep["orphaned"] == [str(torn)]
+    assert "no runs file" in rep["incomplete"][0]
+    assert len(store.read(root, "events").run_id.unique()) == 1
+    rerun = forage_cli(*SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    log = rerun.stdout + rerun.stderr
+    assert "removed orphaned temporary file" in log and "incomplete" in log and "redone" in log
+    assert_sound(root, 4)
+    assert_same_values(tables_of(root), reference[1])
+
+
+def test_two_sweeps_into_one_store_at_once(tmp_path, reference):
+    root = tmp_path / "store"
+    cmd = [sys.executable, "-m", "forage", *SMALL, f"store.root={root}"]
+    procs = [subprocess.Popen(cmd + list(sweep), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for sweep in (SWEEP, ("-m", "seed=3,2,1,0"))]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    assert_sound(root, 4)
+    assert_same_values(tables_of(root), reference[1])
+
+
+def test_same_values_alone_and_under_the_basic_launcher(tmp_path, forage_cli, reference, compose):
+    alone, basic = tmp_path / "alone", tmp_path / "basic"
+    forage_cli(*SMALL, "seed=2", f"store.root={alone}", cwd=tmp_path)
+    forage_cli(*SMALL, *SWEEP, "hydra/launcher=basic", f"store.root={basic}", cwd=tmp_path)
+    rid = config_hash(compose(*SMALL, "seed=2"))
+    assert_same_values(tables_of(alone), reference[1], [rid])
+    assert_sound(basic, 4)
+    assert_same_values(tables_of(basic), reference[1])
+
+
+def test_sweep_reports_every_failed_job(tmp_path):
+    root = tmp_path / "store"
+    res = _child("fail-delta 0.0009,0.0012", *SMALL, "-m", "algorithm.leave.delta=0.0006,0.0009,0.0012", "seed=0,1",
+                 f"store.root={root}", cwd=tmp_path)
+    out = res.stdout + res.stderr
+    assert res.returncode == 1, out
+    for delta in ("0.0009", "0.0012"):
+        for seed in (0, 1):
+            failed = [ln for ln in out.splitlines() if "failed" in ln and f"algorithm.leave.delta={delta}" in ln
+                      and f"seed={seed}" in ln and "planted failure" in ln]
+            assert failed, f"no report of job delta={delta} seed={seed}:\n{out}"
+    assert "Traceback" not in out
+    assert out.strip().splitlines()[-1].startswith("forage: run failed")
+    assert len(store.read(root, "runs")) == 2  # the good batch was written
+    assert store.main(["verify", str(root)]) == 0
+
+
+def test_unwritable_store_root_fails_with_one_line(tmp_path, forage_cli):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    res = forage_cli(*SMALL, f"store.root={blocker / 'store'}", cwd=tmp_path, check=False)
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.returncode == 1
+    assert len(lines) == 1 and lines[0].startswith("forage: run failed") and str(blocker / "store") in lines[0]
+    assert "Not a directory" in lines[0] and "Traceback" not in res.stderr
+    assert blocker.read_text() == "not a directory"
+
+
+# ---------------------------------------------------------------------------------------------
+# In-process faults: a full disk, a read-only file system, a non-finite state.
+
+
+@pytest.fixture(scope="module")
+def cfgs(compose):
+    return lambda root, seeds=(0, 1, 2): [compose(*SMALL, f"seed={s}", f"store.root={root}") for s in seeds]
+
+
+@pytest.fixture(scope="module")
+def in_process_reference(tmp_path_factory, cfgs):
+    root = tmp_path_factory.mktemp("inproc") / "store"
+    runs.execute(cfgs(root))
+    return tables_of(root)
+
+
+def test_full_disk_leaves_nothing_half_written(tmp_path, monkeypatch, cfgs, in_process_reference):
+    root = tmp_path / "store"
+    real, count = store.pq.write_table, [0]
+
+    def write_table(table, where, **k):
+        count[0] += 1
+        if count[0] == 8:  # the second run's trajectories: half a file, then the disk is full
+            where.write(b"PAR1" + b"\0" * 100)
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(table, where, **k)
+
+    monkeypatch.setattr(store.pq, "write_table", write_table)
+    configs = cfgs(root)
+    with pytest.raises(store.StoreError, match="No space left on device") as err:
+        runs.execute(configs)
+    second = config_hash(configs[1])
+    assert f"trajectories/experiment=set2/{second}.parquet" in str(err.value)
+    assert store.temporaries(root) == []
+    visible_files_readable(root)
+    assert [store.run_status(root, "set2", config_hash(c)) for c in configs] == ["complete", "missing", "missing"]
+    assert store.main(["verify", str(root)]) == 0
+    monkeypatch.setattr(store.pq, "write_table", real)
+    outcomes = runs.execute(configs)
+    assert [o.status for o in outcomes] == ["skipped", "done", "done"]
+    assert_sound(root, 3)
+    assert_same_values(tables_of(root), in_process_reference)
+
+
+def test_read_only_file_system_is_a_clear_error(tmp_path, monkeypatch, cfgs):
+    root = tmp_path / "store"
+
+    def replace(src, dst):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(dst))
+
+    monkeypatch.setattr(store.os, "replace", replace)
+    with pytest.raises(store.StoreError, match="Read-only file system"):
+        runs.execute(cfgs(root, (0,)))
+    assert store.temporaries(root) == []
+    assert not list(root.glob("*/*/*.parquet"))
+
+
+def test_store_root_check_happens_before_simulating(tmp_path, monkeypatch, cfgs):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    monkeypatch.setattr(runs.trial, "run", lambda *a, **k: pytest.fail("simulated before checking the store"))
+    with pytest.raises(store.StoreError, match="not writable"):
+        runs.execute(cfgs(blocker / "store", (0,)))
+
+
+def _poison_p1(monkeypatch):
+    real = trial.rules.vdr
+
+    def vdr(p, *a, **k):  # every learning update yields NaN
+        p, ns, nf = real(p, *a, **k)
+        return np.full_like(p, np.nan), ns, nf
+
+    monkeypatch.setattr(trial.rules, "vdr", vdr)
+
+
+def _poison_position(monkeypatch):
+    """The third clamp of the positions returns a NaN (a NaN, since an inf would be clipped
+    back to the wall by the next clamp). trial.py clamps with Arena.clamp or Arena.clamp_xy."""
+    calls = [0]
+
+    def poisoned(real, xy: bool):
+        def clamp(self, *args):
+            out = real(self, *args)
+            calls[0] += 1
+            if calls[0] == 3:
+                if xy:
+                    out = (out[0].copy(), out[1])
+                    out[0][0] = np.nan
+                else:
+                    out = out.copy()
+                    out[0, 0] = np.nan
+            return out
+        return clamp
+
+    for name, xy in (("clamp", False), ("clamp_xy", True)):
+        if hasattr(Arena, name):
+            monkeypatch.setattr(Arena, name, poisoned(getattr(Arena, name), xy))
+
+
+@pytest.mark.parametrize("quantity,poison", [("P1", _poison_p1), ("position", _poison_position)])
+def test_non_finite_state_stops_the_run_naming_quantity_and_step(tmp_path, monkeypatch, cfgs, quantity, poison):
+    root = tmp_path / "store"
+    poison(monkeypatch)
+    with pytest.raises(trial.SimulationError, match=rf"non-finite {'robot ' if quantity == 'position' else ''}{quantity} at step \d+"):
+        runs.execute(cfgs(root, (0, 1)))
+    assert not list(root.glob("*/*/*.parquet"))

@@ -1,0 +1,232 @@
+"""The store's completeness rules, ``verify``, tolerant reading, old schemas and provenance.
+
+A small store is written once through runs.execute (the CLI's code path); each test that damages
+it works on a copy. Damage is done by hand, the way a crash, a full disk or an older forage
+would leave a file: truncated, missing, with a wrong row count, a wrong hash, a narrower schema.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from forage import provenance, runs, store
+from forage.config import config_hash, from_dict
+
+SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
+SEEDS = (0, 1, 2)
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory, compose):
+    root = tmp_path_factory.mktemp("verify") / "store"
+    cfgs = [compose(*SMALL, f"seed={s}", f"store.root={root}") for s in SEEDS]
+    runs.execute(cfgs)
+    return root, [config_hash(c) for c in cfgs]
+
+
+@pytest.fixture
+def damaged(built, tmp_path):
+    """A private copy of the built store: (root, run_ids)."""
+    root, ids = built
+    copy = tmp_path / "store"
+    shutil.copytree(root, copy)
+    return copy, ids
+
+
+def _file(root, table, rid) -> Path:
+    return store.run_path(root, table, "set2", rid)
+
+
+def _rewrite(path: Path, change) -> None:
+    """Rewrite a Parquet file in place with ``change(table) -> table`` (metadata kept unless changed)."""
+    tbl = pq.read_table(path)
+    pq.write_table(change(tbl), path)
+
+
+def test_clean_store_verifies(built, capsys):
+    root, ids = built
+    rep = store.verify(root)
+    assert sorted(rep["complete"]) == sorted(f"set2/{r}" for r in ids)
+    assert rep["incomplete"] == rep["missing"] == rep["corrupt"] == rep["orphaned"] == []
+    assert store.main(["verify", str(root)]) == 0
+    assert capsys.readouterr().out.startswith("3 complete, 0 incomplete, 0 missing, 0 corrupt, 0 orphaned")
+    assert all(store.run_status(root, "set2", r, r) == "complete" for r in ids)
+
+
+def test_truncated_file_is_corrupt_and_read_skips_its_run(damaged, caplog):
+    root, ids = damaged
+    f = _file(root, "events", ids[1])
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    res = subprocess.run([sys.executable, "-m", "forage.store", "verify", str(root)], capture_output=True, text=True)
+    assert res.returncode == 1
+    assert f"corrupt: set2/{ids[1]} (unreadable: events)" in res.stdout
+    with caplog.at_level(logging.WARNING, logger="forage.store"):
+        events = store.read(root, "events")
+        robots = store.read(root, "robots")
+    # The rest of the dataset still reads, and every table leaves out the same run.
+    assert set(events.run_id) == set(robots.run_id) == {ids[0], ids[2]}
+    assert str(f) in caplog.text
+    assert len(store.read(root, "robots", complete_only=False).run_id.unique()) == 3
+    assert set(store.read(root, "events", complete_only=False).run_id) == {ids[0], ids[2]}
+    assert store.run_status(root, "set2", ids[1]) == "incomplete"
+
+
+def test_corrupt_data_page_error_names_the_file(damaged):
+    root, ids = damaged
+    f = _file(root, "events", ids[0])
+    b = bytearray(f.read_bytes())
+    for i in range(8, 300):  # page headers and data; the footer stays intact
+        b[i] ^= 0xFF
+    f.write_bytes(bytes(b))
+    with pytest.raises(store.StoreError, match=str(f)):
+        store.read(root, "events")
+    assert store.verify(root)["corrupt"] == [f"set2/{ids[0]} (unreadable: events)"]
+
+
+@pytest.mark.parametrize("damage,reason,category", [
+    ("missing", "trajectories missing", "missing"),
+    ("no-runs", "no runs file", "incomplete"),
+    ("short", "robots has 4 rows, runs says 5", "incomplete"),
+    ("hash", "config hash", "incomplete"),
+    ("meta-hash", "objects metadata config hash", "incomplete"),
+    ("newer", "schema_version 99 is newer", "incomplete"),
+])
+def test_incomplete_runs(damaged, damage, reason, category, caplog):
+    root, ids = damaged
+    rid = ids[2]
+    if damage == "missing":
+        _file(root, "trajectories", rid).unlink()
+    elif damage == "no-runs":
+        _file(root, "runs", rid).unlink()
+    elif damage == "short":
+        _rewrite(_file(root, "robots", rid), lambda t: t.slice(0, 4))
+    elif damage in ("hash", "newer"):
+        col, val = ("config_hash", "0" * 12) if damage == "hash" else ("schema_version", 99)
+        _rewrite(_file(root, "runs", rid),
+                 lambda t: t.set_column(t.schema.get_field_index(col), col, pa.array([val], t.schema.field(col).type)))
+    elif damage == "meta-hash":
+        meta = json.loads(pq.read_metadata(_file(root, "objects", rid)).metadata[b"forage"])
+        meta["config_hash"] = "f" * 12
+        _rewrite(_file(root, "objects", rid), lambda t: t.replace_schema_metadata({b"forage": json.dumps(meta).encode()}))
+    problems = store.run_problems(root, "set2", rid)
+    assert any(reason in p for p in problems), problems
+    assert store.run_status(root, "set2", rid) == "incomplete"
+    rep = store.verify(root)
+    assert len(rep[category]) == 1 and rep[category][0].startswith(f"set2/{rid} (") and reason in rep[category][0]
+    assert len(rep["complete"]) == 2
+    assert store.main(["verify", str(root)]) == 1
+    with caplog.at_level(logging.WARNING, logger="forage.store"):
+        assert rid not in set(store.read(root, "runs").run_id)
+        assert rid not in set(store.read(root, "events").run_id)
+    assert f"{rid}.parquet" in caplog.text
+    assert store.run_status(root, "set2", "0123456789ab") == "missing"
+
+
+def test_stored_config_must_hash_to_the_run_id(damaged):
+    root, ids = damaged
+    path = _file(root, "runs", ids[0])
+
+    def tamper(t):
+        cfg = json.loads(t.column("config")[0].as_py())
+        cfg["swarm"]["robots"] = 6
+        i = t.schema.get_field_index("config")
+        return t.set_column(i, "config", pa.array([json.dumps(cfg, sort_keys=True)]))
+
+    _rewrite(path, tamper)
+    assert f"set2/{ids[0]} (stored config does not hash to the run id)" in store.verify(root)["incomplete"]
+
+
+def test_orphans_are_only_temporaries_of_gone_writers(damaged):
+    root, ids = damaged
+    folder = _file(root, "events", ids[0]).parent
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(dead.stdout)
+    host = store._HOST
+    names = {
+        "dead": f".{ids[0]}.parquet.{host}.{dead_pid}.0123abcd.tmp",
+        "alive": f".{ids[0]}.parquet.{host}.{os.getpid()}.0123abcd.tmp",
+        "other-host-old": f".{ids[0]}.parquet.elsewhere.1.0123abcd.tmp",
+        "other-host-new": f".{ids[1]}.parquet.elsewhere.1.0123abcd.tmp",
+    }
+    for n in names.values():
+        (folder / n).write_bytes(b"PAR1 half a file")
+    old = time.time() - 2 * store.STALE_AFTER
+    os.utime(folder / names["other-host-old"], (old, old))
+    orphaned = {Path(p).name for p in store.verify(root)["orphaned"]}
+    assert orphaned == {names["dead"], names["other-host-old"]}
+    assert store.main(["verify", str(root)]) == 1
+    assert store.main(["clean", str(root)]) == 0
+    assert sorted(p.name for p in folder.glob(".*.tmp")) == sorted([names["alive"], names["other-host-new"]])
+    assert store.main(["verify", str(root)]) == 0  # temporaries of live writers are not problems
+    # Readers never see temporaries.
+    assert set(store.read(root, "events").run_id) == set(ids)
+
+
+def test_file_of_an_older_schema_reads_missing_columns_as_nulls(damaged):
+    root, ids = damaged
+    _rewrite(_file(root, "robots", ids[0]), lambda t: t.drop_columns(["pobj2_final", "failures"]))
+    df = store.read(root, "robots")
+    assert {"pobj2_final", "failures"} <= set(df.columns)
+    old = df[df.run_id == ids[0]]
+    new = df[df.run_id != ids[0]]
+    assert old.pobj2_final.isna().all() and old.failures.isna().all()
+    assert new.pobj2_final.notna().all() and new.failures.notna().all()
+    assert len(old) == 5 and len(new) == 10
+
+
+def test_all_files_lacking_a_column_still_give_the_column(damaged):
+    root, ids = damaged
+    for rid in ids:
+        _rewrite(_file(root, "events", rid), lambda t: t.drop_columns(["pobj2"]))
+    df = store.read(root, "events")
+    assert "pobj2" in df.columns and df.pobj2.isna().all() and len(df) > 0
+    assert list(df.columns) == [f.name for f in store.SCHEMAS["events"]] + ["experiment"]
+
+
+def test_read_filters_and_columns(built):
+    root, ids = built
+    df = store.read(root, "robots", filters=[("run_id", "in", ids[:2]), ("robot", ">=", 3)], columns=["run_id", "robot"])
+    assert list(df.columns) == ["run_id", "robot"]
+    assert set(df.run_id) == set(ids[:2]) and set(df.robot) == {3, 4}
+    assert store.read(root, "runs", filters=[("experiment", "==", "nope")]).empty
+    assert store.read(root.parent / "no-store", "events").empty
+    with pytest.raises(store.StoreError, match="unknown table"):
+        store.read(root, "robot")
+
+
+def test_provenance_in_every_file_and_in_runs(built):
+    root, ids = built
+    runs_df = store.read(root, "runs").set_index("run_id")
+    git = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    head = git.stdout.strip() if git.returncode == 0 else "unknown"
+    for rid in ids:
+        row = runs_df.loc[rid]
+        for table in store.TABLES:
+            meta = json.loads(pq.read_metadata(_file(root, table, rid)).metadata[b"forage"])
+            assert meta["config_hash"] == rid
+            assert config_hash(from_dict(dict(meta["config"], store={"root": str(root)}))) == rid
+            assert meta["schema_version"] == store.SCHEMA_VERSION
+            assert meta["git_revision"] == head == row.git_revision
+            assert meta["git_dirty"] == bool(row.git_dirty)
+            assert set(meta["versions"]) >= {"numpy", "pandas", "pyarrow", "hydra-core", "python"}
+            assert meta["versions"] == json.loads(row.versions)
+            assert meta["forage_version"] == row.forage_version != "unknown"
+            assert meta["command"] == row.command
+        assert json.loads(row.config) == meta["config"]
+        assert row.schema_version == store.SCHEMA_VERSION
+
+
+def test_command_line_is_retypeable():
+    line = provenance.command_line(["/x/forage/__main__.py", "--multirun", "seed=range(3)", "store.root=/a b"])
+    assert line == "python -m forage --multirun 'seed=range(3)' 'store.root=/a b'"
