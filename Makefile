@@ -14,10 +14,10 @@ PYTEST_ARGS ?=
 help: ## list the targets
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml Makefile
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test,launchers]"
+	$(BIN)/python -m pip install --quiet -e ".[test,launchers,duckdb]"
 	@touch $(STAMP)
 
 install: $(STAMP) ## create .venv and install forage with its test extra (idempotent)

@@ -47,7 +47,7 @@ from hydra.types import RunMode  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from omegaconf.errors import OmegaConfBaseException  # noqa: E402
 
-from forage import launcher, runs  # noqa: E402
+from forage import launcher, progress, runs  # noqa: E402
 from forage.config import ConfigError, ForageConfig, check_key, from_dict  # noqa: E402
 from forage.store import StoreError  # noqa: E402
 from forage.trial import SimulationError  # noqa: E402
@@ -64,10 +64,13 @@ def main(cfg: DictConfig) -> None:
     except ConfigError as e:
         print(f"forage: {e}", file=sys.stderr)
         raise SystemExit(EXIT_REJECTED)
+    # A bar only for a single run on a terminal: jobs of basic/joblib/submitit sweeps stay silent.
+    single = HydraConfig.get().mode == RunMode.RUN
     try:
-        outcomes = runs.execute([fc])
+        with progress.sweep(total=1, desc="forage run", enable=None if single else False) as bar:
+            outcomes = runs.execute([fc], bar=bar)
     except (StoreError, SimulationError) as e:
-        if HydraConfig.get().mode != RunMode.RUN:
+        if not single:
             raise  # a job of a sweep: Hydra records it and the sweep goes on
         print(f"forage: run failed: {type(e).__name__}: {e}", file=sys.stderr)
         raise SystemExit(EXIT_FAILED) from None

@@ -28,31 +28,48 @@ class Arena:
 
     def wall_gap(self, pos):
         """Distance from each position to the arena wall (negative outside). Shape (...)."""
+        return self.wall_gap_xy(pos[..., 0], pos[..., 1])
+
+    def wall_gap_xy(self, x, y):
+        """``wall_gap`` of positions given as coordinate arrays."""
         if self.shape == "square":
-            return self.half - np.abs(pos).max(axis=-1)
-        return self.half - np.hypot(pos[..., 0], pos[..., 1])
+            return self.half - np.maximum(np.abs(x), np.abs(y))
+        return self.half - np.hypot(x, y)
 
     def wall_normal(self, pos):
         """Outward unit normal of the nearest wall at each position. Shape (..., 2)."""
+        return np.stack(self.wall_normal_xy(pos[..., 0], pos[..., 1]), axis=-1)
+
+    def wall_normal_xy(self, x, y):
+        """``wall_normal`` of positions given as coordinate arrays; returns (nx, ny)."""
         if self.shape == "square":
-            ax = np.abs(pos)
-            along_x = ax[..., 0] >= ax[..., 1]
-            n = np.zeros_like(pos)
-            n[..., 0] = np.where(along_x, np.sign(pos[..., 0]), 0.0)
-            n[..., 1] = np.where(along_x, 0.0, np.sign(pos[..., 1]))
-            n[(n == 0).all(axis=-1)] = (1.0, 0.0)
-            return n
-        r = np.hypot(pos[..., 0], pos[..., 1])[..., None]
-        return np.where(r > 0, pos / np.where(r > 0, r, 1.0), np.array([1.0, 0.0]))
+            along_x = np.abs(x) >= np.abs(y)
+            nx = np.where(along_x, np.sign(x), 0.0)
+            ny = np.where(along_x, 0.0, np.sign(y))
+            origin = (nx == 0) & (ny == 0)
+            return np.where(origin, 1.0, nx), ny
+        r = np.hypot(x, y)
+        inside = r > 0
+        r = np.where(inside, r, 1.0)
+        return np.where(inside, x / r, 1.0), np.where(inside, y / r, 0.0)
 
     def clamp(self, pos, margin: float):
         """Positions pulled back to at least ``margin`` inside the wall (new array)."""
+        return np.stack(self.clamp_xy(pos[..., 0], pos[..., 1], margin), axis=-1)
+
+    def clamp_xy(self, x, y, margin: float):
+        """``clamp`` of positions given as coordinate arrays; returns new (x, y)."""
         lim = self.half - margin
         if self.shape == "square":
-            return np.clip(pos, -lim, lim)
-        r = np.hypot(pos[..., 0], pos[..., 1])[..., None]
+            x, y = np.maximum(x, -lim), np.maximum(y, -lim)
+            return np.minimum(x, lim, out=x), np.minimum(y, lim, out=y)
+        r = np.hypot(x, y)
         scale = np.where(r > lim, lim / np.where(r > 0, r, 1.0), 1.0)
-        return pos * scale
+        return x * scale, y * scale
+
+    def on_floor(self, pts, margin: float):
+        """(K,) bool: points inside the wall by ``margin`` and outside the nest by ``margin``."""
+        return (self.wall_gap(pts) >= margin) & (np.hypot(pts[:, 0], pts[:, 1]) >= self.nest_radius + margin)
 
     def sample_floor(self, rng: np.random.Generator, n: int, margin: float):
         """n points uniform on the floor: inside the wall by ``margin``, outside the nest by ``margin``.
@@ -63,8 +80,7 @@ class Arena:
         lim = self.half - margin
         while len(out) < n:
             cand = rng.uniform(-lim, lim, size=(max(8, 2 * (n - len(out))), 2))
-            ok = (self.wall_gap(cand) >= margin) & (np.hypot(cand[:, 0], cand[:, 1]) >= self.nest_radius + margin)
-            out = np.concatenate([out, cand[ok]])
+            out = np.concatenate([out, cand[self.on_floor(cand, margin)]])
         return out[:n]
 
     def sample_nest(self, rng: np.random.Generator, n: int, margin: float):

@@ -12,11 +12,12 @@ import json
 import logging
 import time
 from dataclasses import dataclass
+from typing import Optional
 from datetime import datetime, timezone
 
 import numpy as np
 
-from . import provenance, store, trial
+from . import progress, provenance, store, trial
 from .config import ForageConfig, Model, config_hash, model_dict
 from .state import PHASES
 
@@ -82,7 +83,7 @@ def batches(cfgs: list[ForageConfig]) -> list[list[ForageConfig]]:
     return list(groups.values())
 
 
-def execute(cfgs: list[ForageConfig], max_batch: int = 256) -> list[Outcome]:
+def execute(cfgs: list[ForageConfig], max_batch: int = 256, bar: Optional[progress.Sweep] = None) -> list[Outcome]:
     """Simulate and store every config; skip the runs already complete in the store.
 
     Every config is validated and every store root checked writable before the first trial
@@ -92,6 +93,8 @@ def execute(cfgs: list[ForageConfig], max_batch: int = 256) -> list[Outcome]:
     Raises:
         ConfigError: a config breaks a rule (nothing simulated or written).
         StoreError: a store root is not writable, or a write failed (that run is left absent).
+
+    ``bar`` (forage.progress) is advanced per run; by default nothing is shown.
     """
     for c in cfgs:  # pre-flight: all configs valid before any work
         Model.from_config(c)
@@ -100,6 +103,7 @@ def execute(cfgs: list[ForageConfig], max_batch: int = 256) -> list[Outcome]:
         for orphan in store.clean_orphans(root):
             log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
     prov = provenance.collect()
+    bar = bar if bar is not None else progress.Sweep.off()
     out: list[Outcome] = []
     for group in batches(cfgs):
         todo = []
@@ -109,6 +113,7 @@ def execute(cfgs: list[ForageConfig], max_batch: int = 256) -> list[Outcome]:
             if not problems:
                 log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
                 out.append(Outcome(rid, cfg.experiment, cfg.seed, "skipped"))
+                bar.advance(1)
                 continue
             if store.run_status(cfg.store.root, cfg.experiment, rid) != "missing":
                 log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
@@ -118,7 +123,8 @@ def execute(cfgs: list[ForageConfig], max_batch: int = 256) -> list[Outcome]:
             chunk = todo[i:i + max_batch]
             model = Model.from_config(chunk[0])
             t0 = time.perf_counter()
-            recs = trial.run(model, [c.seed for c in chunk])
+            with bar.trial(model.n_steps, len(chunk)) as tick:
+                recs = trial.run(model, [c.seed for c in chunk], progress=tick)
             wall = (time.perf_counter() - t0) / len(chunk)
             for cfg, rec in zip(chunk, recs):
                 rid = config_hash(cfg)
@@ -126,4 +132,5 @@ def execute(cfgs: list[ForageConfig], max_batch: int = 256) -> list[Outcome]:
                                 dict(prov, config=model_dict(cfg), config_hash=rid))
                 log.info("run %s (experiment=%s seed=%d) written to %s", rid, cfg.experiment, cfg.seed, cfg.store.root)
                 out.append(Outcome(rid, cfg.experiment, cfg.seed, "done"))
+            bar.advance(len(chunk))
     return out

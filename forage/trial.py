@@ -9,11 +9,24 @@ Randomness: trial ``b`` owns ``SeedSequence(seeds[b])``, spawned into three stre
 step, drawn in blocks) and ``respawn`` (new object positions, consumed only at deliveries). The
 values a trial sees never depend on the other trials of the batch, so a trial's records are
 identical alone or at any position of any batch.
+
+Layout: inside the loop robot arrays are flat, row ``b*N + n`` for robot n of trial b, and
+object rows are ``b*M + j``; ``Swarm``/``Objects`` of shape (B, N, ...) / (B, M, ...) are views
+of them for the observer. A step replaces every robot array it changes by a new one (arrays an
+observer was given are never written); object arrays are updated in place, as before.
+
+Speed (docs/performance.md): rare transitions (leave, pick-up, time-out, arrival, bounce,
+contact while returning) work on the index list of the robots concerned, not on whole-batch
+masks; the object query runs only for robots whose *object clearance* has run out. The
+clearance is a proven lower bound: a robot whose nearest floor object was at distance D at
+step s moves at most one step length per step, so it cannot touch an object before step
+s + floor((D - reach) / step length); objects only appear at respawns, which reset the bound of
+the robots near the new object. Skipping a query therefore never changes a result.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -31,6 +44,15 @@ U_LEAVE, U_TYPE, U_NOISE, U_BOUNCE, U_PICK = range(5)
 N_DRAWS = 5
 PLACED, PICKED = 0, 1
 OBJECT_EVENTS = ("placed", "picked")
+# Candidate positions drawn at once when placing objects (one ``Arena.sample_floor`` call).
+POOL = 64
+# Memory cap of one block of step draws and the values derived from it (float64 elements).
+_BLOCK_ELEMENTS = 1 << 22
+# Robot queries go by clearance (only robots that may be near another) above this B*N*N.
+ROBOT_ROWS_MIN = 10_000
+# Grid paths: cell sides in steps of clearance beyond the reach (docs/performance.md).
+ROBOT_CELL_STEPS = 4
+OBJECT_CELL_STEPS = 16
 
 
 class SimulationError(RuntimeError):
@@ -48,67 +70,122 @@ class TrialRecord:
     delivered: tuple[int, int]
 
 
+# ---------------------------------------------------------------------------------------------
+# Random streams
+
+
+class _FloorPools:
+    """The sequence of candidate pools ``arena.sample_floor(rng, POOL, margin)`` would return.
+
+    Drawing the underlying uniforms in bulk gives the same numbers as drawing them pool by pool
+    (a Generator's uniforms do not depend on how a request is split), and the pools are cut from
+    them exactly as ``sample_floor`` cuts them: 2 * POOL candidates, keep those on the floor, top
+    up with max(8, 2 * missing) more while fewer than POOL are kept, return the first POOL.
+    """
+
+    def __init__(self, arena: Arena, rng: np.random.Generator, margin: float, chunk: int = 8):
+        self.arena, self.rng, self.margin = arena, rng, float(margin)
+        self.lim = arena.half - margin
+        self.rows = chunk * 2 * POOL
+        self.tail = np.empty((0, 2))
+        self.pools = np.empty((0, POOL, 2))
+        self.i = 0
+
+    def _refill(self):
+        raw = np.concatenate([self.tail, self.rng.uniform(-self.lim, self.lim, size=(self.rows, 2))])
+        ok = self.arena.on_floor(raw, self.margin)
+        before = np.concatenate([[0], np.cumsum(ok)]).tolist()   # floor points before each row
+        ok_idx = ok.nonzero()[0]
+        starts, c = [], 0
+        while True:
+            end, take = c, 2 * POOL
+            while end + take <= len(raw):
+                end += take
+                got = before[end] - before[c]
+                if got >= POOL:
+                    break
+                take = max(8, 2 * (POOL - got))
+            else:
+                break                     # this pool runs past the rows drawn: next refill
+            starts.append(before[c])
+            c = end
+        self.tail = raw[c:]
+        self.pools = raw[ok_idx[np.add.outer(np.array(starts, np.int64), np.arange(POOL))]]
+        self.i = 0
+
+    def next(self) -> np.ndarray:
+        """(POOL, 2) the next pool."""
+        while self.i == len(self.pools):
+            self._refill()
+        self.i += 1
+        return self.pools[self.i - 1]
+
+    def candidates(self, n_pools: int) -> np.ndarray:
+        return np.concatenate([self.next() for _ in range(n_pools)])
+
+
 class _Streams:
     """Per-trial generators; step draws come in blocks of ``block`` steps."""
 
     def __init__(self, seeds: Sequence[int], n_robots: int, block: int):
-        self.children = [np.random.SeedSequence(int(s)).spawn(3) for s in seeds]
-        self.init = [np.random.Generator(np.random.PCG64(c[0])) for c in self.children]
-        self.step = [np.random.Generator(np.random.PCG64(c[1])) for c in self.children]
-        self.respawn = [np.random.Generator(np.random.PCG64(c[2])) for c in self.children]
-        self.n, self.block = n_robots, block
-        self._buf = None
-        self._k = block
+        children = [np.random.SeedSequence(int(s)).spawn(3) for s in seeds]
+        self.init = [np.random.Generator(np.random.PCG64(c[0])) for c in children]
+        self.step = [np.random.Generator(np.random.PCG64(c[1])) for c in children]
+        self.respawn = [np.random.Generator(np.random.PCG64(c[2])) for c in children]
+        self.n = n_robots
+        # Any block length gives the same numbers; cap it so a block stays a few tens of MB.
+        self.block = max(1, min(block, _BLOCK_ELEMENTS // (9 * max(1, len(seeds) * n_robots))))
 
-    def draws(self):
-        """(B, N_DRAWS, N) uniforms in [0, 1) for the next step."""
-        if self._k == self.block:
-            # C order: a block of K steps is exactly K consecutive single-step draws.
-            self._buf = np.stack([g.random((self.block, N_DRAWS, self.n)) for g in self.step], axis=1)
-            self._k = 0
-        u = self._buf[self._k]
-        self._k += 1
-        return u
+    def block_draws(self, k: int) -> np.ndarray:
+        """(k, N_DRAWS, B*N) uniforms in [0, 1) for the next k steps.
+
+        C order: a block of k steps is exactly k consecutive single-step draws of each trial.
+        """
+        raw = np.stack([g.random((k, N_DRAWS, self.n)) for g in self.step], axis=2)
+        return raw.reshape(k, N_DRAWS, -1)
 
 
-def _place_objects(arena: Arena, rng, kinds, r_obj, gap, existing=None):
-    """Non-overlapping uniform positions on the floor for objects of ``kinds`` (sequential).
+# ---------------------------------------------------------------------------------------------
+# Object placement
 
-    A cell hash keeps it O(M). ``existing`` (K, 2) are positions already on the floor.
+
+def _accept_sequentially(pts, dist: float) -> np.ndarray:
+    """Random sequential addition: candidate k is kept iff no kept candidate before it lies
+    closer than ``dist`` (exactly the one-by-one rule), resolved in parallel rounds.
+
+    Args:
+        pts: (K, 2) candidates in drawing order.
+    Returns:
+        (K,) bool kept.
     """
-    cell = 2 * r_obj + gap
-    grid: dict = {}
-    placed = []
-    if existing is not None:
-        for p in existing:
-            grid.setdefault((int(p[0] // cell), int(p[1] // cell)), []).append(p)
-    margin = r_obj + gap
-    pool = np.empty((0, 2))
-    for _ in range(len(kinds)):
-        while True:
-            if len(pool) == 0:
-                pool = arena.sample_floor(rng, 64, margin)
-            p, pool = pool[0], pool[1:]
-            cx, cy = int(p[0] // cell), int(p[1] // cell)
-            near = [q for dx in (-1, 0, 1) for dy in (-1, 0, 1) for q in grid.get((cx + dx, cy + dy), ())]
-            if all((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 >= cell * cell for q in near):
-                grid.setdefault((cx, cy), []).append(p)
-                placed.append(p)
-                break
-    return np.array(placed).reshape(-1, 2)
+    i, j, _ = neighbours.pairs_within(pts, pts, dist)
+    earlier = i < j                      # pair (earlier i, later j)
+    i, j = i[earlier], j[earlier]
+    state = np.zeros(len(pts), np.int8)  # 0 undecided, 1 kept, 2 rejected
+    while True:
+        undecided = state == 0
+        if not undecided.any():
+            return state == 1
+        blocked = np.zeros(len(pts), bool)
+        blocked[j[state[i] == 1]] = True
+        waiting = np.zeros(len(pts), bool)
+        waiting[j[state[i] == 0]] = True
+        state[undecided & blocked] = 2
+        state[undecided & ~blocked & ~waiting] = 1
 
 
-def _unit(v):
-    n = np.sqrt(np.einsum("...k,...k->...", v, v))[..., None]
-    return v / np.where(n > 0, n, 1.0)
-
-
-def _random_away(u, away):
-    """Uniform random heading in the half-plane pointing along ``away`` (the bounce, Sec. II-A-2)."""
-    a = 2 * np.pi * u
-    h = np.stack([np.cos(a), np.sin(a)], axis=-1)
-    flip = np.einsum("...k,...k->...", h, away) < 0
-    return np.where(flip[..., None], -h, h)
+def _place_initial(arena: Arena, rng, n: int, r_obj: float, gap: float) -> np.ndarray:
+    """(n, 2) non-overlapping uniform positions on the floor, placed one after the other."""
+    dist = 2 * r_obj + gap
+    pools = _FloorPools(arena, rng, r_obj + gap)
+    cand, missing = np.empty((0, 2)), n
+    while True:
+        # Enough pools for the missing objects plus rejections; extra candidates are unused.
+        cand = np.concatenate([cand, pools.candidates(math.ceil(1.25 * missing / POOL) + 1)])
+        kept = _accept_sequentially(cand, dist).nonzero()[0]
+        if len(kept) >= n:
+            return cand[kept[:n]]
+        missing = n - len(kept)
 
 
 def init(model: Model, streams: _Streams, arena: Arena):
@@ -127,7 +204,7 @@ def init(model: Model, streams: _Streams, arena: Arena):
         pos[b] = arena.sample_nest(rng, N, cfg.robot.radius)
         a = rng.random(N) * 2 * np.pi
         head[b] = np.stack([np.cos(a), np.sin(a)], axis=-1)
-        opos[b] = _place_objects(arena, rng, kinds, cfg.swarm.object_radius, cfg.robot.clearance)
+        opos[b] = _place_initial(arena, rng, M, cfg.swarm.object_radius, cfg.robot.clearance)
     zeros = lambda *s, dt=np.int64: np.zeros((B, N) + s, dtype=dt)
     pobj0 = np.broadcast_to(np.array(model.pobj_initial), (B, N, 2)).copy() if model.modified else np.full((B, N, 2), np.nan)
     swarm = Swarm(
@@ -141,49 +218,519 @@ def init(model: Model, streams: _Streams, arena: Arena):
     return swarm, Objects(pos=opos, kind=kinds, on_floor=np.ones((B, M), bool))
 
 
+# ---------------------------------------------------------------------------------------------
+# Logs
+
+
 class _Log:
-    """Append-only event and object logs; split per trial at the end."""
+    """Append-only event and object logs, gathered at the time of the event; split per trial."""
 
-    def __init__(self):
-        self.ev = {k: [] for k in ("b", "robot", "step", "kind", "object_type", "object", "p1", "pobj1", "pobj2", "x", "y")}
-        self.ob = {k: [] for k in ("b", "object", "object_type", "step", "x", "y", "kind")}
+    def __init__(self, N: int, M: int):
+        self.N, self.M = N, M
+        self.ev: list = []
+        self.ob: list = []
 
-    def events(self, mask, kind, step, swarm: Swarm, object_type, obj):
-        b, n = np.nonzero(mask)
-        if len(b) == 0:
-            return
-        e = self.ev
-        e["b"].append(b); e["robot"].append(n)
-        e["step"].append(np.full(len(b), step)); e["kind"].append(np.broadcast_to(kind, mask.shape)[b, n])
-        e["object_type"].append(object_type[b, n]); e["object"].append(obj[b, n])
-        e["p1"].append(swarm.p1[b, n]); e["pobj1"].append(swarm.pobj[b, n, 0]); e["pobj2"].append(swarm.pobj[b, n, 1])
-        e["x"].append(swarm.pos[b, n, 0]); e["y"].append(swarm.pos[b, n, 1])
+    def events(self, kind, step: int, idx, object_type, obj, st: "_State"):
+        """Events of robots ``idx`` (flat, ascending): kind scalar or (E,), object local or -1."""
+        n = idx.size
+        self.ev.append((np.full(n, kind, np.int64) if np.ndim(kind) == 0 else kind, step, idx,
+                        object_type, np.broadcast_to(np.asarray(obj, np.int64), (n,)),
+                        st.p1.take(idx), st.pobj.take(idx, axis=0), st.x.take(idx), st.y.take(idx)))
 
-    def objects(self, b, j, kinds, step, pos, kind):
-        o = self.ob
-        b = np.atleast_1d(b); j = np.atleast_1d(j)
-        o["b"].append(b); o["object"].append(j); o["object_type"].append(kinds[j])
-        o["step"].append(np.full(len(b), step)); o["x"].append(pos[:, 0]); o["y"].append(pos[:, 1])
-        o["kind"].append(np.full(len(b), kind))
+    def objects(self, g, step: int, pos, kind: int):
+        """Object events of flat objects ``g`` (b*M + j) at ``pos`` (E, 2)."""
+        self.ob.append((g, step, pos, kind))
+
+    def split_events(self, B: int):
+        N = self.N
+        cols = list(zip(*self.ev)) if self.ev else [[]] * 9
+        lens = np.array([len(c) for c in cols[2]], np.int64)
+        cat = lambda xs, dt: np.concatenate(xs) if len(xs) else np.empty(0, dt)
+        idx = cat(cols[2], np.int64)
+        p = cat(cols[6], float).reshape(-1, 2)
+        out = {"robot": idx % N, "step": np.repeat(np.array(cols[1], np.int64), lens),
+               "kind": cat(cols[0], np.int64), "object_type": cat(cols[3], np.int8),
+               "object": cat(cols[4], np.int64), "p1": cat(cols[5], float),
+               "pobj1": p[:, 0], "pobj2": p[:, 1], "x": cat(cols[7], float), "y": cat(cols[8], float)}
+        return self._split(idx // N, out, B)
+
+    def split_objects(self, B: int, kinds):
+        M = self.M
+        cols = list(zip(*self.ob)) if self.ob else [[]] * 4
+        lens = np.array([len(c) for c in cols[0]], np.int64)
+        g = np.concatenate(cols[0]).astype(np.int64) if len(cols[0]) else np.empty(0, np.int64)
+        xy = np.concatenate(cols[2]).reshape(-1, 2) if len(cols[2]) else np.empty((0, 2))
+        out = {"object": g % M, "object_type": kinds[g % M], "step": np.repeat(np.array(cols[1], np.int64), lens),
+               "x": xy[:, 0], "y": xy[:, 1], "kind": np.repeat(np.array(cols[3], np.int64), lens)}
+        return self._split(g // M, out, B)
 
     @staticmethod
-    def split(cols: dict, B: int):
-        cat = {k: (np.concatenate(v) if v else np.empty(0)) for k, v in cols.items()}
-        b = cat.pop("b").astype(np.int64)
+    def _split(b, cols: dict, B: int):
         order = np.argsort(b, kind="stable")
         bounds = np.searchsorted(b[order], np.arange(B + 1))
-        return [{k: v[order[bounds[i]:bounds[i + 1]]] for k, v in cat.items()} for i in range(B)]
+        return [{k: v[order[bounds[i]:bounds[i + 1]]] for k, v in cols.items()} for i in range(B)]
+
+
+# ---------------------------------------------------------------------------------------------
+# The step
+
+
+@dataclass
+class _State:
+    """The swarm inside the loop: ``Swarm``'s fields with the (B, N) axes merged into one, and
+    positions and headings as coordinate arrays (1-D numpy calls are several times cheaper than
+    calls on (K, 2) arrays, which is what a step of a small batch is made of)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    hx: np.ndarray
+    hy: np.ndarray
+    phase: np.ndarray
+    timer: np.ndarray
+    assigned: np.ndarray
+    carrying: np.ndarray
+    carried: np.ndarray
+    ignore: np.ndarray
+    capability: np.ndarray
+    p1: np.ndarray
+    n_succ: np.ndarray
+    n_fail: np.ndarray
+    pobj: np.ndarray
+    n_succ_obj: np.ndarray
+    n_fail_obj: np.ndarray
+    trips: np.ndarray
+    successes: np.ndarray
+    failures: np.ndarray
+    # Last step up to which the robot is known to have no floor object within reach (see the
+    # module docstring); +inf for a resting robot, which is not queried.
+    clear_until: np.ndarray
+    # The same for other active robots (pairs close in by at most two step lengths a step).
+    robot_clear_until: np.ndarray
+
+    _VECTORS = ("pos", "heading")
+
+    @classmethod
+    def from_swarm(cls, swarm: Swarm) -> "_State":
+        B, N = swarm.phase.shape
+        flat = {f.name: getattr(swarm, f.name).reshape((B * N,) + getattr(swarm, f.name).shape[2:]).copy()
+                for f in fields(Swarm) if f.name not in cls._VECTORS}
+        pos, head = swarm.pos.reshape(-1, 2), swarm.heading.reshape(-1, 2)
+        return cls(x=pos[:, 0].copy(), y=pos[:, 1].copy(), hx=head[:, 0].copy(), hy=head[:, 1].copy(),
+                   **flat, clear_until=np.where(flat["phase"] == RESTING, np.inf, -np.inf),
+                   robot_clear_until=np.full(B * N, -np.inf))
+
+    def swarm(self, B: int, N: int) -> Swarm:
+        """The state as a ``Swarm`` (B, N, ...): views, and new position and heading arrays."""
+        shaped = {f.name: getattr(self, f.name).reshape((B, N) + getattr(self, f.name).shape[1:])
+                  for f in fields(Swarm) if f.name not in self._VECTORS}
+        return Swarm(pos=np.stack([self.x, self.y], axis=-1).reshape(B, N, 2),
+                     heading=np.stack([self.hx, self.hy], axis=-1).reshape(B, N, 2), **shaped)
+
+
+def _put(a, idx, v):
+    """A copy of ``a`` with ``a[idx] = v``."""
+    a = a.copy()
+    a[idx] = v
+    return a
+
+
+def _unit(vx, vy):
+    """Vectors scaled to unit length (zero vectors stay zero)."""
+    n = np.sqrt(vx * vx + vy * vy)
+    n[n == 0] = 1.0
+    return vx / n, vy / n
+
+
+class _Stepper:
+    """Constants of a run and the phases of one step, on the flat state (see module docstring).
+
+    Every phase reads the state and replaces the arrays it changes by new ones; the object
+    arrays (``objs`` and the contact index) are updated in place.
+    """
+
+    def __init__(self, model: Model, arena: Arena, objs: Objects, B: int, N: int, log: _Log, pools):
+        cfg, rb = model.cfg, model.cfg.robot
+        self.model, self.arena, self.objs, self.log, self.pools = model, arena, objs, log, pools
+        self.B, self.N, self.M = B, N, len(objs.kind)
+        self.step_len = rb.speed * cfg.timing.dt
+        self.radius = rb.radius
+        self.r_robot = 2 * rb.radius + rb.clearance
+        self.r_object = rb.radius + cfg.swarm.object_radius + rb.clearance
+        r_nest = arena.nest_radius + rb.radius + rb.clearance
+        self.r_nest2 = r_nest * r_nest
+        self.nest2 = arena.nest_radius ** 2
+        self.wall_margin = rb.radius + rb.clearance
+        self.place_dist = 2 * cfg.swarm.object_radius + rb.clearance
+        self.lv = cfg.algorithm.leave
+        self.pmin_o, self.pmax_o, self.delta_o = (np.array(v) for v in (model.pobj_min, model.pobj_max, model.pobj_delta))
+        self.trial = np.arange(B * N) // N
+        self.kind_flat = np.tile(objs.kind, B)
+        # The object index answers the queries; its cell is a little larger than the reach so
+        # that a query also bounds how long the robot stays clear of objects.
+        self.contacts = neighbours.ObjectContacts(objs.pos, objs.on_floor, self.r_object, arena.half,
+                                                  cell=self.r_object + OBJECT_CELL_STEPS * self.step_len)
+        self.delivered = np.zeros((B, 2), np.int64)
+        self._free_a = (1 - 1e-9) / self.step_len
+        self._free_b = self.r_object * self._free_a + 1
+        self._rfree_a = self._free_a / 2
+        self._rfree_b = self.r_robot * self._rfree_a + 1
+        # Robot clearance pays where the dense query is large (measured, docs/performance.md).
+        self.robot_grid = N > neighbours.DENSE_MAX_ROBOTS
+        self.robot_rows = self.robot_grid or B * N * N > ROBOT_ROWS_MIN
+        # Grid cell of the robot index: a larger cell bounds the clearance further out, at the
+        # cost of more candidates (the bound is at most (cell - reach) / (2 step lengths)).
+        self.robot_cell = self.r_robot + 2 * ROBOT_CELL_STEPS * self.step_len
+        self._none = np.empty(0, np.int64)
+        self.left = self._none
+        self.ignoring = False      # some robot disregards an object (ignore >= 0)
+
+    # Sec. II, IV: a resting robot leaves the nest with probability P1 per control step.
+    def leave(self, st: _State, step: int, u_leave, u_type):
+        li = ((st.phase == RESTING) & (u_leave < st.p1)).nonzero()[0]
+        if li.size == 0:
+            return
+        st.phase = _put(st.phase, li, SEARCHING)
+        st.timer = _put(st.timer, li, self.model.search_steps)
+        st.trips = _put(st.trips, li, st.trips[li] + 1)
+        # A resting robot is not queried for objects (see ``arrive``); now it is, at once.
+        st.clear_until = _put(st.clear_until, li, -np.inf)
+        self.left = li
+        if self.model.modified:
+            # Sec. IV-B: assigned type k with probability P_obj-k / (P_obj-1 + P_obj-2).
+            p = rules.assignment_probability(st.pobj.take(li, axis=0))
+            st.assigned = _put(st.assigned, li, np.where(u_type[li] < p, 1, 2).astype(np.int8))
+        self.log.events(LEAVE, step, li, st.assigned[li], -1, st)
+
+    def sense(self, st: _State, step: int, active):
+        """Contacts at the current positions.
+
+        Returns:
+            other: (B*N,) flat index of the robot in contact, -1 none (neighbours.robot_contacts);
+            q: robots queried for objects; any_q, hit_q: their contacts (ObjectContacts.query).
+        """
+        B, N = self.B, self.N
+        if self.robot_rows:
+            # Only active robots whose robot clearance ran out are queried. A robot that just
+            # left the nest is new to the others: it and the robots that could reach it query.
+            li, self.left = self.left, self._none
+            xs, ys, act = st.x.reshape(B, N), st.y.reshape(B, N), active.reshape(B, N)
+            if self.robot_grid:
+                index = neighbours.RobotIndex(xs, ys, act, self.robot_cell)
+                reset = index.near(li, self.robot_cell)
+            elif li.size:
+                rows = self.trial[li][:, None] * N + np.arange(N)
+                reach = self.r_robot + (st.robot_clear_until[rows] - step + 1) * 2 * self.step_len
+                dx, dy = st.x[rows] - st.x[li][:, None], st.y[rows] - st.y[li][:, None]
+                reset = rows[dx * dx + dy * dy < reach * reach]
+            if li.size:
+                st.robot_clear_until = _put(st.robot_clear_until, np.concatenate([li, reset]), -np.inf)
+            rq = (active & (st.robot_clear_until < step)).nonzero()[0]
+            if self.robot_grid:
+                o, d2min = index.contacts(rq, self.r_robot)
+            else:
+                o, d2min = neighbours.robot_contacts_rows(xs, ys, act, self.r_robot, rq, method="dense")
+            other = np.full(B * N, -1, np.int64)
+            other[rq] = o
+            free = np.floor(np.sqrt(d2min) * self._rfree_a - self._rfree_b)
+            free += step
+            st.robot_clear_until = _put(st.robot_clear_until, rq, free)
+        else:
+            other = neighbours.robot_contacts(st.x.reshape(B, N), st.y.reshape(B, N), active.reshape(B, N), self.r_robot)
+        # Only robots whose object clearance ran out are queried; the others touch nothing.
+        q = (st.clear_until < step).nonzero()[0]
+        any_q, hit_q, still, d2min = self.contacts.query(st.x[q], st.y[q], self.trial[q], st.ignore[q])
+        # Steps the robot cannot reach an object in, less one for safety (module docstring).
+        free = np.floor(np.sqrt(d2min) * self._free_a - self._free_b)
+        free += step
+        st.clear_until = _put(st.clear_until, q, free)
+        keep = q[still]
+        if keep.size or self.ignoring:
+            # Sec. II-A-3: the object a robot failed on is disregarded until it is out of reach.
+            ignore = np.full_like(st.ignore, -1)
+            ignore[keep] = st.ignore[keep]
+            st.ignore = ignore
+            self.ignoring = keep.size > 0
+        return other, q, any_q, hit_q
+
+    def pick_up(self, st: _State, step: int, q, hit_q, u_pick):
+        """Sec. II-A-3: a searching robot touching an object attempts a pick-up (modified: only
+        objects of its assigned type; others are obstacles).
+
+        Returns:
+            (robots that bounce off an object, ascending; the flat object each bounces off).
+        """
+        sel = (hit_q >= 0) & (st.phase[q] == SEARCHING)
+        t = q[sel]
+        if t.size == 0:
+            return t, t
+        j = hit_q[sel]
+        g = self.trial[t] * self.M + j
+        kind = self.kind_flat[g]
+        attempt = (kind == st.assigned[t]) if self.model.modified else np.ones(t.size, bool)
+        grab = attempt & (u_pick[t] < st.capability.reshape(-1)[2 * t + kind - 1])
+        picked = grab
+        gi = grab.nonzero()[0]
+        if gi.size > 1:
+            # Two robots grabbing one object in one step: the lower robot index gets it; the
+            # other attempt has no effect and no event (docs/model.md).
+            _, first = np.unique(g[gi], return_index=True)
+            if first.size < gi.size:
+                picked = np.zeros_like(grab)
+                picked[gi[first]] = True
+        failed = attempt & ~grab
+        bump = failed | ~attempt
+        if not attempt.any():
+            return t[bump], g[bump]
+        pk = picked.nonzero()[0]
+        if pk.size:
+            tp, gp = t[pk], g[pk]
+            self.objs.on_floor.reshape(-1)[gp] = False
+            self.contacts.picked(self.trial[tp], j[pk])
+            self.log.objects(gp, step, self.objs.pos.reshape(-1, 2).take(gp, axis=0), PICKED)
+            st.phase = _put(st.phase, tp, RETURNING)
+            st.carrying = _put(st.carrying, tp, kind[pk])
+            st.carried = _put(st.carried, tp, j[pk].astype(np.int32))
+        if failed.any():
+            st.ignore = _put(st.ignore, t[failed], j[failed].astype(np.int32))
+            self.ignoring = True
+        done = picked | failed
+        td = t[done]
+        if self.model.pickup_per_attempt:
+            self._update_pobj(st, td, kind[done], picked[done])
+        self.log.events(np.where(picked[done], PICKUP_SUCCESS, PICKUP_FAILURE), step, td,
+                        kind[done], j[done], st)
+        return t[bump], g[bump]
+
+    def _update_pobj(self, st: _State, idx, kind, success):
+        # Sec. IV-B, Algorithm 2: VDR on P_obj-k of the event's type only; other type untouched.
+        slot = 2 * idx + kind.astype(np.int64) - 1
+        k = kind - 1
+        p, ns, nf = rules.vdr(st.pobj.reshape(-1)[slot], st.n_succ_obj.reshape(-1)[slot],
+                              st.n_fail_obj.reshape(-1)[slot], success, ~success,
+                              self.pmin_o[k], self.pmax_o[k], self.delta_o[k])
+        st.pobj = _put(st.pobj.reshape(-1), slot, p).reshape(-1, 2)
+        st.n_succ_obj = _put(st.n_succ_obj.reshape(-1), slot, ns).reshape(-1, 2)
+        st.n_fail_obj = _put(st.n_fail_obj.reshape(-1), slot, nf).reshape(-1, 2)
+
+    def move(self, st: _State, returning, active, bump, bump_obj, other, q, any_q, c, s, bx, by):
+        """Searching motion (Sec. II-A) and returning motion (Sec. II-B) of every active robot.
+
+        Args:
+            returning, active: (B*N,) masks from before this step's pick-ups.
+            bump, bump_obj: robots that bounce off an object, the flat object of each.
+            other: (B*N,) robot contacts; q, any_q: object-query rows and their any-hit.
+            c, s: (B*N,) cos and sin of the heading noise; bx, by: (B*N,) bounce headings
+                (callables of the rows that need them).
+        Returns:
+            (B*N,) bool, the robots still searching.
+        """
+        x, y, hx, hy = st.x, st.y, st.hx, st.hy
+        still = st.phase == SEARCHING
+        r2 = x * x
+        r2 += y * y
+        rx, ry = _unit(x, y)
+        # No contact: forward, the heading turned by noise; returning (or just loaded): to the
+        # origin; resting: unchanged.
+        back = st.phase == RETURNING
+        nx = np.where(still, hx * c - hy * s, np.where(back, -rx, hx))
+        ny = np.where(still, hx * s + hy * c, np.where(back, -ry, hy))
+
+        # Sec. II-A-2..5: bounce off an object just failed on or not of the assigned type, else
+        # a robot, else the nest boundary (not carrying); off the wall in any case.
+        gap = self.arena.wall_gap_xy(x, y)
+        has_other = other >= 0
+        near = r2 < self.r_nest2
+        near |= gap < self.wall_margin
+        near |= has_other
+        if bump.size:
+            near[bump] = True
+        cand = (still & near).nonzero()[0]
+        if cand.size:
+            chx, chy, crx, cry = hx[cand], hy[cand], rx[cand], ry[cand]
+            if bump.size:
+                ho = np.zeros(still.size, bool)
+                ho[bump] = True
+                ho = ho[cand]
+                hr = ~ho & has_other[cand]
+                hn = ~ho & ~hr
+            else:
+                ho = None
+                hr = has_other[cand]
+                hn = ~hr
+            hn &= r2[cand] < self.r_nest2
+            hn &= chx * crx + chy * cry < 0
+            wall = gap[cand] < self.wall_margin
+            bouncing = hr | hn
+            if ho is not None:
+                bouncing |= ho
+            if wall.any():
+                wx, wy = self.arena.wall_normal_xy(x[cand], y[cand])
+                wall &= chx * wx + chy * wy > 0
+                bouncing |= wall
+            bi = bouncing.nonzero()[0]
+            if bi.size:
+                rows = cand[bi]
+                ax, ay = crx[bi], cry[bi]
+                sel = hr[bi].nonzero()[0]
+                if sel.size:
+                    r, o = rows[sel], other[rows[sel]]
+                    ax[sel], ay[sel] = _unit(x[r] - x[o], y[r] - y[o])
+                if ho is not None:
+                    sel = ho[bi].nonzero()[0]
+                    if sel.size:
+                        r = rows[sel]
+                        og = bump_obj[np.searchsorted(bump, r)]
+                        ax[sel], ay[sel] = _unit(x[r] - self.contacts.x[og], y[r] - self.contacts.y[og])
+                if wall.any():
+                    sel = wall[bi].nonzero()[0]
+                    ax[sel], ay[sel] = -wx[bi[sel]], -wy[bi[sel]]
+                # A uniform heading in the half-plane pointing along ``away``.
+                ux, uy = bx(rows), by(rows)
+                flip = ux * ax + uy * ay < 0
+                nx[rows] = np.where(flip, -ux, ux)
+                ny[rows] = np.where(flip, -uy, uy)
+
+        # Sec. II-B: returning, off a robot the opposed direction; along an object's edge, on
+        # the side nearer the nest; the nest boundary is free.
+        ret_contact = returning & has_other
+        oq = q[any_q >= 0]
+        if oq.size:
+            ret_contact[oq] |= returning[oq]
+        ri = ret_contact.nonzero()[0]
+        if ri.size:
+            o = other[ri]
+            sel = (o >= 0).nonzero()[0]
+            if sel.size:
+                r = ri[sel]
+                nx[r], ny[r] = _unit(x[r] - x[o[sel]], y[r] - y[o[sel]])
+            r = ri[o < 0]
+            if r.size:
+                # Contact with an object only (a robot contact takes precedence).
+                g = self.trial[r] * self.M + any_q[np.searchsorted(q, r)]
+                ax, ay = _unit(x[r] - self.contacts.x[g], y[r] - self.contacts.y[g])
+                tx, ty = -ay, ax
+                flip = tx * -rx[r] + ty * -ry[r] < 0
+                nx[r] = np.where(flip, -tx, tx)
+                ny[r] = np.where(flip, -ty, ty)
+        st.hx, st.hy = nx, ny
+        L = self.step_len
+        st.x, st.y = self.arena.clamp_xy(np.where(active, x + L * nx, x), np.where(active, y + L * ny, y), self.radius)
+        return still
+
+    def timeout(self, st: _State, step: int, still):
+        """Sec. II, Table III: the search timer runs out -> failure, return home."""
+        st.timer = st.timer - still
+        ti = (still & (st.timer <= 0)).nonzero()[0]
+        if ti.size == 0:
+            return
+        lv = self.lv
+        st.phase = _put(st.phase, ti, RETURNING)
+        st.ignore = _put(st.ignore, ti, -1)
+        st.failures = _put(st.failures, ti, st.failures[ti] + 1)
+        # Algorithm 1: VDR failure for P1; trip mode: P_obj failure of the assigned type.
+        p, ns, nf = rules.vdr(st.p1[ti], st.n_succ[ti], st.n_fail[ti], False, True, lv.p_min, lv.p_max, lv.delta)
+        st.p1, st.n_succ, st.n_fail = _put(st.p1, ti, p), _put(st.n_succ, ti, ns), _put(st.n_fail, ti, nf)
+        if self.model.modified and not self.model.pickup_per_attempt:
+            self._update_pobj(st, ti, st.assigned[ti], np.zeros(ti.size, bool))
+        self.log.events(TIMEOUT, step, ti, st.assigned[ti], -1, st)
+
+    def arrive(self, st: _State, step: int):
+        """Sec. II-B: entering the nest ends the trip; a carried object is delivered (success)."""
+        r2 = st.x * st.x
+        r2 += st.y * st.y
+        ai = ((st.phase == RETURNING) & (r2 < self.nest2)).nonzero()[0]
+        if ai.size == 0:
+            return
+        lv = self.lv
+        ctype, cobj = st.carrying[ai], st.carried[ai]
+        deliver = ctype > 0
+        di = ai[deliver]
+        st.phase = _put(st.phase, ai, RESTING)
+        # A resting robot is queried for objects only while it disregards one (``sense``).
+        st.clear_until = _put(st.clear_until, ai, np.where(st.ignore[ai] >= 0, st.clear_until[ai], np.inf))
+        if di.size:
+            st.successes = _put(st.successes, di, st.successes[di] + 1)
+            p, ns, nf = rules.vdr(st.p1[di], st.n_succ[di], st.n_fail[di], True, False, lv.p_min, lv.p_max, lv.delta)
+            st.p1, st.n_succ, st.n_fail = _put(st.p1, di, p), _put(st.n_succ, di, ns), _put(st.n_fail, di, nf)
+            if self.model.modified and not self.model.pickup_per_attempt:
+                self._update_pobj(st, di, ctype[deliver], np.ones(di.size, bool))
+        st.carrying = _put(st.carrying, ai, 0)
+        st.carried = _put(st.carried, ai, -1)
+        st.assigned = _put(st.assigned, ai, 0)
+        self.log.events(ARRIVE, step, ai, np.where(deliver, ctype, np.int8(0)), np.where(deliver, cobj, -1), st)
+        if di.size:
+            self.respawn(st, step, self.trial[di], cobj[deliver].astype(np.int64))
+
+    def respawn(self, st: _State, step: int, bs, js):
+        """Sec. III-A: a delivered object reappears at a random free place, same type.
+
+        Deliveries are placed in order within a trial (each sees the ones before it) and in
+        parallel across trials: round r places the r-th delivery of every trial that has one.
+        """
+        objs, M, N = self.objs, self.M, self.N
+        np.add.at(self.delivered, (bs, objs.kind[js] - 1), 1)
+        first = np.searchsorted(bs, bs)                 # bs is ascending
+        rank = np.arange(bs.size) - first
+        near = []
+        for r in range(int(rank.max()) + 1):
+            sel = rank == r
+            b, j = bs[sel], js[sel]
+            px, py = np.empty(b.size), np.empty(b.size)
+            todo = np.arange(b.size)
+            while todo.size:
+                pools = np.stack([self.pools[t].next() for t in b[todo].tolist()])     # (R, POOL, 2)
+                free = ~self.contacts.occupied(pools[..., 0], pools[..., 1], b[todo], self.place_dist)
+                found = free.any(axis=1)
+                k = free.argmax(axis=1)
+                done = found.nonzero()[0]
+                px[todo[done]] = pools[done, k[done], 0]
+                py[todo[done]] = pools[done, k[done], 1]
+                todo = todo[~found]
+            objs.pos[b, j, 0], objs.pos[b, j, 1] = px, py
+            objs.on_floor[b, j] = True
+            self.contacts.placed(b, j, px, py)
+            self.log.objects(b * M + j, step, np.stack([px, py], axis=1), PLACED)
+            # A robot of the trial that was clear of objects may now be near the new one.
+            rows = b[:, None] * N + np.arange(N)
+            reach = self.r_object + (st.clear_until[rows] - step + 1) * self.step_len
+            dx, dy = st.x[rows] - px[:, None], st.y[rows] - py[:, None]
+            near.append(rows[dx * dx + dy * dy < reach * reach])
+        near = np.concatenate(near)
+        if near.size:
+            st.clear_until = _put(st.clear_until, near, np.minimum(st.clear_until[near], step))
+
+
+def _check_finite(st: _State, objs: Objects, step: int, seeds: Sequence[int], N: int, modified: bool) -> None:
+    """Guard (docs/reliability.md): stop at the first non-finite quantity, naming it, the step
+    and the trial's seed. Run at every recorded step, before the values are recorded."""
+    checks = [("robot position", np.stack([st.x, st.y])), ("robot heading", np.stack([st.hx, st.hy])),
+              ("P1", st.p1[None])]
+    if modified:
+        checks.append(("P_obj", st.pobj.T))
+    for name, a in checks:
+        bad = ~np.isfinite(a).all(axis=0)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise SimulationError(f"non-finite {name} at step {step} (trial seed {seeds[row // N]}, robot {row % N})")
+    bad = ~np.isfinite(objs.pos).all(axis=(1, 2))
+    if bad.any():
+        raise SimulationError(f"non-finite object position at step {step} (trial seed {seeds[int(np.flatnonzero(bad)[0])]})")
 
 
 def run(model: Model, seeds: Sequence[int], block: int = 128,
-        observer: Optional[Callable[[int, Swarm, Objects], None]] = None) -> list[TrialRecord]:
+        observer: Optional[Callable[[int, Swarm, Objects], None]] = None,
+        progress: Optional[Callable[[int], None]] = None) -> list[TrialRecord]:
     """Simulate one trial per seed as one batch.
 
     Args:
         model: validated parameters (``Model.from_config``); the seed inside it is ignored.
         seeds: one seed per trial.
         block: steps of random draws fetched at once (does not change the results).
-        observer: called as ``observer(step, swarm, objects)`` after every step (tests only).
+        observer: called as ``observer(step, swarm, objects)`` after every step (tests only);
+            ``swarm`` is built for the call, ``objects`` is the loop's own (updated in place).
+        progress: called as ``progress(steps_done)`` once per block of steps and at the end.
+    Returns:
+        one ``TrialRecord`` per seed, in the order of ``seeds``.
     """
     cfg = model.cfg
     arena = Arena.from_config(cfg.arena)
@@ -191,189 +738,73 @@ def run(model: Model, seeds: Sequence[int], block: int = 128,
     swarm, objs = init(model, streams, arena)
     B, N = swarm.p1.shape
     M = len(objs.kind)
-    rb = cfg.robot
-    step_len = rb.speed * cfg.timing.dt
-    r_robot = 2 * rb.radius + rb.clearance
-    r_object = rb.radius + cfg.swarm.object_radius + rb.clearance
-    r_nest = arena.nest_radius + rb.radius + rb.clearance
-    lv = cfg.algorithm.leave
-    pmin_o, pmax_o, delta_o = (np.array(v) for v in (model.pobj_min, model.pobj_max, model.pobj_delta))
-    types = np.array([1, 2], dtype=np.int8)
-    bb = np.arange(B)[:, None]
+    st = _State.from_swarm(swarm)
+    log = _Log(N, M)
+    margin = cfg.swarm.object_radius + cfg.robot.clearance
+    pools = [_FloorPools(arena, g, margin) for g in streams.respawn]
+    sim = _Stepper(model, arena, objs, B, N, log, pools)
+    log.objects(np.arange(B * M), 0, objs.pos.reshape(-1, 2).copy(), PLACED)
 
-    log = _Log()
-    for b in range(B):
-        log.objects(np.full(M, b), np.arange(M), objs.kind, 0, objs.pos[b], PLACED)
     n_rec = model.n_steps // model.record_every + 1
-    traj = {k: np.empty((n_rec, B, N), dt) for k, dt in
-            (("step", np.int64), ("x", float), ("y", float), ("phase", np.int8), ("carrying", np.int8),
+    traj = {k: np.empty((n_rec, B * N), dt) for k, dt in
+            (("x", float), ("y", float), ("phase", np.int8), ("carrying", np.int8),
              ("p1", float), ("pobj1", float), ("pobj2", float))}
+    rec_steps = np.empty(n_rec, np.int64)
 
     def record(i, step):
-        traj["step"][i] = step
-        traj["x"][i] = swarm.pos[..., 0]; traj["y"][i] = swarm.pos[..., 1]
-        traj["phase"][i] = swarm.phase; traj["carrying"][i] = swarm.carrying
-        traj["p1"][i] = swarm.p1; traj["pobj1"][i] = swarm.pobj[..., 0]; traj["pobj2"][i] = swarm.pobj[..., 1]
-
-    def update_pobj(success, failure, kind):
-        # Sec. IV-B, Algorithm 2: VDR on P_obj-k of the event's type only; other type untouched.
-        onehot = kind[..., None] == types
-        swarm.pobj, swarm.n_succ_obj, swarm.n_fail_obj = rules.vdr(
-            swarm.pobj, swarm.n_succ_obj, swarm.n_fail_obj,
-            success[..., None] & onehot, failure[..., None] & onehot, pmin_o, pmax_o, delta_o)
+        rec_steps[i] = step
+        traj["x"][i] = st.x; traj["y"][i] = st.y
+        traj["phase"][i] = st.phase; traj["carrying"][i] = st.carrying
+        traj["p1"][i] = st.p1; traj["pobj1"][i] = st.pobj[:, 0]; traj["pobj2"][i] = st.pobj[:, 1]
 
     record(0, 0)
-    delivered = np.zeros((B, 2), np.int64)
-    minus1 = np.full((B, N), -1, np.int32)
-    zero8 = np.zeros((B, N), np.int8)
+    noise = cfg.robot.heading_noise
+    # Small batches: the bounce headings of a block in one go; large: only where needed.
+    bulk_bounce = B * N <= 4096
+    k = blk = streams.block
     for step in range(1, model.n_steps + 1):
-        u = streams.draws()
+        if k == blk:
+            if progress is not None and step > 1:
+                progress(step - 1)
+            blk = min(streams.block, model.n_steps - step + 1)
+            u = streams.block_draws(blk)
+            ang = (2 * u[:, U_NOISE] - 1) * noise
+            cos, sin = np.cos(ang), np.sin(ang)
+            if bulk_bounce:
+                a = 2 * np.pi * u[:, U_BOUNCE]
+                bcos, bsin = np.cos(a), np.sin(a)
+            k = 0
+        uk = u[k]
+        if bulk_bounce:
+            bx, by = bcos[k].take, bsin[k].take
+        else:
+            ub = uk[U_BOUNCE]
+            bx = lambda rows: np.cos(2 * np.pi * ub[rows])
+            by = lambda rows: np.sin(2 * np.pi * ub[rows])
 
-        # Sec. II, IV: a resting robot leaves the nest with probability P1 per control step.
-        leaving = (swarm.phase == RESTING) & (u[:, U_LEAVE] < swarm.p1)
-        if leaving.any():
-            swarm.phase = np.where(leaving, SEARCHING, swarm.phase).astype(np.int8)
-            swarm.timer = np.where(leaving, model.search_steps, swarm.timer)
-            swarm.trips = swarm.trips + leaving
-            if model.modified:
-                # Sec. IV-B: assigned type k with probability P_obj-k / (P_obj-1 + P_obj-2).
-                k = np.where(u[:, U_TYPE] < rules.assignment_probability(swarm.pobj), 1, 2).astype(np.int8)
-                swarm.assigned = np.where(leaving, k, swarm.assigned).astype(np.int8)
-            log.events(leaving, LEAVE, step, swarm, swarm.assigned, minus1)
-
-        searching = swarm.phase == SEARCHING
-        returning = swarm.phase == RETURNING
-        active = searching | returning
-        # Sense: contacts at the current positions.
-        other = neighbours.nearest_robot(swarm.pos, active, r_robot)
-        any_obj, obj, still = neighbours.nearest_object(swarm.pos, objs.pos, objs.on_floor, r_object, swarm.ignore)
-        swarm.ignore = np.where(still, swarm.ignore, -1).astype(np.int32)
-
-        # Sec. II-A-3: contact with an object while searching: attempt a pick-up (modified: only
-        # objects of the assigned type; others are obstacles).
-        touching = searching & (obj >= 0)
-        okind = objs.kind[np.maximum(obj, 0)]
-        attempt = touching & ((okind == swarm.assigned) if model.modified else True)
-        obstacle = touching & ~attempt
-        cap = np.take_along_axis(swarm.capability, (np.maximum(okind, 1) - 1)[..., None].astype(np.intp), axis=2)[..., 0]
-        grab = attempt & (u[:, U_PICK] < cap)
-        picked, failed = grab, attempt & ~grab
-        if grab.sum() > 1:
-            # Two robots grabbing one object in one step: the lower robot index gets it; the
-            # other attempt has no effect and no event (docs/model.md).
-            gb, gn = np.nonzero(grab)
-            key = gb * M + obj[gb, gn]
-            _, first = np.unique(key, return_index=True)
-            picked = np.zeros_like(grab)
-            picked[gb[first], gn[first]] = True
-        if attempt.any():
-            if picked.any():
-                pb, pn = np.nonzero(picked)
-                pj = obj[pb, pn]
-                objs.on_floor[pb, pj] = False
-                log.objects(pb, pj, objs.kind, step, objs.pos[pb, pj], PICKED)
-                swarm.phase = np.where(picked, RETURNING, swarm.phase).astype(np.int8)
-                swarm.carrying = np.where(picked, okind, swarm.carrying).astype(np.int8)
-                swarm.carried = np.where(picked, obj, swarm.carried).astype(np.int32)
-            swarm.ignore = np.where(failed, obj, swarm.ignore).astype(np.int32)
-            if model.pickup_per_attempt:
-                update_pobj(picked, failed, okind)
-            done = picked | failed
-            log.events(done, np.where(picked, PICKUP_SUCCESS, PICKUP_FAILURE), step, swarm,
-                       np.where(done, okind, 0), np.where(done, obj, -1))
-
-        # Searching motion (Sec. II-A): bounce off objects, robots, the nest and the wall, else
-        # move forward with the heading perturbed by noise.
-        pos, head = swarm.pos, swarm.heading
-        still_searching = searching & ~picked
-        obj_away = _unit(pos - objs.pos[bb, np.maximum(obj, 0)])
-        rob_away = _unit(pos - pos[bb, np.maximum(other, 0)])
-        radial = _unit(pos)
-        gap = arena.wall_gap(pos)
-        normal = arena.wall_normal(pos)
-        hit_obj = failed | obstacle
-        hit_rob = ~hit_obj & (other >= 0)
-        r2 = np.einsum("bnk,bnk->bn", pos, pos)
-        hit_nest = ~hit_obj & ~hit_rob & (r2 < r_nest * r_nest) & (np.einsum("bnk,bnk->bn", head, radial) < 0)
-        hit_wall = (gap < rb.radius + rb.clearance) & (np.einsum("bnk,bnk->bn", head, normal) > 0)
-        away = np.where(hit_wall[..., None], -normal,
-               np.where(hit_obj[..., None], obj_away, np.where(hit_rob[..., None], rob_away, radial)))
-        bounce = still_searching & (hit_obj | hit_rob | hit_nest | hit_wall)
-        ang = (2 * u[:, U_NOISE] - 1) * rb.heading_noise
-        c, s = np.cos(ang), np.sin(ang)
-        noisy = np.stack([head[..., 0] * c - head[..., 1] * s, head[..., 0] * s + head[..., 1] * c], axis=-1)
-        new_head = np.where(bounce[..., None], _random_away(u[:, U_BOUNCE], away), noisy)
-
-        # Returning motion (Sec. II-B): head for the origin; off a robot, the opposed direction;
-        # along an object's edge, on the side nearer the nest; the nest boundary is free.
-        to_nest = -radial
-        any_away = _unit(pos - objs.pos[bb, np.maximum(any_obj, 0)])
-        tangent = np.stack([-any_away[..., 1], any_away[..., 0]], axis=-1)
-        tangent = np.where((np.einsum("bnk,bnk->bn", tangent, to_nest) < 0)[..., None], -tangent, tangent)
-        ret_head = np.where((returning & (other >= 0))[..., None], rob_away,
-                   np.where((returning & (any_obj >= 0))[..., None], tangent, to_nest))
-        heading = np.where(still_searching[..., None], new_head,
-                  np.where((returning | picked)[..., None], ret_head, head))
-        moving = (still_searching | returning | picked)[..., None]
-        swarm.heading = heading
-        swarm.pos = arena.clamp(np.where(moving, pos + step_len * heading, pos), rb.radius)
-
-        # Sec. II, Table III: the search timer runs out -> failure, return home.
-        swarm.timer = np.where(swarm.phase == SEARCHING, swarm.timer - 1, swarm.timer)
-        timeout = (swarm.phase == SEARCHING) & (swarm.timer <= 0)
-        if timeout.any():
-            swarm.phase = np.where(timeout, RETURNING, swarm.phase).astype(np.int8)
-            swarm.ignore = np.where(timeout, -1, swarm.ignore).astype(np.int32)
-            swarm.failures = swarm.failures + timeout
-            # Algorithm 1: VDR failure for P1; trip mode: P_obj failure of the assigned type.
-            swarm.p1, swarm.n_succ, swarm.n_fail = rules.vdr(
-                swarm.p1, swarm.n_succ, swarm.n_fail, False, timeout, lv.p_min, lv.p_max, lv.delta)
-            if model.modified and not model.pickup_per_attempt:
-                update_pobj(False, timeout, swarm.assigned)
-            log.events(timeout, TIMEOUT, step, swarm, swarm.assigned, minus1)
-
-        # Sec. II-B: entering the nest ends the trip; a carried object is delivered (success).
-        r2 = np.einsum("bnk,bnk->bn", swarm.pos, swarm.pos)
-        arrive = (swarm.phase == RETURNING) & (r2 < arena.nest_radius ** 2)
-        if arrive.any():
-            deliver = arrive & (swarm.carrying > 0)
-            carried_type, carried_obj = swarm.carrying.copy(), swarm.carried.copy()
-            swarm.phase = np.where(arrive, RESTING, swarm.phase).astype(np.int8)
-            swarm.successes = swarm.successes + deliver
-            swarm.p1, swarm.n_succ, swarm.n_fail = rules.vdr(
-                swarm.p1, swarm.n_succ, swarm.n_fail, deliver, False, lv.p_min, lv.p_max, lv.delta)
-            if model.modified and not model.pickup_per_attempt:
-                update_pobj(deliver, False, carried_type)
-            swarm.carrying = np.where(arrive, 0, swarm.carrying).astype(np.int8)
-            swarm.carried = np.where(arrive, -1, swarm.carried).astype(np.int32)
-            swarm.assigned = np.where(arrive, 0, swarm.assigned).astype(np.int8)
-            log.events(arrive, ARRIVE, step, swarm, np.where(deliver, carried_type, zero8),
-                       np.where(deliver, carried_obj, -1))
-            if deliver.any():
-                # Sec. III-A: a delivered object reappears at a random free place, same type.
-                db, dn = np.nonzero(deliver)
-                for b, n in zip(db, dn):
-                    j = carried_obj[b, n]
-                    k = objs.kind[j]
-                    delivered[b, k - 1] += 1
-                    p = _place_objects(arena, streams.respawn[b], objs.kind[j:j + 1], cfg.swarm.object_radius,
-                                       rb.clearance, existing=objs.pos[b][objs.on_floor[b]])
-                    objs.pos[b, j] = p[0]
-                    objs.on_floor[b, j] = True
-                    log.objects(b, j, objs.kind, step, p, PLACED)
+        sim.leave(st, step, uk[U_LEAVE], uk[U_TYPE])
+        returning = st.phase == RETURNING
+        active = st.phase != RESTING
+        other, q, any_q, hit_q = sim.sense(st, step, active)
+        bump, bump_obj = sim.pick_up(st, step, q, hit_q, uk[U_PICK])
+        still = sim.move(st, returning, active, bump, bump_obj, other, q, any_q, cos[k], sin[k], bx, by)
+        sim.timeout(st, step, still)
+        sim.arrive(st, step)
+        k += 1
 
         if step % model.record_every == 0:
-            if not np.isfinite(swarm.pos).all():
-                raise SimulationError(f"non-finite robot position at step {step}")
-            if not np.isfinite(swarm.p1).all():
-                raise SimulationError(f"non-finite P1 at step {step}")
+            _check_finite(st, objs, step, seeds, N, model.modified)
             record(step // model.record_every, step)
         if observer is not None:
-            observer(step, swarm, objs)
+            observer(step, st.swarm(B, N), objs)
 
-    events = _Log.split(log.ev, B)
-    objects = _Log.split(log.ob, B)
-    p1_0 = float(lv.p_initial)
+    if progress is not None:
+        progress(model.n_steps)
+    swarm = st.swarm(B, N)
+    events = log.split_events(B)
+    objects = log.split_objects(B, objs.kind)
+    p1_0 = float(cfg.algorithm.leave.p_initial)
+    traj3 = {k: v.reshape(n_rec, B, N) for k, v in traj.items()}
     out = []
     for b, seed in enumerate(seeds):
         robots = {
@@ -385,10 +816,10 @@ def run(model: Model, seeds: Sequence[int], block: int = 128,
             "pobj2_final": swarm.pobj[b, :, 1].copy(),
             "trips": swarm.trips[b].copy(), "successes": swarm.successes[b].copy(), "failures": swarm.failures[b].copy(),
         }
-        tr = {k: v[:, b, :].reshape(-1) for k, v in traj.items()}
-        tr["step"] = np.repeat(traj["step"][:, b, 0], N)
+        tr = {"step": np.repeat(rec_steps, N)}
+        tr.update({k: v[:, b, :].reshape(-1) for k, v in traj3.items()})
         tr["robot"] = np.tile(np.arange(N), n_rec)
         out.append(TrialRecord(seed=int(seed), robots=robots, events=events[b], trajectories=tr,
                                objects=objects[b], n_steps=model.n_steps,
-                               delivered=(int(delivered[b, 0]), int(delivered[b, 1]))))
+                               delivered=(int(sim.delivered[b, 0]), int(sim.delivered[b, 1]))))
     return out

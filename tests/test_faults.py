@@ -309,10 +309,25 @@ def _poison_position(monkeypatch):
             monkeypatch.setattr(Arena, name, poisoned(getattr(Arena, name), xy))
 
 
-@pytest.mark.parametrize("quantity,poison", [("P1", _poison_p1), ("position", _poison_position)])
+def _poison_pobj(monkeypatch):
+    """From step 3 on, P_obj-2 of robot 0 is NaN (P1 and the positions stay finite)."""
+    real = trial._Stepper.leave
+
+    def leave(self, st, step, *a):
+        real(self, st, step, *a)
+        if step >= 3:
+            st.pobj = st.pobj.copy()
+            st.pobj[0, 1] = np.nan
+
+    monkeypatch.setattr(trial._Stepper, "leave", leave)
+
+
+@pytest.mark.parametrize("quantity,poison", [("P1", _poison_p1), ("position", _poison_position),
+                                             ("P_obj", _poison_pobj)])
 def test_non_finite_state_stops_the_run_naming_quantity_and_step(tmp_path, monkeypatch, cfgs, quantity, poison):
     root = tmp_path / "store"
     poison(monkeypatch)
-    with pytest.raises(trial.SimulationError, match=rf"non-finite {'robot ' if quantity == 'position' else ''}{quantity} at step \d+"):
+    with pytest.raises(trial.SimulationError, match=rf"non-finite {'robot ' if quantity == 'position' else ''}"
+                                                    rf"{quantity} at step \d+ \(trial seed [01], robot \d+\)"):
         runs.execute(cfgs(root, (0, 1)))
     assert not list(root.glob("*/*/*.parquet"))

@@ -1,0 +1,250 @@
+"""Does a robot's P1 drift as its trip success rate predicts? (beyond the paper)
+
+    python -m pipelines.drift --store outputs/store --experiment set1 [--out outputs/figures]
+
+For every robot of every run: q, its trip success probability, estimated from its events as
+deliveries / (deliveries + timeouts) (``arrive`` events carrying an object; ``timeout``
+events); the observed drift of P1 per completed trip, (p1_final - p1_initial) / trips; and two
+predictions of that drift:
+
+- ``predicted``: the analytic drift of the VDR (paper Sec. IV-A, Algorithm 1) for trips that
+  succeed independently with probability q::
+
+      E[dP1 per trip] = delta * (q / (1 - q) - (1 - q) / q)
+
+  A success adds delta times the current run of successes, whose mean length given a success is
+  1 / (1 - q) (a geometric run); a failure subtracts delta times the current run of failures,
+  of mean 1 / q. Hence q * delta / (1 - q) - (1 - q) * delta / q. Zero at q = 1/2.
+- ``predicted_bounded``: the same independent-trials model simulated with the rule exactly as
+  the simulator applies it (bounds p_min, p_max; counters from 0; the robot's own number of
+  trips), averaged over seeded replicates. It keeps every assumption but the three listed last
+  below, so the gap between the two predictions shows what the bounds and the short run cost.
+
+Assumptions of the analytic formula, and where it breaks:
+
+- Trips are independent with one constant q. Crowding, the object layout and (modified
+  algorithm, Sec. IV-B) the assigned type, which changes as P_obj-1 and P_obj-2 learn, make q
+  vary in time; q is also estimated from the same trips it predicts (in-sample).
+- No bounds. A robot pinned at p_max keeps succeeding but P1 stops moving (and likewise at
+  p_min), so its observed drift is far below the formula's; with the paper's parameters many
+  robots end at a bound, so this is the main failure of the formula.
+- Stationary runs: the mean run length 1 / (1 - q) is reached only after many trips; counters
+  start at 0, and a robot makes a few dozen trips at most in a trial.
+- q near 0 or 1: the formula diverges (-inf at q = 0, +inf at q = 1). A robot whose trips all
+  failed or all succeeded has an infinite prediction: it is counted (``q_is_0``, ``q_is_1``)
+  and left out of the correlations of the analytic prediction; the bounded prediction is finite
+  for every robot.
+
+Outputs: ``drift_<experiment>.png`` (predicted against observed, both predictions) and
+``drift_<experiment>.json`` (correlations, counts) in ``--out`` (default outputs/figures).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from . import plotting
+from .load import Experiment, MissingData, load
+
+log = logging.getLogger(__name__)
+REPLICATES = 400
+CHUNK = 256  # robots simulated at once by bounded_drift
+MIN_TRIPS = 5
+
+
+def analytic_drift(q, delta: float) -> np.ndarray:
+    """delta * (q / (1 - q) - (1 - q) / q): expected change of P1 per trip, no bounds.
+
+    Args:
+        q: (n,) success probabilities; 0 and 1 give -inf and +inf.
+    """
+    q = np.asarray(q, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return delta * (q / (1 - q) - (1 - q) / q)
+
+
+def vdr_paths(outcomes, trips, rule: dict) -> np.ndarray:
+    """P1 after each robot's trips under the bounded VDR (Algorithm 1), from p_initial.
+
+    Args:
+        outcomes: (R, n, T) bool, True = success; trip k of robot i counts only if k < trips[i].
+        trips: (n,) trips per robot (<= T).
+        rule: p_initial, p_min, p_max, delta.
+
+    Returns:
+        (R, n) final P1.
+    """
+    outcomes = np.asarray(outcomes, dtype=bool)
+    R, n, T = outcomes.shape
+    trips = np.asarray(trips, dtype=np.int64)
+    p = np.full((R, n), float(rule["p_initial"]))
+    n_succ = np.zeros((R, n), np.int64)
+    n_fail = np.zeros((R, n), np.int64)
+    for k in range(T):
+        live = k < trips
+        succ, fail = live & outcomes[:, :, k], live & ~outcomes[:, :, k]
+        n_succ = np.where(succ, n_succ + 1, np.where(fail, 0, n_succ))
+        n_fail = np.where(fail, n_fail + 1, np.where(succ, 0, n_fail))
+        p = np.where(succ, np.minimum(rule["p_max"], p + n_succ * rule["delta"]), p)
+        p = np.where(fail, np.maximum(rule["p_min"], p - n_fail * rule["delta"]), p)
+    return p
+
+
+def bounded_drift(q, trips, rule: dict, rng: np.random.Generator, replicates: int = REPLICATES) -> np.ndarray:
+    """Mean (P1_end - P1_initial) / trips of the bounded VDR under independent trips.
+
+    Each robot makes its own number of trips, each a success with probability q, from
+    p_initial with both counters at 0, with the rule of Algorithm 1 and its bounds.
+
+    Args:
+        q: (n,) success probabilities.
+        trips: (n,) completed trips (>= 1).
+        rule: p_initial, p_min, p_max, delta.
+        rng: source of the simulated outcomes.
+
+    Returns:
+        (n,) mean drift per trip over ``replicates`` replicates.
+    """
+    q = np.asarray(q, dtype=float)
+    trips = np.asarray(trips, dtype=np.int64)
+    out = np.empty(len(q))
+    for i in range(0, len(q), CHUNK):  # bounded memory: replicates x CHUNK x trips outcomes at a time
+        qi, ti = q[i:i + CHUNK], trips[i:i + CHUNK]
+        outcomes = rng.random((replicates, len(qi), int(ti.max(initial=0)))) < qi[None, :, None]
+        out[i:i + CHUNK] = (vdr_paths(outcomes, ti, rule) - rule["p_initial"]).mean(axis=0) / np.maximum(ti, 1)
+    return out
+
+
+def per_robot(exp: Experiment) -> pd.DataFrame:
+    """One row per robot: run_id, seed, robot, capability_1/2, deliveries, timeouts, trips, q,
+    observed drift, p1_final, at_bound."""
+    ev = exp.events
+    deliveries = ev[(ev["kind"] == "arrive") & (ev["object_type"] > 0)].groupby(["run_id", "robot"]).size()
+    timeouts = ev[ev["kind"] == "timeout"].groupby(["run_id", "robot"]).size()
+    rb = exp.robots.set_index(["run_id", "robot"])
+    out = rb[["seed", "capability_1", "capability_2", "p1_initial", "p1_final", "successes", "failures"]].copy()
+    out["deliveries"] = deliveries.reindex(out.index, fill_value=0).astype(int)
+    out["timeouts"] = timeouts.reindex(out.index, fill_value=0).astype(int)
+    out["trips"] = out["deliveries"] + out["timeouts"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out["q"] = out["deliveries"] / out["trips"].where(out["trips"] > 0)
+        out["observed"] = (out["p1_final"] - out["p1_initial"]) / out["trips"].where(out["trips"] > 0)
+    lv = exp.leave
+    eps = 1e-12
+    out["at_bound"] = (out["p1_final"] <= lv["p_min"] + eps) | (out["p1_final"] >= lv["p_max"] - eps)
+    return out.reset_index()
+
+
+def _correlations(x: np.ndarray, y: np.ndarray) -> dict:
+    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return {"n": int(len(x)), "pearson_r": None, "spearman_rho": None, "slope": None, "mean_abs_error": None}
+    slope = float(np.polyfit(x, y, 1)[0])
+    return {"n": int(len(x)), "pearson_r": float(sps.pearsonr(x, y)[0]), "spearman_rho": float(sps.spearmanr(x, y)[0]),
+            "slope": slope, "mean_abs_error": float(np.mean(np.abs(y - x)))}
+
+
+def summarise(exp: Experiment, rng: np.random.Generator, min_trips: int = MIN_TRIPS) -> tuple[pd.DataFrame, dict]:
+    """Per-robot predictions and the numbers that compare them with the observed drift.
+
+    Robots with fewer than ``min_trips`` completed trips are kept in the table but left out of
+    the comparisons (their q is too noisy to test a formula with).
+    """
+    lv = exp.leave
+    df = per_robot(exp)
+    df["predicted"] = analytic_drift(df["q"].to_numpy(), lv["delta"])
+    used = df["trips"] >= min_trips
+    df["predicted_bounded"] = np.nan
+    df.loc[used, "predicted_bounded"] = bounded_drift(df.loc[used, "q"].to_numpy(), df.loc[used, "trips"].to_numpy(), lv, rng)
+    finite = used & np.isfinite(df["predicted"])
+    inner = finite & ~df["at_bound"]
+    summary = {
+        "experiment": exp.name, "n_runs": exp.n_runs, "n_robots": int(len(df)), "rule": lv, "min_trips": min_trips,
+        "formula": "delta * (q / (1 - q) - (1 - q) / q)",
+        "robots_used": int(used.sum()), "robots_few_trips": int((~used).sum()),
+        "q_is_0": int((used & (df["q"] == 0)).sum()), "q_is_1": int((used & (df["q"] == 1)).sum()),
+        "robots_at_bound": int((used & df["at_bound"]).sum()),
+        "events_agree_with_robot_table": bool(((df["deliveries"] == df["successes"]) & (df["timeouts"] == df["failures"])).all()),
+        "analytic": _correlations(df.loc[finite, "predicted"].to_numpy(), df.loc[finite, "observed"].to_numpy()),
+        "analytic_not_at_bound": _correlations(df.loc[inner, "predicted"].to_numpy(), df.loc[inner, "observed"].to_numpy()),
+        "bounded": _correlations(df.loc[used, "predicted_bounded"].to_numpy(), df.loc[used, "observed"].to_numpy()),
+        "replicates": REPLICATES,
+    }
+    return df, summary
+
+
+def plot(df: pd.DataFrame, summary: dict):
+    """Two panels: analytic and bounded prediction against the observed drift, coloured by q."""
+    fig, axes = plotting.figure(1, 2, size=(11.0, 4.8), layout="constrained")
+    used = df["trips"] >= summary["min_trips"]
+    panels = (("predicted", "analytic", "analytic: delta (q/(1-q) - (1-q)/q)"),
+              ("predicted_bounded", "bounded", "independent trips, bounded VDR (simulated)"))
+    for ax, (col, key, title) in zip(axes, panels):
+        d = df[used & np.isfinite(df[col])]
+        sc = ax.scatter(d[col], d["observed"], c=d["q"], cmap="viridis", vmin=0, vmax=1, s=14,
+                        edgecolors=np.where(d["at_bound"], "k", "none"), linewidths=0.6)
+        lo = float(np.nanmin([d[col].min(), d["observed"].min()])) if len(d) else -1.0
+        hi = float(np.nanmax([d[col].max(), d["observed"].max()])) if len(d) else 1.0
+        ax.plot([lo, hi], [lo, hi], color="tab:red", lw=1, label="observed = predicted")
+        c = summary[key]
+        ax.set_title(f"{title}\nn = {c['n']}, Pearson r = {plotting.fmt(c['pearson_r'])}, "
+                     f"Spearman = {plotting.fmt(c['spearman_rho'])}", fontsize=9)
+        ax.set_xlabel("predicted drift of P1 per trip")
+        ax.legend(loc="upper left", fontsize=8)
+    axes[0].set_ylabel("observed drift (p1_final - p1_initial) / trips")
+    fig.colorbar(sc, ax=axes, label="q = deliveries / (deliveries + timeouts)", shrink=0.9)
+    # q = 0 or 1 has an infinite analytic prediction: those robots are only in the right panel.
+    fig.suptitle(f"{summary['experiment']}: drift of P1 per trip under the VDR, {summary['robots_used']} robots with "
+                 f">= {summary['min_trips']} trips (black edge: final P1 at a bound; q = 0: {summary['q_is_0']}, "
+                 f"q = 1: {summary['q_is_1']}, not in the left panel)", fontsize=10)
+    return fig
+
+
+def write(df: pd.DataFrame, summary: dict, fig, out) -> tuple[Path, Path]:
+    """Save the figure and its numbers side by side: drift_<experiment>.png / .json."""
+    out = Path(out)
+    png = plotting.save(fig, out / f"drift_{summary['experiment']}.png")
+    js = out / f"drift_{summary['experiment']}.json"
+    js.write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json_default) + "\n")
+    return png, js
+
+
+def _json_default(x):
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return None if math.isnan(x) else float(x)
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipelines.drift", description="Predicted against observed drift of P1.")
+    ap.add_argument("--store", type=Path, required=True, help="results store root (forage's store.root)")
+    ap.add_argument("--experiment", default="set1")
+    ap.add_argument("--out", type=Path, default=Path("outputs/figures"))
+    ap.add_argument("--seed", type=int, default=0, help="seed of the simulated (bounded) prediction")
+    ap.add_argument("--min-trips", type=int, default=MIN_TRIPS)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        exp = load(args.store, args.experiment)
+    except MissingData as e:
+        print(f"pipelines.drift: {e}", file=sys.stderr)
+        return 2
+    df, summary = summarise(exp, np.random.default_rng(args.seed), args.min_trips)
+    png, js = write(df, summary, plot(df, summary), args.out)
+    log.info("drift: %s, %s (analytic r = %s, bounded r = %s)", png, js,
+             plotting.fmt(summary["analytic"]["pearson_r"]), plotting.fmt(summary["bounded"]["pearson_r"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,283 @@
+"""Trials as a batch axis, and the fast paths of the step (issue 5, docs/performance.md).
+
+A trial's records must be identical, bit for bit, whether it runs alone or at any position of
+a batch, whatever block of draws is used, and whichever internal path ran (dense or grid
+neighbour search, robot queries by clearance or not). The sweep command must give the same
+store through forage's batching launcher as through Hydra's basic launcher (one job at a time
+through the task function), and composing a sweep once per seed group must give the configs
+that composing every job gives.
+"""
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pandas as pd
+import pytest
+from hydra import initialize_config_module
+from hydra.core.config_store import ConfigStore
+from hydra.core.global_hydra import GlobalHydra
+from hydra.types import RunMode
+
+from forage import launcher, neighbours, store, trial
+from forage.arena import Arena
+from forage.config import Model
+
+SHORT = ("timing.duration=40", "timing.search_time=10")
+ALGORITHMS = {
+    "original": ("+experiment=set1",) + SHORT,
+    "modified-attempt": ("+experiment=set2",) + SHORT,
+    "modified-trip": ("+experiment=set2", "algorithm.pickup.update=trip") + SHORT,
+}
+SEEDS = (5, 6, 7)
+
+
+def assert_same_record(a: trial.TrialRecord, b: trial.TrialRecord, what: str) -> None:
+    """Every column of every table equal, values and dtypes (NaN equal to NaN)."""
+    assert (a.seed, a.n_steps, a.delivered) == (b.seed, b.n_steps, b.delivered), what
+    for table in ("robots", "events", "trajectories", "objects"):
+        ta, tb = getattr(a, table), getattr(b, table)
+        assert list(ta) == list(tb), f"{what}: {table} columns"
+        for col in ta:
+            x, y = np.asarray(ta[col]), np.asarray(tb[col])
+            assert x.dtype == y.dtype, f"{what}: {table}.{col} dtype {x.dtype} != {y.dtype}"
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{what}: {table}.{col} differs"
+
+
+def assert_eventful(recs) -> None:
+    """The records contain every kind of event, so an equality is not vacuous."""
+    kinds = set(np.concatenate([r.events["kind"] for r in recs]).tolist())
+    assert kinds == set(range(len(trial.EVENT_KINDS))), f"event kinds seen: {kinds}"
+    assert sum(sum(r.delivered) for r in recs) > 0
+
+
+@pytest.fixture(scope="module")
+def alone(compose):
+    """name -> {seed: record of the trial run alone (B=1)}."""
+    out = {}
+    for name, overrides in ALGORITHMS.items():
+        model = Model.from_config(compose(*overrides))
+        out[name] = (model, {s: trial.run(model, [s])[0] for s in SEEDS})
+    return out
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_a_trial_is_the_same_alone_and_at_every_position_of_a_batch(alone, name):
+    model, solo = alone[name]
+    assert_eventful(solo.values())
+    for shift in range(len(SEEDS)):
+        order = SEEDS[shift:] + SEEDS[:shift]            # every seed at positions 0, 1, 2
+        for pos, rec in enumerate(trial.run(model, list(order))):
+            assert rec.seed == order[pos]
+            assert_same_record(rec, solo[rec.seed], f"{name}: seed {rec.seed} at position {pos} of {order}")
+
+
+def test_a_trial_is_the_same_in_a_larger_batch_with_a_repeated_seed(alone):
+    model, solo = alone["modified-attempt"]
+    recs = trial.run(model, [9, 6, 9, 5, 6])
+    assert_same_record(recs[1], solo[6], "seed 6 at position 1")
+    assert_same_record(recs[3], solo[5], "seed 5 at position 3")
+    assert_same_record(recs[0], recs[2], "seed 9 twice")
+
+
+@pytest.mark.parametrize("block", [1, 7])
+def test_the_block_of_draws_does_not_change_the_records(alone, block):
+    model, solo = alone["modified-trip"]
+    for rec in trial.run(model, list(SEEDS[:2]), block=block):
+        assert_same_record(rec, solo[rec.seed], f"block={block}")
+
+
+# -- internal paths ---------------------------------------------------------------------------
+
+# 80 robots and 350 objects on the paper's densities, short: big enough that every path can run.
+WIDE = ("+experiment=set2", "swarm.robots=80", "swarm.objects=[160,190]", "arena.side=6.9",
+        "arena.nest_radius=0.7", "swarm.capability=[0.3,1.0]", "algorithm.leave.p_initial=0.08",
+        "timing.duration=30", "timing.search_time=10")
+PATHS = {
+    # dense everywhere, every robot queried every step
+    "dense": dict(DENSE_MAX_ROBOTS=10**9, DENSE_MAX_OBJECTS=10**9, ROBOT_ROWS_MIN=10**12),
+    # dense, robots queried by clearance
+    "rows": dict(DENSE_MAX_ROBOTS=10**9, DENSE_MAX_OBJECTS=10**9, ROBOT_ROWS_MIN=-1),
+    # grids for robots and objects, the object grid rebuilt often
+    "grid": dict(DENSE_MAX_ROBOTS=0, DENSE_MAX_OBJECTS=0, GRID_REBUILD=3),
+}
+
+
+def run_with(monkeypatch, model, seeds, **knobs):
+    """Records with module knobs set, and how many step queries went through a grid."""
+    calls = {"grid": 0}
+
+    def counting(f):
+        def g(*a, **k):
+            calls["grid"] += 1
+            return f(*a, **k)
+        return g
+
+    with monkeypatch.context() as m:
+        for k, v in knobs.items():
+            m.setattr(trial if hasattr(trial, k) else neighbours, k, v)
+        m.setattr(neighbours.ObjectContacts, "_pairs_grid", counting(neighbours.ObjectContacts._pairs_grid))
+        m.setattr(neighbours.RobotIndex, "contacts", counting(neighbours.RobotIndex.contacts))
+        return trial.run(model, seeds), calls["grid"]
+
+
+def test_records_do_not_depend_on_the_neighbour_search_path(compose, monkeypatch):
+    model = Model.from_config(compose(*WIDE))
+    ref, grid_calls = run_with(monkeypatch, model, [1, 2], **PATHS["dense"])
+    assert grid_calls == 0
+    assert_eventful(ref)
+    for name in ("rows", "grid"):
+        recs, grid_calls = run_with(monkeypatch, model, [1, 2], **PATHS[name])
+        assert (grid_calls > 0) == (name == "grid")
+        for a, b in zip(recs, ref):
+            assert_same_record(a, b, f"path {name}")
+
+
+def test_paths_agree_in_a_crowded_batch(compose, monkeypatch):
+    """Many robot contacts, claims and respawns per step, several trials."""
+    model = Model.from_config(compose("+experiment=set2", "arena.side=1.6", "swarm.robots=30",
+                                      "swarm.objects=[12,12]", "swarm.capability=[0.8,1.0]",
+                                      "algorithm.leave.p_initial=0.08", "timing.duration=30",
+                                      "timing.search_time=10"))
+    ref, _ = run_with(monkeypatch, model, [0, 1, 2], **PATHS["dense"])
+    assert_eventful(ref)
+    for name in ("rows", "grid"):
+        for a, b in zip(run_with(monkeypatch, model, [0, 1, 2], **PATHS[name])[0], ref):
+            assert_same_record(a, b, f"crowded, path {name}")
+
+
+# -- object placement ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape, half, nest", [("square", 1.5, 0.3), ("circle", 1.0, 0.7)])
+def test_floor_pools_are_the_pools_sample_floor_returns(shape, half, nest):
+    """Bulk-drawn pools equal successive ``sample_floor`` calls, top-ups included (the circle
+    with a large nest keeps a third of its candidates, so pools often need topping up)."""
+    arena = Arena(shape, half, nest)
+    pools = trial._FloorPools(arena, np.random.default_rng(3), 0.035)
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        np.testing.assert_array_equal(pools.next(), arena.sample_floor(rng, trial.POOL, 0.035), err_msg=f"pool {k}")
+
+
+def place_one_by_one(arena, rng, n, r_obj, gap):
+    """The obvious sequential rule: draw candidates pool by pool, keep one if it overlaps none."""
+    kept, dist2 = [], (2 * r_obj + gap) ** 2
+    pool = []
+    while len(kept) < n:
+        if not pool:
+            pool = list(arena.sample_floor(rng, trial.POOL, r_obj + gap))
+        p = pool.pop(0)
+        if all((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 >= dist2 for q in kept):
+            kept.append(p)
+    return np.array(kept)
+
+
+@pytest.mark.parametrize("n", [65, 900])
+def test_initial_placement_equals_the_one_by_one_rule(n):
+    arena = Arena("square", 1.5, 0.3)
+    fast = trial._place_initial(arena, np.random.default_rng(n), n, 0.025, 0.01)
+    slow = place_one_by_one(arena, np.random.default_rng(n), n, 0.025, 0.01)
+    np.testing.assert_array_equal(fast, slow)
+    d = fast[:, None, :] - fast[None, :, :]
+    d2 = (d ** 2).sum(-1) + np.eye(n) * 1e9
+    assert d2.min() >= 0.06 ** 2          # no overlap; 900 objects make rejections frequent
+
+
+# -- the sweep command ----------------------------------------------------------------------------
+
+
+@pytest.fixture
+def loader_and_master():
+    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+        loader = GlobalHydra.instance().config_loader()
+        yield loader, lambda *o: loader.load_configuration("config", overrides=list(o), run_mode=RunMode.MULTIRUN)
+
+
+def test_composing_once_per_seed_group_equals_composing_every_job(loader_and_master):
+    loader, master_of = loader_and_master
+    master = master_of("+experiment=set2")
+    jobs = [["+experiment=set2", f"seed={s}"] for s in range(4)]
+    jobs += [["+experiment=set2", "swarm.robots=12", f"seed={s}"] for s in range(3)]
+    jobs += [["+experiment=set2", "seed=4", "timing.duration=60"]]
+    fast = launcher.compose_jobs(loader, master, jobs)
+    slow = [launcher.job_config(loader.load_sweep_config(master, j)) for j in jobs]
+    assert fast == slow
+    assert [c["seed"] for c in fast] == [0, 1, 2, 3, 0, 1, 2, 4]
+    assert {c["swarm"]["robots"] for c in fast} == {15, 12}
+
+
+def test_a_config_that_depends_on_the_seed_is_composed_job_by_job(loader_and_master, caplog):
+    """A value interpolating the seed makes the shortcut wrong; the check catches it."""
+    # An experiment file whose store.root interpolates the seed (registered under a name no
+    # real experiment uses).
+    ConfigStore.instance().store(group="experiment", name="_seed_in_root", package="_global_",
+                                 node={"store": {"root": "out/${seed}"}})
+    loader, master_of = loader_and_master
+    jobs = [["+experiment=_seed_in_root", f"seed={s}"] for s in range(3)]
+    master = master_of("+experiment=_seed_in_root")
+    fast = launcher.compose_jobs(loader, master, jobs)
+    assert [c["store"]["root"] for c in fast] == ["out/0", "out/1", "out/2"]
+    assert "composing each job" in caplog.text
+
+
+SWEEP = ("+experiment=set2", "-m", "seed=range(3)", "timing.duration=20", "timing.search_time=5")
+VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"}
+
+
+def store_values(root, table: str) -> pd.DataFrame:
+    df = store.read(root, table)
+    df = df.drop(columns=[c for c in df.columns if c in VOLATILE])
+    return df.sort_values(list(df.columns), kind="stable").reset_index(drop=True)
+
+
+@pytest.mark.slow
+def test_basic_launcher_writes_the_same_store_as_the_batching_launcher(forage_cli, tmp_path):
+    roots = {}
+    for name, extra in (("batched", ("hydra/sweeper=forage",)), ("basic", ("hydra/launcher=basic",))):
+        roots[name] = tmp_path / f"store-{name}"   # not "forage": a folder of that name in the
+                                                   # working directory would shadow the package
+        forage_cli(*SWEEP, f"store.root={roots[name]}", *extra, cwd=tmp_path)
+    for table in store.TABLES:
+        ref = store_values(roots["batched"], table)
+        assert len(ref) > 0
+        pd.testing.assert_frame_equal(store_values(roots["basic"], table), ref, check_exact=True, obj=table)
+    assert sorted(store.read(roots["basic"], "runs")["seed"]) == [0, 1, 2]
+
+
+# -- against the per-robot reference --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def reference(repo):
+    """bench/reference.py: the model as a plain per-robot Python loop (not part of the package)."""
+    spec = importlib.util.spec_from_file_location("forage_bench_reference", repo / "bench" / "reference.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+REFERENCE_CASES = dict(ALGORITHMS, **{
+    "circle": ("+experiment=set2", "arena=circle", "algorithm.pickup.update=trip") + SHORT,
+    "crowded": ("+experiment=set2", "arena.side=1.6", "swarm.robots=30", "swarm.objects=[12,12]",
+                "swarm.capability=[0.8,1.0]", "algorithm.leave.p_initial=0.08") + SHORT,
+})
+
+
+@pytest.mark.parametrize("name", REFERENCE_CASES)
+def test_the_vectorised_batch_equals_the_per_robot_reference(compose, reference, name):
+    """The fast step (batched, sparse phases, clearance-skipped queries) against the obvious
+    one-robot-at-a-time loop: the same records, value for value."""
+    model = Model.from_config(compose(*REFERENCE_CASES[name]))
+    fast = trial.run(model, [3, 4])
+    assert_eventful(fast)
+    for rec in fast:
+        ref = reference.run_trial(model, rec.seed)
+        assert (rec.delivered, rec.n_steps) == (ref.delivered, ref.n_steps)
+        for table in ("robots", "events", "trajectories", "objects"):
+            a, b = getattr(rec, table), getattr(ref, table)
+            assert list(a) == list(b), f"{name}: {table} columns"
+            for col in a:
+                x, y = np.asarray(a[col]), np.asarray(b[col]).astype(np.asarray(a[col]).dtype)
+                assert x.shape == y.shape, f"{name} seed {rec.seed}: {table}.{col} length"
+                assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{name} seed {rec.seed}: {table}.{col}"
