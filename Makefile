@@ -9,7 +9,7 @@ OUT ?= outputs
 SEEDS ?= 20
 PYTEST_ARGS ?=
 
-.PHONY: help install test reproduce sweeps figures check-outputs verify bench clean
+.PHONY: help install test reproduce sweeps figures check-outputs verify beyond bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -41,8 +41,14 @@ check-outputs: install ## fail if a figure, a summary key or the report is missi
 verify: install ## check the store: incomplete, missing, corrupt, orphaned runs
 	$(BIN)/python -m forage.store verify $(STORE)
 
+beyond: sweeps ## beyond the paper: sensitivity map (~2 min), drift overlay, GIF of Set II seed 0
+	$(BIN)/python -m forage +experiment=sensitivity -m store.root=$(STORE)
+	$(BIN)/python -m pipelines.sensitivity --store $(STORE) --out $(OUT)/figures
+	$(BIN)/python -m pipelines.drift --store $(STORE) --experiment set2 --out $(OUT)/figures
+	$(BIN)/python -m pipelines.animate --store $(STORE) --experiment set2 --seed 0 --out $(OUT)/animation/set2_seed0.gif
+
 bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
 	$(BIN)/python bench/bench.py
 
 clean: ## remove generated outputs (keeps .venv)
-	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra
+	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra outputs/animation

@@ -45,10 +45,10 @@ from matplotlib.colors import to_rgba  # noqa: E402
 from forage import store  # noqa: E402
 
 from .load import MissingData  # noqa: E402
-from .plotting import OBJECT_COLOURS, ROBOT_COLOURS  # noqa: E402
+from . import plotting  # noqa: E402
+from .plotting import NEST_COLOUR, OBJECT_COLOURS, ROBOT_COLOURS  # noqa: E402
 
 log = logging.getLogger(__name__)
-NEST_COLOUR = "lightgrey"
 DPI = 80
 
 
@@ -160,17 +160,7 @@ def summarise(run: Run, every: float) -> Frames:
 
 
 def _arena(ax, config: dict) -> None:
-    ar = config["arena"]
-    if ar["shape"] == "square":
-        h = ar["side"] / 2
-        ax.add_patch(mpatches.Rectangle((-h, -h), 2 * h, 2 * h, fill=False, lw=1.5, color="k"))
-    else:
-        h = ar["radius"]
-        ax.add_patch(mpatches.Circle((0, 0), h, fill=False, lw=1.5, color="k"))
-    ax.add_patch(mpatches.Circle((0, 0), ar["nest_radius"], color=NEST_COLOUR, alpha=0.6, lw=0))
-    ax.set_xlim(-h * 1.03, h * 1.03)
-    ax.set_ylim(-h * 1.03, h * 1.03)
-    ax.set_aspect("equal")
+    plotting.arena(ax, config["arena"])
     ax.set_xticks([])
     ax.set_yticks([])
 

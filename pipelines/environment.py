@@ -62,20 +62,14 @@ def plot(exp: Experiment, summary: dict, caption: str):
     ar, sw, rb = exp.config["arena"], exp.config["swarm"], exp.config["robot"]
     fig, ax = plotting.figure(size=(6.5, 6.5))
     ax.grid(False)
-    if ar["shape"] == "square":
-        h = ar["side"] / 2
-        ax.add_patch(mpatches.Rectangle((-h, -h), 2 * h, 2 * h, fill=False, lw=1.5, color="k"))
-    else:
-        h = ar["radius"]
-        ax.add_patch(mpatches.Circle((0, 0), h, fill=False, lw=1.5, color="k"))
-    ax.add_patch(mpatches.Circle((0, 0), ar["nest_radius"], color="lightgrey", alpha=0.6, lw=0))
+    plotting.arena(ax, ar)
     for _, o in floor.iterrows():
         ax.add_patch(mpatches.Circle((o["x"], o["y"]), sw["object_radius"], color=plotting.OBJECT_COLOURS[int(o["object_type"])]))
     for _, r in robots.iterrows():
         ax.add_patch(mpatches.Circle((r["x"], r["y"]), rb["radius"], color=plotting.ROBOT_COLOURS[int(r["carrying"])],
                                      ec="k", lw=0.4))
     handles = [
-        mpatches.Patch(color="lightgrey", label="nest"),
+        mpatches.Patch(color=plotting.NEST_COLOUR, label="nest"),
         mpatches.Patch(color=plotting.OBJECT_COLOURS[1], label=f"type-1 object ({summary['objects_on_floor'][0]})"),
         mpatches.Patch(color=plotting.OBJECT_COLOURS[2], label=f"type-2 object ({summary['objects_on_floor'][1]})"),
         mpatches.Patch(color=plotting.ROBOT_COLOURS[0], label=f"robot, empty ({summary['robots_empty']})"),
@@ -83,9 +77,6 @@ def plot(exp: Experiment, summary: dict, caption: str):
         mpatches.Patch(color=plotting.ROBOT_COLOURS[2], label=f"robot carrying type 2 ({summary['robots_carrying'][1]})"),
     ]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9)
-    ax.set_xlim(-h * 1.03, h * 1.03)
-    ax.set_ylim(-h * 1.03, h * 1.03)
-    ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"{caption}\n{exp.name}, seed {summary['seed']}, t = {summary['t']:g} s", fontsize=11)

@@ -19,7 +19,26 @@ OBJECT_COLOURS = {1: "tab:green", 2: "tab:red"}
 ROBOT_COLOURS = {0: "tab:purple", 1: "tab:orange", 2: "tab:blue"}
 CLASS_COLOURS = {"loafer": "gold", "type1": "tab:green", "type2": "tab:purple"}
 START, END = "tab:gray", "tab:blue"
+NEST_COLOUR = "lightgrey"
 DPI = 120
+
+
+def arena(ax, arena_config: dict) -> float:
+    """Draw the arena's wall and the nest (Figure 1) on ``ax``, square axes with a small margin;
+    returns the half-width of the arena."""
+    import matplotlib.patches as mpatches
+
+    if arena_config["shape"] == "square":
+        h = arena_config["side"] / 2
+        ax.add_patch(mpatches.Rectangle((-h, -h), 2 * h, 2 * h, fill=False, lw=1.5, color="k"))
+    else:
+        h = arena_config["radius"]
+        ax.add_patch(mpatches.Circle((0, 0), h, fill=False, lw=1.5, color="k"))
+    ax.add_patch(mpatches.Circle((0, 0), arena_config["nest_radius"], color=NEST_COLOUR, alpha=0.6, lw=0))
+    ax.set_xlim(-h * 1.03, h * 1.03)
+    ax.set_ylim(-h * 1.03, h * 1.03)
+    ax.set_aspect("equal")
+    return h
 
 
 def figure(nrows: int = 1, ncols: int = 1, size=(6.4, 4.0), **kw):
