@@ -36,6 +36,17 @@ _PARK = 1.0e9
 _PARK_GAP = 16.0
 
 
+_MINUS_ONES = [np.full(1024, -1, np.int64)]
+
+
+def _none_found(n: int) -> np.ndarray:
+    """(n,) int64 filled with -1, a new array (a copy of a slice of a kept one: at small n a
+    third of the cost of ``np.full``)."""
+    if n > _MINUS_ONES[0].size:
+        _MINUS_ONES[0] = np.full(2 * n, -1, np.int64)
+    return _MINUS_ONES[0][:n].copy()
+
+
 # ---------------------------------------------------------------------------------------------
 # Resolution of candidate pairs
 
@@ -51,7 +62,7 @@ def nearest_per_row(rows, cols, d2, n_rows: int, grouped: bool = False):
     Returns:
         (n_rows,) int64 column of each row's nearest candidate, -1 for rows without one.
     """
-    out = np.full(n_rows, -1, np.int64)
+    out = _none_found(n_rows)
     if rows.size < 2:
         out[rows] = cols
         return out
@@ -96,6 +107,14 @@ def _sq(dx, dy):
     d2 = dx * dx
     d2 += dy * dy
     return d2
+
+
+def _sq_(dx, dy):
+    """``_sq`` computed in place in the fresh arrays dx and dy (large batches: no new arrays)."""
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return dx
 
 
 # ---------------------------------------------------------------------------------------------
@@ -230,8 +249,26 @@ def robot_contacts(x, y, active, radius: float, method: str = "auto"):
     return _robot_contacts_dense(x, y, active, radius)
 
 
+# The dense robot query over the pairs i < j of each trial (half the work, no broadcasting over a
+# short trailing axis) up to this many pairs; the (B, N, N) layout beyond.
+PAIRS_MAX = 1 << 16
+
+
+@lru_cache(maxsize=8)
+def _trial_pairs(B: int, N: int):
+    """(P,) flat ids (i, j), i < j, of every pair of robots of the same trial, P = B*N*(N-1)/2."""
+    iu, ju = np.triu_indices(N, 1)
+    off = (np.arange(B, dtype=np.int64) * N)[:, None]
+    i, j = (off + iu).ravel(), (off + ju).ravel()
+    i.setflags(write=False)
+    j.setflags(write=False)
+    return i, j
+
+
 def _robot_contacts_dense(x, y, active, radius):
     B, N = x.shape
+    if B * N * (N - 1) // 2 <= PAIRS_MAX:
+        return _robot_contacts_pairs(x, y, active, radius)
     # Inactive robots are parked far apart, so no pair with one of them is within reach.
     park = _parking(B * N).reshape(B, N)
     xm = np.where(active, x, park)
@@ -241,10 +278,30 @@ def _robot_contacts_dense(x, y, active, radius):
     # Flat nonzero: several times cheaper than nonzero of a 3-D mask.
     k = (d2 < radius * radius).ravel().nonzero()[0]
     if k.size == 0:
-        return np.full(B * N, -1, np.int64)
+        return _none_found(B * N)
     row = k // N                                   # b*N + i, ascending
     col = k // (N * N) * N + k % N                 # b*N + j
     return nearest_per_row(row, col, d2.ravel()[k], B * N, grouped=True)
+
+
+def _robot_contacts_pairs(x, y, active, radius):
+    """The dense path over pairs i < j: a distance is symmetric bit for bit ((-d)*(-d) == d*d)."""
+    B, N = x.shape
+    park = _parking(B * N)
+    act = active.ravel()
+    xm = np.where(act, x.ravel(), park)
+    ym = np.where(act, y.ravel(), park)
+    i, j = _trial_pairs(B, N)
+    dx = xm.take(i)
+    dx -= xm.take(j)
+    dy = ym.take(i)
+    dy -= ym.take(j)
+    _sq_(dx, dy)                                   # d2, in dx
+    k = (dx < radius * radius).nonzero()[0]
+    if k.size == 0:
+        return _none_found(B * N)
+    a, b, d2 = i[k], j[k], dx[k]
+    return nearest_per_row(np.concatenate([a, b]), np.concatenate([b, a]), np.concatenate([d2, d2]), B * N)
 
 
 class RobotIndex:
@@ -306,7 +363,10 @@ def robot_contacts_rows(x, y, active, radius: float, rows, cell: float = 0.0, me
     xm = np.where(active, x, park).T          # (N, B)
     ym = np.where(active, y, park).T
     qb = rows // N
-    d2 = _sq(xm.take(qb, axis=1) - x.ravel()[rows], ym.take(qb, axis=1) - y.ravel()[rows])   # (N, Q)
+    dx, dy = xm.take(qb, axis=1), ym.take(qb, axis=1)
+    dx -= x.ravel()[rows]
+    dy -= y.ravel()[rows]
+    d2 = _sq_(dx, dy)                                                            # (N, Q)
     d2[rows - qb * N, np.arange(rows.size)] = np.inf
     d2min = d2.min(axis=0)
     k = (d2 < radius * radius).ravel().nonzero()[0]
@@ -447,10 +507,9 @@ class ObjectContacts:
             d2min: (Q,) a lower bound of the squared distance to the nearest floor object.
         """
         Q = qx.size
-        if self.grid:
-            rows, cols, d2, d2min = self._pairs_grid(qx, qy, qb)
-        else:
-            rows, cols, d2, d2min = self._pairs_dense(qx, qy, qb)
+        if not self.grid:
+            return self._query_dense(qx, qy, qb, ignore)
+        rows, cols, d2, d2min = self._pairs_grid(qx, qy, qb)
         any_hit = nearest_per_row(rows, cols, d2, Q)
         ign = cols == ignore.take(rows)
         if ign.any():
@@ -478,15 +537,47 @@ class ObjectContacts:
             out = np.zeros(R * K, bool)
             out[q[near]] = True
             return out.reshape(R, K)
-        d2 = _sq(self._xT[:, b, None] - px, self._yT[:, b, None] - py)        # (M, R, K)
-        return (d2 < dist * dist).any(axis=0)
+        if R == 1:   # one point set (a respawn): outer differences, no 3-D broadcasting
+            d2 = _sq(np.subtract.outer(self._xT[:, b[0]], px[0]), np.subtract.outer(self._yT[:, b[0]], py[0]))
+            return (d2 < dist * dist).any(axis=0)[None]
+        # (M, R*K): each trial's object column repeated for its K points (contiguous rows).
+        d2 = _sq(self._xT.take(b, axis=1).repeat(K, axis=1) - px.ravel(),
+                 self._yT.take(b, axis=1).repeat(K, axis=1) - py.ravel())
+        return (d2 < dist * dist).any(axis=0).reshape(R, K)
 
-    def _pairs_dense(self, qx, qy, qb):
-        d2 = _sq(self._xT.take(qb, axis=1) - qx, self._yT.take(qb, axis=1) - qy)   # (M, Q)
-        d2min = d2.min(axis=0) if self.M else np.full(qx.size, np.inf)
-        k = (d2 < self.r2).ravel().nonzero()[0]
+    def _query_dense(self, qx, qy, qb, ignore):
+        """``query`` on the (M, Q) distances: the nearest object of a query with one in reach is
+        the first (lowest index) object at its minimum distance, so no candidate pairs are sorted."""
         Q = qx.size
-        return k % Q, k // Q, d2.ravel()[k], d2min
+        d2, d2min = self._dist_dense(qx, qy, qb)
+        any_hit = _none_found(Q)
+        hq = (d2min < self.r2).nonzero()[0]
+        if hq.size:
+            any_hit[hq] = (d2[:, hq] == d2min[hq]).argmax(axis=0)
+        still = np.zeros(Q, bool)
+        ig = (ignore >= 0).nonzero()[0]
+        if ig.size == 0:
+            return any_hit, any_hit, still, d2min
+        still[ig] = d2[ignore[ig], ig] < self.r2
+        s = still.nonzero()[0]
+        if s.size == 0:
+            return any_hit, any_hit, still, d2min
+        # The robots still touching their ignored object: the nearest other object in reach.
+        d = d2[:, s]
+        d[ignore[s], np.arange(s.size)] = np.inf
+        m = d.min(axis=0)
+        hit = any_hit.copy()
+        hit[s] = np.where(m < self.r2, (d == m).argmax(axis=0), -1)
+        return any_hit, hit, still, d2min
+
+    def _dist_dense(self, qx, qy, qb):
+        """(M, Q) squared distances of the query points to the objects of their trials, and
+        their minimum over the objects (inf without objects)."""
+        dx, dy = self._xT.take(qb, axis=1), self._yT.take(qb, axis=1)
+        dx -= qx
+        dy -= qy
+        d2 = _sq_(dx, dy)
+        return d2, (d2.min(axis=0) if self.M else np.full(qx.size, np.inf))
 
     def _pairs_grid(self, qx, qy, qb):
         # An object outside the 3 x 3 block of cells around a query is at least one cell away.

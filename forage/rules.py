@@ -22,10 +22,26 @@ def vdr(p, n_succ, n_fail, success, failure, p_min, p_max, delta):
     Returns:
         (p, n_succ, n_fail), new arrays of the broadcast shape.
     """
+    if success is True and failure is False:
+        # Every entry a success (the trial loop's deliveries): the same arithmetic, fewer calls.
+        n_succ = np.add(n_succ, 1)
+        return np.minimum(p_max, p + n_succ * delta), n_succ, np.zeros_like(n_fail)
+    if success is False and failure is True:
+        n_fail = np.add(n_fail, 1)
+        return np.maximum(p_min, p - n_fail * delta), np.zeros_like(n_succ), n_fail
     n_succ = np.where(success, n_succ + 1, np.where(failure, 0, n_succ))
     n_fail = np.where(failure, n_fail + 1, np.where(success, 0, n_fail))
     p = np.where(success, np.minimum(p_max, p + n_succ * delta), p)
     p = np.where(failure, np.maximum(p_min, p - n_fail * delta), p)
+    return p, n_succ, n_fail
+
+
+def vdr_outcomes(p, n_succ, n_fail, success, p_min, p_max, delta):
+    """``vdr`` where every entry has an outcome: a success where ``success``, a failure elsewhere
+    (the same values as ``vdr(..., success, ~success, ...)``, with fewer array operations)."""
+    n_succ = np.where(success, n_succ + 1, 0)
+    n_fail = np.where(success, 0, n_fail + 1)
+    p = np.where(success, np.minimum(p_max, p + n_succ * delta), np.maximum(p_min, p - n_fail * delta))
     return p, n_succ, n_fail
 
 

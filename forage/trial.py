@@ -11,14 +11,15 @@ values a trial sees never depend on the other trials of the batch, so a trial's 
 identical alone or at any position of any batch.
 
 Layout: inside the loop robot arrays are flat, row ``b*N + n`` for robot n of trial b, and
-object rows are ``b*M + j``; ``Swarm``/``Objects`` of shape (B, N, ...) / (B, M, ...) are views
-of them for the observer. A step replaces every robot array it changes by a new one (arrays an
-observer was given are never written); object arrays are updated in place, as before.
+object rows are ``b*M + j``. A step updates the robot and object arrays in place (a new array
+per phase costs a copy, which a small batch cannot afford); the observer is therefore handed a
+``Swarm`` of copies (``_State.swarm``), and the loop's own ``Objects``, updated in place.
 
-Speed (docs/performance.md): rare transitions (leave, pick-up, time-out, arrival, bounce,
-contact while returning) work on the index list of the robots concerned, not on whole-batch
-masks; the object query runs only for robots whose *object clearance* has run out. The
-clearance is a proven lower bound: a robot whose nearest floor object was at distance D at
+Speed (docs/performance.md): at small batches a step costs numpy calls, not elements, so the
+phases make few calls: rare transitions (leave, pick-up, time-out, arrival, bounce, contact
+while returning) work on the index list of the robots concerned, not on whole-batch masks;
+the object query runs only for robots whose *object clearance* has run out. The clearance is
+a proven lower bound: a robot whose nearest floor object was at distance D at
 step s moves at most one step length per step, so it cannot touch an object before step
 s + floor((D - reach) / step length); objects only appear at respawns, which reset the bound of
 the robots near the new object. Skipping a query therefore never changes a result.
@@ -46,12 +47,14 @@ PLACED, PICKED = 0, 1
 OBJECT_EVENTS = ("placed", "picked")
 # Candidate positions drawn at once when placing objects (one ``Arena.sample_floor`` call).
 POOL = 64
+# Candidates of a pool tested first at a respawn (the rest only if all of these are taken).
+FIRST_CANDIDATES = 4
 # Memory cap of one block of step draws and the values derived from it (float64 elements).
 _BLOCK_ELEMENTS = 1 << 22
 # Robot queries go by clearance (only robots that may be near another) above this B*N*N.
 ROBOT_ROWS_MIN = 10_000
 # Grid paths: cell sides in steps of clearance beyond the reach (docs/performance.md).
-ROBOT_CELL_STEPS = 4
+ROBOT_CELL_STEPS = 1
 OBJECT_CELL_STEPS = 16
 
 
@@ -96,7 +99,13 @@ class _FloorPools:
         ok = self.arena.on_floor(raw, self.margin)
         before = np.concatenate([[0], np.cumsum(ok)]).tolist()   # floor points before each row
         ok_idx = ok.nonzero()[0]
-        starts, c = [], 0
+        # Nearly every pool is its first 2 * POOL candidates (at least POOL of them on the floor):
+        # those pools in one go, the loop below from the first one that needs a top-up.
+        span = 2 * POOL
+        edges = np.asarray(before[::span])
+        short = (np.diff(edges) < POOL).nonzero()[0]
+        n_full = short[0] if short.size else edges.size - 1
+        starts, c = edges[:n_full].tolist(), span * int(n_full)
         while True:
             end, take = c, 2 * POOL
             while end + take <= len(raw):
@@ -149,16 +158,17 @@ class _Streams:
 # Object placement
 
 
-def _accept_sequentially(pts, dist: float) -> np.ndarray:
+def _accept_sequentially(pts, dist: float, group=None) -> np.ndarray:
     """Random sequential addition: candidate k is kept iff no kept candidate before it lies
     closer than ``dist`` (exactly the one-by-one rule), resolved in parallel rounds.
 
     Args:
         pts: (K, 2) candidates in drawing order.
+        group: (K,) int trial of each candidate (None: one trial); trials are independent.
     Returns:
         (K,) bool kept.
     """
-    i, j, _ = neighbours.pairs_within(pts, pts, dist)
+    i, j, _ = neighbours.pairs_within(pts, pts, dist, group, group)
     earlier = i < j                      # pair (earlier i, later j)
     i, j = i[earlier], j[earlier]
     state = np.zeros(len(pts), np.int8)  # 0 undecided, 1 kept, 2 rejected
@@ -176,16 +186,29 @@ def _accept_sequentially(pts, dist: float) -> np.ndarray:
 
 def _place_initial(arena: Arena, rng, n: int, r_obj: float, gap: float) -> np.ndarray:
     """(n, 2) non-overlapping uniform positions on the floor, placed one after the other."""
+    return _place_initial_batch(arena, [rng], n, r_obj, gap)[0]
+
+
+def _place_initial_batch(arena: Arena, rngs, n: int, r_obj: float, gap: float) -> np.ndarray:
+    """(B, n, 2): ``_place_initial`` for one generator per trial.
+
+    The first round of candidates of every trial is accepted in one call (pairs only within a
+    trial); a trial that needs more candidates continues alone, as the one-trial loop would.
+    """
     dist = 2 * r_obj + gap
-    pools = _FloorPools(arena, rng, r_obj + gap)
-    cand, missing = np.empty((0, 2)), n
-    while True:
-        # Enough pools for the missing objects plus rejections; extra candidates are unused.
-        cand = np.concatenate([cand, pools.candidates(math.ceil(1.25 * missing / POOL) + 1)])
-        kept = _accept_sequentially(cand, dist).nonzero()[0]
-        if len(kept) >= n:
-            return cand[kept[:n]]
-        missing = n - len(kept)
+    pools = [_FloorPools(arena, rng, r_obj + gap) for rng in rngs]
+    # Enough pools for the objects plus rejections; extra candidates are unused.
+    cands = [p.candidates(math.ceil(1.25 * n / POOL) + 1) for p in pools]
+    K = len(cands[0])
+    kept = _accept_sequentially(np.concatenate(cands), dist, np.repeat(np.arange(len(rngs)), K)).reshape(-1, K)
+    out = np.empty((len(rngs), n, 2))
+    for b, (p, cand) in enumerate(zip(pools, cands)):
+        idx = kept[b].nonzero()[0]
+        while len(idx) < n:
+            cand = np.concatenate([cand, p.candidates(math.ceil(1.25 * (n - len(idx)) / POOL) + 1)])
+            idx = _accept_sequentially(cand, dist).nonzero()[0]
+        out[b] = cand[idx[:n]]
+    return out
 
 
 def init(model: Model, streams: _Streams, arena: Arena):
@@ -198,13 +221,13 @@ def init(model: Model, streams: _Streams, arena: Arena):
     cap = np.empty((B, N, 2))
     pos = np.empty((B, N, 2))
     head = np.empty((B, N, 2))
-    opos = np.empty((B, M, 2))
     for b, rng in enumerate(streams.init):
         cap[b] = rng.uniform(lo, hi, size=(N, 2))
         pos[b] = arena.sample_nest(rng, N, cfg.robot.radius)
         a = rng.random(N) * 2 * np.pi
         head[b] = np.stack([np.cos(a), np.sin(a)], axis=-1)
-        opos[b] = _place_initial(arena, rng, M, cfg.swarm.object_radius, cfg.robot.clearance)
+    # Each trial's objects come next in its own stream, so all trials can be placed together.
+    opos = _place_initial_batch(arena, streams.init, M, cfg.swarm.object_radius, cfg.robot.clearance)
     zeros = lambda *s, dt=np.int64: np.zeros((B, N) + s, dtype=dt)
     pobj0 = np.broadcast_to(np.array(model.pobj_initial), (B, N, 2)).copy() if model.modified else np.full((B, N, 2), np.nan)
     swarm = Swarm(
@@ -232,9 +255,8 @@ class _Log:
 
     def events(self, kind, step: int, idx, object_type, obj, st: "_State"):
         """Events of robots ``idx`` (flat, ascending): kind scalar or (E,), object local or -1."""
-        n = idx.size
-        self.ev.append((np.full(n, kind, np.int64) if np.ndim(kind) == 0 else kind, step, idx,
-                        object_type, np.broadcast_to(np.asarray(obj, np.int64), (n,)),
+        # Scalar kinds and objects are expanded when the log is split, not at every event.
+        self.ev.append((kind, step, idx, object_type, obj,
                         st.p1.take(idx), st.pobj.take(idx, axis=0), st.x.take(idx), st.y.take(idx)))
 
     def objects(self, g, step: int, pos, kind: int):
@@ -245,6 +267,9 @@ class _Log:
         N = self.N
         cols = list(zip(*self.ev)) if self.ev else [[]] * 9
         lens = np.array([len(c) for c in cols[2]], np.int64)
+        full = lambda xs: [np.full(n, v, np.int64) if np.ndim(v) == 0 else np.asarray(v, np.int64)
+                           for v, n in zip(xs, lens.tolist())]
+        cols[0], cols[4] = full(cols[0]), full(cols[4])
         cat = lambda xs, dt: np.concatenate(xs) if len(xs) else np.empty(0, dt)
         idx = cat(cols[2], np.int64)
         p = cat(cols[6], float).reshape(-1, 2)
@@ -320,23 +345,16 @@ class _State:
                    robot_clear_until=np.full(B * N, -np.inf))
 
     def swarm(self, B: int, N: int) -> Swarm:
-        """The state as a ``Swarm`` (B, N, ...): views, and new position and heading arrays."""
-        shaped = {f.name: getattr(self, f.name).reshape((B, N) + getattr(self, f.name).shape[1:])
+        """The state as a ``Swarm`` (B, N, ...) of new arrays (the loop updates its own in place)."""
+        shaped = {f.name: getattr(self, f.name).reshape((B, N) + getattr(self, f.name).shape[1:]).copy()
                   for f in fields(Swarm) if f.name not in self._VECTORS}
         return Swarm(pos=np.stack([self.x, self.y], axis=-1).reshape(B, N, 2),
                      heading=np.stack([self.hx, self.hy], axis=-1).reshape(B, N, 2), **shaped)
 
 
-def _put(a, idx, v):
-    """A copy of ``a`` with ``a[idx] = v``."""
-    a = a.copy()
-    a[idx] = v
-    return a
-
-
-def _unit(vx, vy):
-    """Vectors scaled to unit length (zero vectors stay zero)."""
-    n = np.sqrt(vx * vx + vy * vy)
+def _unit(vx, vy, n2=None):
+    """Vectors scaled to unit length (zero vectors stay zero); ``n2``: vx*vx + vy*vy if known."""
+    n = np.sqrt(vx * vx + vy * vy if n2 is None else n2)
     n[n == 0] = 1.0
     return vx / n, vy / n
 
@@ -344,8 +362,8 @@ def _unit(vx, vy):
 class _Stepper:
     """Constants of a run and the phases of one step, on the flat state (see module docstring).
 
-    Every phase reads the state and replaces the arrays it changes by new ones; the object
-    arrays (``objs`` and the contact index) are updated in place.
+    Every phase updates the state arrays it changes in place (masks and index lists computed
+    from the state before a phase are fresh arrays, so an update never changes them).
     """
 
     def __init__(self, model: Model, arena: Arena, objs: Objects, B: int, N: int, log: _Log, pools):
@@ -363,7 +381,12 @@ class _Stepper:
         self.place_dist = 2 * cfg.swarm.object_radius + rb.clearance
         self.lv = cfg.algorithm.leave
         self.pmin_o, self.pmax_o, self.delta_o = (np.array(v) for v in (model.pobj_min, model.pobj_max, model.pobj_delta))
+        # One set of P_obj bounds for both types (the paper's): scalars, no per-event gather.
+        bounds = [np.atleast_1d(v) for v in (self.pmin_o, self.pmax_o, self.delta_o)]
+        same = all(len(set(v.tolist())) == 1 for v in bounds)
+        self.pobj_bounds = tuple(v[0] for v in bounds) if same else None
         self.trial = np.arange(B * N) // N
+        self.rows = np.arange(B * N).reshape(B, N)     # the flat rows of each trial
         self.kind_flat = np.tile(objs.kind, B)
         # The object index answers the queries; its cell is a little larger than the reach so
         # that a query also bounds how long the robot stays clear of objects.
@@ -389,16 +412,16 @@ class _Stepper:
         li = ((st.phase == RESTING) & (u_leave < st.p1)).nonzero()[0]
         if li.size == 0:
             return
-        st.phase = _put(st.phase, li, SEARCHING)
-        st.timer = _put(st.timer, li, self.model.search_steps)
-        st.trips = _put(st.trips, li, st.trips[li] + 1)
+        st.phase[li] = SEARCHING
+        st.timer[li] = self.model.search_steps
+        st.trips[li] += 1
         # A resting robot is not queried for objects (see ``arrive``); now it is, at once.
-        st.clear_until = _put(st.clear_until, li, -np.inf)
+        st.clear_until[li] = -np.inf
         self.left = li
         if self.model.modified:
             # Sec. IV-B: assigned type k with probability P_obj-k / (P_obj-1 + P_obj-2).
             p = rules.assignment_probability(st.pobj.take(li, axis=0))
-            st.assigned = _put(st.assigned, li, np.where(u_type[li] < p, 1, 2).astype(np.int8))
+            st.assigned[li] = np.where(u_type[li] < p, 1, 2)
         self.log.events(LEAVE, step, li, st.assigned[li], -1, st)
 
     def sense(self, st: _State, step: int, active):
@@ -423,17 +446,18 @@ class _Stepper:
                 dx, dy = st.x[rows] - st.x[li][:, None], st.y[rows] - st.y[li][:, None]
                 reset = rows[dx * dx + dy * dy < reach * reach]
             if li.size:
-                st.robot_clear_until = _put(st.robot_clear_until, np.concatenate([li, reset]), -np.inf)
+                st.robot_clear_until[li] = -np.inf
+                st.robot_clear_until[reset] = -np.inf
             rq = (active & (st.robot_clear_until < step)).nonzero()[0]
             if self.robot_grid:
                 o, d2min = index.contacts(rq, self.r_robot)
             else:
                 o, d2min = neighbours.robot_contacts_rows(xs, ys, act, self.r_robot, rq, method="dense")
-            other = np.full(B * N, -1, np.int64)
+            other = neighbours._none_found(B * N)
             other[rq] = o
             free = np.floor(np.sqrt(d2min) * self._rfree_a - self._rfree_b)
             free += step
-            st.robot_clear_until = _put(st.robot_clear_until, rq, free)
+            st.robot_clear_until[rq] = free
         else:
             other = neighbours.robot_contacts(st.x.reshape(B, N), st.y.reshape(B, N), active.reshape(B, N), self.r_robot)
         # Only robots whose object clearance ran out are queried; the others touch nothing.
@@ -442,7 +466,7 @@ class _Stepper:
         # Steps the robot cannot reach an object in, less one for safety (module docstring).
         free = np.floor(np.sqrt(d2min) * self._free_a - self._free_b)
         free += step
-        st.clear_until = _put(st.clear_until, q, free)
+        st.clear_until[q] = free
         keep = q[still]
         if keep.size or self.ignoring:
             # Sec. II-A-3: the object a robot failed on is disregarded until it is out of reach.
@@ -487,11 +511,11 @@ class _Stepper:
             self.objs.on_floor.reshape(-1)[gp] = False
             self.contacts.picked(self.trial[tp], j[pk])
             self.log.objects(gp, step, self.objs.pos.reshape(-1, 2).take(gp, axis=0), PICKED)
-            st.phase = _put(st.phase, tp, RETURNING)
-            st.carrying = _put(st.carrying, tp, kind[pk])
-            st.carried = _put(st.carried, tp, j[pk].astype(np.int32))
+            st.phase[tp] = RETURNING
+            st.carrying[tp] = kind[pk]
+            st.carried[tp] = j[pk]
         if failed.any():
-            st.ignore = _put(st.ignore, t[failed], j[failed].astype(np.int32))
+            st.ignore[t[failed]] = j[failed]
             self.ignoring = True
         done = picked | failed
         td = t[done]
@@ -502,15 +526,24 @@ class _Stepper:
         return t[bump], g[bump]
 
     def _update_pobj(self, st: _State, idx, kind, success):
-        # Sec. IV-B, Algorithm 2: VDR on P_obj-k of the event's type only; other type untouched.
+        """Sec. IV-B, Algorithm 2: VDR on P_obj-k of the event's type only; other type untouched.
+
+        ``success``: (E,) bool outcome of each event, or one bool for all of them.
+        """
         slot = 2 * idx + kind.astype(np.int64) - 1
-        k = kind - 1
-        p, ns, nf = rules.vdr(st.pobj.reshape(-1)[slot], st.n_succ_obj.reshape(-1)[slot],
-                              st.n_fail_obj.reshape(-1)[slot], success, ~success,
-                              self.pmin_o[k], self.pmax_o[k], self.delta_o[k])
-        st.pobj = _put(st.pobj.reshape(-1), slot, p).reshape(-1, 2)
-        st.n_succ_obj = _put(st.n_succ_obj.reshape(-1), slot, ns).reshape(-1, 2)
-        st.n_fail_obj = _put(st.n_fail_obj.reshape(-1), slot, nf).reshape(-1, 2)
+        if self.pobj_bounds is not None:
+            lo, hi, d = self.pobj_bounds
+        else:
+            k = kind - 1
+            lo, hi, d = self.pmin_o[k], self.pmax_o[k], self.delta_o[k]
+        args = st.pobj.take(slot), st.n_succ_obj.take(slot), st.n_fail_obj.take(slot)
+        if isinstance(success, bool):
+            p, ns, nf = rules.vdr(*args, success, not success, lo, hi, d)
+        else:
+            p, ns, nf = rules.vdr_outcomes(*args, success, lo, hi, d)
+        st.pobj.put(slot, p)
+        st.n_succ_obj.put(slot, ns)
+        st.n_fail_obj.put(slot, nf)
 
     def move(self, st: _State, returning, active, bump, bump_obj, other, q, any_q, c, s, bx, by):
         """Searching motion (Sec. II-A) and returning motion (Sec. II-B) of every active robot.
@@ -528,7 +561,7 @@ class _Stepper:
         still = st.phase == SEARCHING
         r2 = x * x
         r2 += y * y
-        rx, ry = _unit(x, y)
+        rx, ry = _unit(x, y, r2)
         # No contact: forward, the heading turned by noise; returning (or just loaded): to the
         # origin; resting: unchanged.
         back = st.phase == RETURNING
@@ -619,19 +652,19 @@ class _Stepper:
 
     def timeout(self, st: _State, step: int, still):
         """Sec. II, Table III: the search timer runs out -> failure, return home."""
-        st.timer = st.timer - still
+        st.timer -= still
         ti = (still & (st.timer <= 0)).nonzero()[0]
         if ti.size == 0:
             return
         lv = self.lv
-        st.phase = _put(st.phase, ti, RETURNING)
-        st.ignore = _put(st.ignore, ti, -1)
-        st.failures = _put(st.failures, ti, st.failures[ti] + 1)
+        st.phase[ti] = RETURNING
+        st.ignore[ti] = -1
+        st.failures[ti] += 1
         # Algorithm 1: VDR failure for P1; trip mode: P_obj failure of the assigned type.
         p, ns, nf = rules.vdr(st.p1[ti], st.n_succ[ti], st.n_fail[ti], False, True, lv.p_min, lv.p_max, lv.delta)
-        st.p1, st.n_succ, st.n_fail = _put(st.p1, ti, p), _put(st.n_succ, ti, ns), _put(st.n_fail, ti, nf)
+        st.p1[ti], st.n_succ[ti], st.n_fail[ti] = p, ns, nf
         if self.model.modified and not self.model.pickup_per_attempt:
-            self._update_pobj(st, ti, st.assigned[ti], np.zeros(ti.size, bool))
+            self._update_pobj(st, ti, st.assigned[ti], False)
         self.log.events(TIMEOUT, step, ti, st.assigned[ti], -1, st)
 
     def arrive(self, st: _State, step: int):
@@ -645,21 +678,37 @@ class _Stepper:
         ctype, cobj = st.carrying[ai], st.carried[ai]
         deliver = ctype > 0
         di = ai[deliver]
-        st.phase = _put(st.phase, ai, RESTING)
+        st.phase[ai] = RESTING
         # A resting robot is queried for objects only while it disregards one (``sense``).
-        st.clear_until = _put(st.clear_until, ai, np.where(st.ignore[ai] >= 0, st.clear_until[ai], np.inf))
+        st.clear_until[ai] = np.where(st.ignore[ai] >= 0, st.clear_until[ai], np.inf)
         if di.size:
-            st.successes = _put(st.successes, di, st.successes[di] + 1)
+            st.successes[di] += 1
             p, ns, nf = rules.vdr(st.p1[di], st.n_succ[di], st.n_fail[di], True, False, lv.p_min, lv.p_max, lv.delta)
-            st.p1, st.n_succ, st.n_fail = _put(st.p1, di, p), _put(st.n_succ, di, ns), _put(st.n_fail, di, nf)
+            st.p1[di], st.n_succ[di], st.n_fail[di] = p, ns, nf
             if self.model.modified and not self.model.pickup_per_attempt:
-                self._update_pobj(st, di, ctype[deliver], np.ones(di.size, bool))
-        st.carrying = _put(st.carrying, ai, 0)
-        st.carried = _put(st.carried, ai, -1)
-        st.assigned = _put(st.assigned, ai, 0)
+                self._update_pobj(st, di, ctype[deliver], True)
+        st.carrying[ai] = 0
+        st.carried[ai] = -1
+        st.assigned[ai] = 0
         self.log.events(ARRIVE, step, ai, np.where(deliver, ctype, np.int8(0)), np.where(deliver, cobj, -1), st)
         if di.size:
             self.respawn(st, step, self.trial[di], cobj[deliver].astype(np.int64))
+
+    def _first_free(self, pools, b):
+        """(found, k): whether pool r of trial b[r] has a free candidate, and the first one.
+
+        The first candidates are nearly always free: test FIRST_CANDIDATES of them, and the
+        whole pool only for the rows where none of those is (the same first free candidate).
+        """
+        K = min(FIRST_CANDIDATES, pools.shape[1])
+        free = ~self.contacts.occupied(pools[:, :K, 0], pools[:, :K, 1], b, self.place_dist)
+        found = free.any(axis=1)
+        k = free.argmax(axis=1)
+        if K < pools.shape[1] and not found.all():
+            rest = (~found).nonzero()[0]
+            free = ~self.contacts.occupied(pools[rest, :, 0], pools[rest, :, 1], b[rest], self.place_dist)
+            found[rest], k[rest] = free.any(axis=1), free.argmax(axis=1)
+        return found, k
 
     def respawn(self, st: _State, step: int, bs, js):
         """Sec. III-A: a delivered object reappears at a random free place, same type.
@@ -668,36 +717,54 @@ class _Stepper:
         parallel across trials: round r places the r-th delivery of every trial that has one.
         """
         objs, M, N = self.objs, self.M, self.N
-        np.add.at(self.delivered, (bs, objs.kind[js] - 1), 1)
-        first = np.searchsorted(bs, bs)                 # bs is ascending
-        rank = np.arange(bs.size) - first
+        if bs.size == 1:
+            # The common case: one delivery (one round, one trial; no sorting into rounds).
+            self.delivered[bs[0], objs.kind[js[0]] - 1] += 1
+            rounds = ((bs, js),)
+        else:
+            np.add.at(self.delivered, (bs, objs.kind[js] - 1), 1)
+            first = np.searchsorted(bs, bs)                 # bs is ascending
+            rank = np.arange(bs.size) - first
+            rounds = [(bs[rank == r], js[rank == r]) for r in range(int(rank.max()) + 1)]
         near = []
-        for r in range(int(rank.max()) + 1):
-            sel = rank == r
-            b, j = bs[sel], js[sel]
-            px, py = np.empty(b.size), np.empty(b.size)
-            todo = np.arange(b.size)
-            while todo.size:
-                pools = np.stack([self.pools[t].next() for t in b[todo].tolist()])     # (R, POOL, 2)
-                free = ~self.contacts.occupied(pools[..., 0], pools[..., 1], b[todo], self.place_dist)
-                found = free.any(axis=1)
-                k = free.argmax(axis=1)
-                done = found.nonzero()[0]
-                px[todo[done]] = pools[done, k[done], 0]
-                py[todo[done]] = pools[done, k[done], 1]
-                todo = todo[~found]
-            objs.pos[b, j, 0], objs.pos[b, j, 1] = px, py
+        for b, j in rounds:
+            if b.size == 1:
+                pools = self.pools[b[0]]
+                while True:
+                    pool = pools.next()
+                    found, k = self._first_free(pool[None], b)
+                    if found[0]:
+                        break
+                k = int(k[0])
+                px, py = pool[k:k + 1, 0].copy(), pool[k:k + 1, 1].copy()
+                xy = pool[k:k + 1].copy()
+            else:
+                px, py = np.empty(b.size), np.empty(b.size)
+                todo = np.arange(b.size)
+                while todo.size:
+                    pools = np.stack([self.pools[t].next() for t in b[todo].tolist()])     # (R, POOL, 2)
+                    found, k = self._first_free(pools, b[todo])
+                    done = found.nonzero()[0]
+                    px[todo[done]] = pools[done, k[done], 0]
+                    py[todo[done]] = pools[done, k[done], 1]
+                    todo = todo[~found]
+                xy = np.stack([px, py], axis=1)
+            objs.pos[b, j] = xy
             objs.on_floor[b, j] = True
             self.contacts.placed(b, j, px, py)
-            self.log.objects(b * M + j, step, np.stack([px, py], axis=1), PLACED)
-            # A robot of the trial that was clear of objects may now be near the new one.
-            rows = b[:, None] * N + np.arange(N)
+            self.log.objects(b * M + j, step, xy, PLACED)
+            # A robot of the trial that was clear of objects may now be near the new one (a
+            # resting robot, clear_until = inf, is not queried: see ``arrive``).
+            rows = self.rows[b].ravel()
             reach = self.r_object + (st.clear_until[rows] - step + 1) * self.step_len
-            dx, dy = st.x[rows] - px[:, None], st.y[rows] - py[:, None]
-            near.append(rows[dx * dx + dy * dy < reach * reach])
-        near = np.concatenate(near)
+            dx, dy = st.x[rows] - np.repeat(px, N), st.y[rows] - np.repeat(py, N)
+            dx *= dx
+            dy *= dy
+            dx += dy
+            near.append(rows[(dx < reach * reach) & (reach < np.inf)])
+        near = near[0] if len(near) == 1 else np.concatenate(near)
         if near.size:
-            st.clear_until = _put(st.clear_until, near, np.minimum(st.clear_until[near], step))
+            st.clear_until[near] = np.minimum(st.clear_until[near], step)
 
 
 def _check_finite(st: _State, objs: Objects, step: int, seeds: Sequence[int], N: int, modified: bool) -> None:
@@ -727,7 +794,8 @@ def run(model: Model, seeds: Sequence[int], block: int = 128,
         seeds: one seed per trial.
         block: steps of random draws fetched at once (does not change the results).
         observer: called as ``observer(step, swarm, objects)`` after every step (tests only);
-            ``swarm`` is built for the call, ``objects`` is the loop's own (updated in place).
+            ``swarm`` is a copy made for the call, ``objects`` is the loop's own (updated in
+            place: copy what you keep).
         progress: called as ``progress(steps_done)`` once per block of steps and at the end.
     Returns:
         one ``TrialRecord`` per seed, in the order of ``seeds``.

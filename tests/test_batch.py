@@ -146,6 +146,65 @@ def test_paths_agree_in_a_crowded_batch(compose, monkeypatch):
             assert_same_record(a, b, f"crowded, path {name}")
 
 
+def test_testing_every_candidate_of_a_pool_gives_the_same_respawns(compose, monkeypatch):
+    """A respawn tests the first FIRST_CANDIDATES of a pool, then the rest: with one first
+    candidate the fallback runs often, with POOL never; the records are the same."""
+    model = Model.from_config(compose("+experiment=set2", "arena.side=1.6", "swarm.robots=30",
+                                      "swarm.objects=[40,40]", "swarm.capability=[0.8,1.0]",
+                                      "algorithm.leave.p_initial=0.08", "timing.duration=30",
+                                      "timing.search_time=10"))
+    ref, _ = run_with(monkeypatch, model, [0, 1, 2], FIRST_CANDIDATES=trial.POOL)
+    assert sum(sum(r.delivered) for r in ref) > 10
+    fallbacks = []
+    real = trial._Stepper._first_free
+
+    def first_free(self, pools, b):
+        found, k = real(self, pools, b)
+        fallbacks.append(int((k >= trial.FIRST_CANDIDATES).sum()))
+        return found, k
+
+    monkeypatch.setattr(trial._Stepper, "_first_free", first_free)
+    recs, _ = run_with(monkeypatch, model, [0, 1, 2], FIRST_CANDIDATES=1)
+    assert sum(fallbacks) > 0
+    for a, b in zip(recs, ref):
+        assert_same_record(a, b, "first candidates")
+
+
+def test_the_observer_gets_copies_the_loop_does_not_write(compose):
+    """The loop updates its arrays in place; what an observer was handed stays as it was."""
+    model = Model.from_config(compose("+experiment=set2", *SHORT))
+    kept = []
+
+    def observer(step, swarm, objects):
+        kept.append((swarm, {f: getattr(swarm, f).copy() for f in ("pos", "heading", "phase", "p1", "pobj", "trips")}))
+
+    trial.run(model, [0, 1], observer=observer)
+    changed = 0
+    for swarm, snap in kept:
+        for f, v in snap.items():
+            np.testing.assert_array_equal(getattr(swarm, f), v)
+        changed += not np.array_equal(snap["pos"], kept[-1][1]["pos"])
+    assert changed > 0
+
+
+def test_the_fast_vdr_paths_equal_the_general_rule():
+    """rules.vdr with scalar outcomes and rules.vdr_outcomes give vdr's values bit for bit."""
+    from forage import rules
+
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0.0, 0.2, 500)
+    ns, nf = rng.integers(0, 6, 500), rng.integers(0, 6, 500)
+    ok = rng.random(500) < 0.5
+    lo, hi, d = 0.002, 0.15, np.array([0.0025, 0.004])[rng.integers(0, 2, 500)]
+    yes, no = np.ones(500, bool), np.zeros(500, bool)
+    for fast, general in ((rules.vdr(p, ns, nf, True, False, lo, hi, d), rules.vdr(p, ns, nf, yes, no, lo, hi, d)),
+                          (rules.vdr(p, ns, nf, False, True, lo, hi, d), rules.vdr(p, ns, nf, no, yes, lo, hi, d)),
+                          (rules.vdr_outcomes(p, ns, nf, ok, lo, hi, d), rules.vdr(p, ns, nf, ok, ~ok, lo, hi, d))):
+        for a, b in zip(fast, general):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+
+
 # -- object placement ---------------------------------------------------------------------------
 
 

@@ -82,13 +82,15 @@ def random_case(seed: int):
 CASES = range(60)
 
 
-@pytest.mark.parametrize("method", ["dense", "grid"])
-def test_nearest_robot_equals_all_pairs_loop(method):
+@pytest.mark.parametrize("method", ["dense", "dense-3d", "grid"])
+def test_nearest_robot_equals_all_pairs_loop(method, monkeypatch):
+    if method == "dense-3d":   # the (B, N, N) layout instead of the pairs i < j
+        monkeypatch.setattr(neighbours, "PAIRS_MAX", 0)
     hits = 0
     for seed in CASES:
         pos, active, _, _, _, r = random_case(seed)
         want = brute_robot(pos, active, r)
-        got = neighbours.nearest_robot(pos, active, r, method=method)
+        got = neighbours.nearest_robot(pos, active, r, method=method.split("-")[0])
         np.testing.assert_array_equal(got, want, err_msg=f"case {seed}")
         hits += (want >= 0).sum()
     assert hits > 100   # the cases have contacts to get right
@@ -204,6 +206,9 @@ def test_occupied_equals_all_pairs_loop():
     for grid in (False, True):
         oc = neighbours.ObjectContacts(opos, on_floor, 0.1, half, cell=dist, grid=grid)
         np.testing.assert_array_equal(oc.occupied(pts[..., 0], pts[..., 1], np.arange(B), dist), want)
+        for b in range(B):     # one set of points (a respawn's pool) takes its own path
+            got = oc.occupied(pts[b:b + 1, :, 0], pts[b:b + 1, :, 1], np.array([b]), dist)
+            np.testing.assert_array_equal(got, want[b:b + 1])
 
 
 def test_pairs_within_equals_all_pairs_loop():
