@@ -8,6 +8,7 @@ defaults:
   - timing: default
   - robot: default
   - override hydra/launcher: forage
+  - override hydra/sweeper: forage   # validates a sweep composing once per group of seeds
   - _self_
 
 experiment: default

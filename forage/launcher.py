@@ -17,7 +17,7 @@ such copy of each group is checked against a full composition of its job; on any
 
 It is the default (``hydra/launcher: forage`` in conf/config.yaml); ``hydra/launcher=basic``
 runs the same jobs one at a time through the task function instead. ``ForageSweeper`` (in the
-plugin package, ``hydra/sweeper=forage``) validates a sweep the same way before launching it
+plugin package, ``hydra/sweeper: forage``, the default too) validates a sweep the same way before launching it
 and hands its compositions to this launcher, instead of composing every job once more.
 """
 from __future__ import annotations
