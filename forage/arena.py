@@ -36,6 +36,13 @@ class Arena:
             return self.half - np.maximum(np.abs(x), np.abs(y))
         return self.half - np.hypot(x, y)
 
+    def wall_gap_rows(self, xy):
+        """``wall_gap`` of positions given as (2, ...) coordinate rows."""
+        if self.shape == "square":
+            a = np.abs(xy)
+            return self.half - np.maximum(a[0], a[1])
+        return self.half - np.hypot(xy[0], xy[1])
+
     def wall_normal(self, pos):
         """Outward unit normal of the nearest wall at each position. Shape (..., 2)."""
         return np.stack(self.wall_normal_xy(pos[..., 0], pos[..., 1]), axis=-1)
@@ -66,6 +73,16 @@ class Arena:
         r = np.hypot(x, y)
         scale = np.where(r > lim, lim / np.where(r > 0, r, 1.0), 1.0)
         return x * scale, y * scale
+
+    def clamp_rows(self, xy, margin: float):
+        """``clamp`` of positions given as (2, ...) coordinate rows, in place in ``xy``."""
+        lim = self.half - margin
+        if self.shape == "square":
+            np.maximum(xy, -lim, out=xy)
+            return np.minimum(xy, lim, out=xy)
+        r = np.hypot(xy[0], xy[1])
+        xy *= np.where(r > lim, lim / np.where(r > 0, r, 1.0), 1.0)
+        return xy
 
     def on_floor(self, pts, margin: float):
         """(K,) bool: points inside the wall by ``margin`` and outside the nest by ``margin``."""

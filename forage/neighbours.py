@@ -34,6 +34,8 @@ GRID_REBUILD = 1024
 # robot and at least 16 m apart, so parked robots are never within reach of anything.
 _PARK = 1.0e9
 _PARK_GAP = 16.0
+# Dense object queries of up to this many (object, robot) pairs gather both coordinates at once.
+_XY_GATHER_MAX = 1 << 14
 
 
 _MINUS_ONES = [np.full(1024, -1, np.int64)]
@@ -71,12 +73,18 @@ def nearest_per_row(rows, cols, d2, n_rows: int, grouped: bool = False):
         same = rows[1:] == rows[:-1]
         dup[1:] = same
         dup[:-1] |= same
-        if not dup.any():
+        if not np.count_nonzero(dup):
             out[rows] = cols
             return out
         single = ~dup
         out[rows[single]] = cols[single]
         rows, cols, d2 = rows[dup], cols[dup], d2[dup]
+    else:
+        # Nearly always each row has one candidate column: then that is its answer. A row
+        # with two different columns is caught by reading back (the last write wins).
+        out[rows] = cols
+        if not np.count_nonzero(out[rows] != cols):
+            return out
     o = np.lexsort((cols, d2, rows))
     r = rows[o]
     first = np.empty(r.size, bool)
@@ -304,6 +312,24 @@ def _robot_contacts_pairs(x, y, active, radius):
     return nearest_per_row(np.concatenate([a, b]), np.concatenate([b, a]), np.concatenate([d2, d2]), B * N)
 
 
+def robot_contacts_pairs_xy(xy, active, radius: float, B: int, N: int):
+    """``robot_contacts`` on the dense pairs path (B*N*(N-1)/2 <= ``PAIRS_MAX``, N <=
+    ``DENSE_MAX_ROBOTS``) for positions as (2, B*N) coordinate rows and a flat ``active``: both
+    coordinates in each call, the same arithmetic as ``_robot_contacts_pairs``."""
+    xm = np.where(active, xy, _parking(B * N))
+    i, j = _trial_pairs(B, N)
+    d = xm.take(i, axis=1)
+    d -= xm.take(j, axis=1)
+    d *= d
+    d2 = d[0]
+    d2 += d[1]
+    k = (d2 < radius * radius).nonzero()[0]
+    if k.size == 0:
+        return _none_found(B * N)
+    a, b, d2 = i[k], j[k], d2[k]
+    return nearest_per_row(np.concatenate([a, b]), np.concatenate([b, a]), np.concatenate([d2, d2]), B * N)
+
+
 class RobotIndex:
     """The active robots of a batch on a grid, for the queries of one step (grid path)."""
 
@@ -443,8 +469,11 @@ class ObjectContacts:
         if not self.grid:
             park = _PARK + _PARK_GAP * np.arange(self.B * self.M, dtype=float).reshape(self.B, self.M)
             self._park = park.T.copy()
-            self._xT = np.where(self.floor.reshape(self.B, self.M), self.x.reshape(self.B, self.M), park).T.copy()
-            self._yT = np.where(self.floor.reshape(self.B, self.M), self.y.reshape(self.B, self.M), park).T.copy()
+            on = self.floor.reshape(self.B, self.M)
+            # (2, M, B): both coordinates in one array (one call gathers both), _xT, _yT its rows.
+            self._xyT = np.stack([np.where(on, self.x.reshape(self.B, self.M), park).T,
+                                  np.where(on, self.y.reshape(self.B, self.M), park).T])
+            self._xT, self._yT = self._xyT[0], self._xyT[1]
         self._index = None
         self._placed: list = []
         self._extra = None     # index of the objects placed since ``_index`` was built
@@ -508,11 +537,11 @@ class ObjectContacts:
         """
         Q = qx.size
         if not self.grid:
-            return self._query_dense(qx, qy, qb, ignore)
+            return self._query_dense(np.stack([qx, qy]), qb, ignore)
         rows, cols, d2, d2min = self._pairs_grid(qx, qy, qb)
         any_hit = nearest_per_row(rows, cols, d2, Q)
         ign = cols == ignore.take(rows)
-        if ign.any():
+        if np.count_nonzero(ign):
             still = np.zeros(Q, bool)
             still[rows[ign]] = True
             keep = ~ign
@@ -545,11 +574,24 @@ class ObjectContacts:
                  self._yT.take(b, axis=1).repeat(K, axis=1) - py.ravel())
         return (d2 < dist * dist).any(axis=0).reshape(R, K)
 
-    def _query_dense(self, qx, qy, qb, ignore):
+    def occupied_at(self, x: float, y: float, b: int, dist: float) -> bool:
+        """``occupied`` for one point (x, y) of trial b (a respawn's first candidate)."""
+        if self.grid:
+            return bool(self.occupied(np.array([[x]]), np.array([[y]]), np.array([b]), dist)[0, 0])
+        d2 = _sq_(self._xT[:, b] - x, self._yT[:, b] - y)
+        return np.count_nonzero(d2 < dist * dist) > 0
+
+    def query_xy(self, qxy, qb, ignore):
+        """``query`` for query positions as (2, Q) coordinate rows."""
+        if not self.grid:
+            return self._query_dense(qxy, qb, ignore)
+        return self.query(qxy[0], qxy[1], qb, ignore)
+
+    def _query_dense(self, qxy, qb, ignore):
         """``query`` on the (M, Q) distances: the nearest object of a query with one in reach is
         the first (lowest index) object at its minimum distance, so no candidate pairs are sorted."""
-        Q = qx.size
-        d2, d2min = self._dist_dense(qx, qy, qb)
+        Q = qb.size
+        d2, d2min = self._dist_dense(qxy, qb)
         any_hit = _none_found(Q)
         hq = (d2min < self.r2).nonzero()[0]
         if hq.size:
@@ -570,14 +612,22 @@ class ObjectContacts:
         hit[s] = np.where(m < self.r2, (d == m).argmax(axis=0), -1)
         return any_hit, hit, still, d2min
 
-    def _dist_dense(self, qx, qy, qb):
-        """(M, Q) squared distances of the query points to the objects of their trials, and
-        their minimum over the objects (inf without objects)."""
-        dx, dy = self._xT.take(qb, axis=1), self._yT.take(qb, axis=1)
-        dx -= qx
-        dy -= qy
-        d2 = _sq_(dx, dy)
-        return d2, (d2.min(axis=0) if self.M else np.full(qx.size, np.inf))
+    def _dist_dense(self, qxy, qb):
+        """(M, Q) squared distances of the query points (2, Q) to the objects of their trials,
+        and their minimum over the objects (inf without objects)."""
+        if self.M * qb.size <= _XY_GATHER_MAX:
+            d = self._xyT.take(qb, axis=2)       # (2, M, Q): both coordinates in each call
+            d -= qxy[:, None, :]
+            d *= d
+            d2 = d[0]
+            d2 += d[1]                           # dx*dx + dy*dy, as ``_sq``
+        else:
+            # Large queries: the 2-D gathers from (M, B) rows are the cheaper (measured).
+            dx, dy = self._xT.take(qb, axis=1), self._yT.take(qb, axis=1)
+            dx -= qxy[0]
+            dy -= qxy[1]
+            d2 = _sq_(dx, dy)
+        return d2, (d2.min(axis=0) if self.M else np.full(qb.size, np.inf))
 
     def _pairs_grid(self, qx, qy, qb):
         # An object outside the 3 x 3 block of cells around a query is at least one cell away.

@@ -257,7 +257,7 @@ class _Log:
         """Events of robots ``idx`` (flat, ascending): kind scalar or (E,), object local or -1."""
         # Scalar kinds and objects are expanded when the log is split, not at every event.
         self.ev.append((kind, step, idx, object_type, obj,
-                        st.p1.take(idx), st.pobj.take(idx, axis=0), st.x.take(idx), st.y.take(idx)))
+                        st.p1.take(idx), st.pobj.take(idx, axis=0), st.xy.take(idx, axis=1)))
 
     def objects(self, g, step: int, pos, kind: int):
         """Object events of flat objects ``g`` (b*M + j) at ``pos`` (E, 2)."""
@@ -265,7 +265,7 @@ class _Log:
 
     def split_events(self, B: int):
         N = self.N
-        cols = list(zip(*self.ev)) if self.ev else [[]] * 9
+        cols = list(zip(*self.ev)) if self.ev else [[]] * 8
         lens = np.array([len(c) for c in cols[2]], np.int64)
         full = lambda xs: [np.full(n, v, np.int64) if np.ndim(v) == 0 else np.asarray(v, np.int64)
                            for v, n in zip(xs, lens.tolist())]
@@ -273,10 +273,11 @@ class _Log:
         cat = lambda xs, dt: np.concatenate(xs) if len(xs) else np.empty(0, dt)
         idx = cat(cols[2], np.int64)
         p = cat(cols[6], float).reshape(-1, 2)
+        xy = np.concatenate(cols[7], axis=1) if len(cols[7]) else np.empty((2, 0))
         out = {"robot": idx % N, "step": np.repeat(np.array(cols[1], np.int64), lens),
                "kind": cat(cols[0], np.int64), "object_type": cat(cols[3], np.int8),
                "object": cat(cols[4], np.int64), "p1": cat(cols[5], float),
-               "pobj1": p[:, 0], "pobj2": p[:, 1], "x": cat(cols[7], float), "y": cat(cols[8], float)}
+               "pobj1": p[:, 0], "pobj2": p[:, 1], "x": xy[0], "y": xy[1]}
         return self._split(idx // N, out, B)
 
     def split_objects(self, B: int, kinds):
@@ -303,9 +304,12 @@ class _Log:
 @dataclass
 class _State:
     """The swarm inside the loop: ``Swarm``'s fields with the (B, N) axes merged into one, and
-    positions and headings as coordinate arrays (1-D numpy calls are several times cheaper than
-    calls on (K, 2) arrays, which is what a step of a small batch is made of)."""
+    positions and headings as (2, B*N) coordinate rows ``xy``, ``h`` (one call moves or clamps
+    both coordinates; calls on (K, 2) arrays are several times dearer), with ``x``, ``y``,
+    ``hx``, ``hy`` views of their rows (``set_xy``, ``set_h`` keep them together)."""
 
+    xy: np.ndarray
+    h: np.ndarray
     x: np.ndarray
     y: np.ndarray
     hx: np.ndarray
@@ -340,9 +344,15 @@ class _State:
         flat = {f.name: getattr(swarm, f.name).reshape((B * N,) + getattr(swarm, f.name).shape[2:]).copy()
                 for f in fields(Swarm) if f.name not in cls._VECTORS}
         pos, head = swarm.pos.reshape(-1, 2), swarm.heading.reshape(-1, 2)
-        return cls(x=pos[:, 0].copy(), y=pos[:, 1].copy(), hx=head[:, 0].copy(), hy=head[:, 1].copy(),
-                   **flat, clear_until=np.where(flat["phase"] == RESTING, np.inf, -np.inf),
+        xy, h = np.ascontiguousarray(pos.T), np.ascontiguousarray(head.T)
+        return cls(xy=xy, h=h, x=xy[0], y=xy[1], hx=h[0], hy=h[1], **flat, clear_until=np.where(flat["phase"] == RESTING, np.inf, -np.inf),
                    robot_clear_until=np.full(B * N, -np.inf))
+
+    def set_xy(self, xy):
+        self.xy, self.x, self.y = xy, xy[0], xy[1]
+
+    def set_h(self, h):
+        self.h, self.hx, self.hy = h, h[0], h[1]
 
     def swarm(self, B: int, N: int) -> Swarm:
         """The state as a ``Swarm`` (B, N, ...) of new arrays (the loop updates its own in place)."""
@@ -403,6 +413,8 @@ class _Stepper:
         # Grid cell of the robot index: a larger cell bounds the clearance further out, at the
         # cost of more candidates (the bound is at most (cell - reach) / (2 step lengths)).
         self.robot_cell = self.r_robot + 2 * ROBOT_CELL_STEPS * self.step_len
+        # The dense query over the pairs of each trial, on the coordinate rows (the common case).
+        self.robot_pairs = N <= neighbours.DENSE_MAX_ROBOTS and B * N * (N - 1) // 2 <= neighbours.PAIRS_MAX
         self._none = np.empty(0, np.int64)
         self.left = self._none
         self.ignoring = False      # some robot disregards an object (ignore >= 0)
@@ -458,11 +470,13 @@ class _Stepper:
             free = np.floor(np.sqrt(d2min) * self._rfree_a - self._rfree_b)
             free += step
             st.robot_clear_until[rq] = free
+        elif self.robot_pairs:
+            other = neighbours.robot_contacts_pairs_xy(st.xy, active, self.r_robot, B, N)
         else:
             other = neighbours.robot_contacts(st.x.reshape(B, N), st.y.reshape(B, N), active.reshape(B, N), self.r_robot)
         # Only robots whose object clearance ran out are queried; the others touch nothing.
         q = (st.clear_until < step).nonzero()[0]
-        any_q, hit_q, still, d2min = self.contacts.query(st.x[q], st.y[q], self.trial[q], st.ignore[q])
+        any_q, hit_q, still, d2min = self.contacts.query_xy(st.xy.take(q, axis=1), self.trial[q], st.ignore[q])
         # Steps the robot cannot reach an object in, less one for safety (module docstring).
         free = np.floor(np.sqrt(d2min) * self._free_a - self._free_b)
         free += step
@@ -503,7 +517,7 @@ class _Stepper:
                 picked[gi[first]] = True
         failed = attempt & ~grab
         bump = failed | ~attempt
-        if not attempt.any():
+        if not np.count_nonzero(attempt):
             return t[bump], g[bump]
         pk = picked.nonzero()[0]
         if pk.size:
@@ -514,7 +528,7 @@ class _Stepper:
             st.phase[tp] = RETURNING
             st.carrying[tp] = kind[pk]
             st.carried[tp] = j[pk]
-        if failed.any():
+        if np.count_nonzero(failed):
             st.ignore[t[failed]] = j[failed]
             self.ignoring = True
         done = picked | failed
@@ -557,20 +571,27 @@ class _Stepper:
         Returns:
             (B*N,) bool, the robots still searching.
         """
+        xy, h = st.xy, st.h
         x, y, hx, hy = st.x, st.y, st.hx, st.hy
         still = st.phase == SEARCHING
         r2 = x * x
         r2 += y * y
-        rx, ry = _unit(x, y, r2)
-        # No contact: forward, the heading turned by noise; returning (or just loaded): to the
-        # origin; resting: unchanged.
+        n = np.sqrt(r2)
+        n[n == 0] = 1.0
+        rxy = xy / n                      # the unit vector from the origin, as ``_unit``
+        rx, ry = rxy[0], rxy[1]
+        # No contact: forward, the heading turned by noise (hx*c - hy*s, hy*c + hx*s);
+        # returning (or just loaded): to the origin; resting: unchanged.
         back = st.phase == RETURNING
-        nx = np.where(still, hx * c - hy * s, np.where(back, -rx, hx))
-        ny = np.where(still, hx * s + hy * c, np.where(back, -ry, hy))
+        turned = h * c
+        turned[0] -= hy * s
+        turned[1] += hx * s
+        nh = np.where(still, turned, np.where(back, -rxy, h))
+        nx, ny = nh[0], nh[1]             # views: the contact cases below write into nh
 
         # Sec. II-A-2..5: bounce off an object just failed on or not of the assigned type, else
         # a robot, else the nest boundary (not carrying); off the wall in any case.
-        gap = self.arena.wall_gap_xy(x, y)
+        gap = self.arena.wall_gap_rows(xy)
         has_other = other >= 0
         near = r2 < self.r_nest2
         near |= gap < self.wall_margin
@@ -596,7 +617,7 @@ class _Stepper:
             bouncing = hr | hn
             if ho is not None:
                 bouncing |= ho
-            if wall.any():
+            if np.count_nonzero(wall):
                 wx, wy = self.arena.wall_normal_xy(x[cand], y[cand])
                 wall &= chx * wx + chy * wy > 0
                 bouncing |= wall
@@ -612,9 +633,9 @@ class _Stepper:
                     sel = ho[bi].nonzero()[0]
                     if sel.size:
                         r = rows[sel]
-                        og = bump_obj[np.searchsorted(bump, r)]
+                        og = bump_obj[bump.searchsorted(r)]
                         ax[sel], ay[sel] = _unit(x[r] - self.contacts.x[og], y[r] - self.contacts.y[og])
-                if wall.any():
+                if np.count_nonzero(wall):
                     sel = wall[bi].nonzero()[0]
                     ax[sel], ay[sel] = -wx[bi[sel]], -wy[bi[sel]]
                 # A uniform heading in the half-plane pointing along ``away``.
@@ -639,15 +660,16 @@ class _Stepper:
             r = ri[o < 0]
             if r.size:
                 # Contact with an object only (a robot contact takes precedence).
-                g = self.trial[r] * self.M + any_q[np.searchsorted(q, r)]
+                g = self.trial[r] * self.M + any_q[q.searchsorted(r)]
                 ax, ay = _unit(x[r] - self.contacts.x[g], y[r] - self.contacts.y[g])
                 tx, ty = -ay, ax
                 flip = tx * -rx[r] + ty * -ry[r] < 0
                 nx[r] = np.where(flip, -tx, tx)
                 ny[r] = np.where(flip, -ty, ty)
-        st.hx, st.hy = nx, ny
-        L = self.step_len
-        st.x, st.y = self.arena.clamp_xy(np.where(active, x + L * nx, x), np.where(active, y + L * ny, y), self.radius)
+        st.set_h(nh)
+        moved = nh * self.step_len
+        moved += xy
+        st.set_xy(self.arena.clamp_rows(np.where(active, moved, xy), self.radius))
         return still
 
     def timeout(self, st: _State, step: int, still):
@@ -704,7 +726,7 @@ class _Stepper:
         free = ~self.contacts.occupied(pools[:, :K, 0], pools[:, :K, 1], b, self.place_dist)
         found = free.any(axis=1)
         k = free.argmax(axis=1)
-        if K < pools.shape[1] and not found.all():
+        if K < pools.shape[1] and np.count_nonzero(found) < found.size:
             rest = (~found).nonzero()[0]
             free = ~self.contacts.occupied(pools[rest, :, 0], pools[rest, :, 1], b[rest], self.place_dist)
             found[rest], k[rest] = free.any(axis=1), free.argmax(axis=1)
@@ -729,13 +751,17 @@ class _Stepper:
         near = []
         for b, j in rounds:
             if b.size == 1:
-                pools = self.pools[b[0]]
+                pools, t = self.pools[b[0]], int(b[0])
                 while True:
                     pool = pools.next()
+                    # Nearly always the first candidate is free: it alone, then the pool.
+                    if not self.contacts.occupied_at(pool[0, 0], pool[0, 1], t, self.place_dist):
+                        k = 0
+                        break
                     found, k = self._first_free(pool[None], b)
                     if found[0]:
+                        k = int(k[0])
                         break
-                k = int(k[0])
                 px, py = pool[k:k + 1, 0].copy(), pool[k:k + 1, 1].copy()
                 xy = pool[k:k + 1].copy()
             else:
@@ -770,7 +796,7 @@ class _Stepper:
 def _check_finite(st: _State, objs: Objects, step: int, seeds: Sequence[int], N: int, modified: bool) -> None:
     """Guard (docs/reliability.md): stop at the first non-finite quantity, naming it, the step
     and the trial's seed. Run at every recorded step, before the values are recorded."""
-    checks = [("robot position", np.stack([st.x, st.y])), ("robot heading", np.stack([st.hx, st.hy])),
+    checks = [("robot position", st.xy), ("robot heading", st.h),
               ("P1", st.p1[None])]
     if modified:
         checks.append(("P_obj", st.pobj.T))

@@ -287,7 +287,7 @@ def _poison_p1(monkeypatch):
 
 def _poison_position(monkeypatch):
     """The third clamp of the positions returns a NaN (a NaN, since an inf would be clipped
-    back to the wall by the next clamp). trial.py clamps with Arena.clamp or Arena.clamp_xy."""
+    back to the wall by the next clamp). trial.py clamps with Arena.clamp, clamp_xy or clamp_rows."""
     calls = [0]
 
     def poisoned(real, xy: bool):
@@ -304,7 +304,7 @@ def _poison_position(monkeypatch):
             return out
         return clamp
 
-    for name, xy in (("clamp", False), ("clamp_xy", True)):
+    for name, xy in (("clamp", False), ("clamp_xy", True), ("clamp_rows", False)):
         if hasattr(Arena, name):
             monkeypatch.setattr(Arena, name, poisoned(getattr(Arena, name), xy))
 

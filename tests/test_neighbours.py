@@ -133,6 +133,38 @@ def test_robot_rows_agree_with_the_full_query_and_bound_the_distance(method):
                 assert d2min[q] == pytest.approx(true, rel=1e-12) if np.isfinite(true) else d2min[q] > 1e17
 
 
+def test_robot_contacts_on_coordinate_rows_equal_the_dense_query():
+    """The trial loop's pairs query on (2, B*N) rows and flat masks (``robot_contacts_pairs_xy``)
+    returns what ``robot_contacts`` does, ties included."""
+    hits = 0
+    for seed in CASES:
+        pos, active, _, _, _, r = random_case(seed)
+        B, N, _ = pos.shape
+        want = neighbours.robot_contacts(pos[..., 0], pos[..., 1], active, r, method="dense")
+        xy = np.ascontiguousarray(pos.reshape(-1, 2).T)
+        got = neighbours.robot_contacts_pairs_xy(xy, active.ravel(), r, B, N)
+        np.testing.assert_array_equal(got, want, err_msg=f"case {seed}")
+        hits += (want >= 0).sum()
+    assert hits > 100
+
+
+@pytest.mark.parametrize("grid, gather", [(False, True), (False, False), (True, True)])
+def test_object_query_on_coordinate_rows_equals_the_query(grid, gather, monkeypatch):
+    """``query_xy`` equals ``query``, on both dense paths (one gather of both coordinates for
+    small queries, two gathers for large ones)."""
+    if not gather:
+        monkeypatch.setattr(neighbours, "_XY_GATHER_MAX", 0)
+    for seed in CASES:
+        pos, _, opos, on_floor, ignore, r = random_case(seed)
+        B, N, _ = pos.shape
+        oc = neighbours.ObjectContacts(opos, on_floor, r, 3.0, grid=grid)
+        qx, qy, qb = pos[..., 0].ravel(), pos[..., 1].ravel(), np.repeat(np.arange(B), N)
+        want = oc.query(qx, qy, qb, ignore.ravel())
+        got = oc.query_xy(np.stack([qx, qy]), qb, ignore.ravel())
+        for w, g in zip(want, got):
+            np.testing.assert_array_equal(g, w, err_msg=f"case {seed}")
+
+
 def test_flat_robot_contacts_use_flat_ids():
     pos = np.array([[[0.0, 0.0], [0.05, 0.0]], [[1.0, 1.0], [1.03, 1.0]]])
     active = np.ones((2, 2), bool)
@@ -170,6 +202,8 @@ def test_incremental_object_index_equals_a_fresh_one(grid):
         pts = rng.uniform(-half, half, (B, 50, 2))
         np.testing.assert_array_equal(oc.occupied(pts[..., 0], pts[..., 1], np.arange(B), 0.1),
                                       fresh.occupied(pts[..., 0], pts[..., 1], np.arange(B), 0.1))
+        occ = oc.occupied(pts[..., 0], pts[..., 1], np.arange(B), 0.1)
+        assert [oc.occupied_at(*pts[b, k], b, 0.1) for b in range(B) for k in range(50)] == occ.ravel().tolist()
     assert (a[0] >= 0).sum() > 20
 
 
@@ -229,6 +263,11 @@ def test_nearest_per_row_breaks_ties_by_the_lower_column():
     d2 = np.array([1.0, 1.0, 3.0, 0.5, 0.7, 2.0])
     for grouped in (False, True):
         np.testing.assert_array_equal(neighbours.nearest_per_row(rows, cols, d2, 5, grouped), [2, -1, 4, 7, -1])
+    # One candidate column a row (the unsorted shortcut), a pair given twice, and one row with two.
+    for rows, cols, want in (([3, 0, 2], [1, 4, 0], [4, -1, 0, 1]), ([1, 1, 2], [3, 3, 0], [-1, 3, 0, -1]),
+                             ([2, 0, 2], [3, 1, 0], [1, -1, 0, -1])):
+        got = neighbours.nearest_per_row(np.array(rows), np.array(cols), np.array([0.5, 0.5, 0.5]), 4)
+        np.testing.assert_array_equal(got, want)
 
 
 def test_unknown_method_is_rejected():
