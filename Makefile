@@ -32,8 +32,8 @@ sweeps: install ## Set I and Set II, $(SEEDS) seeds each, into $(STORE)
 reproduce: sweeps ## the main job: both experiment sets, 20 seeds each, all figures and the report
 	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
 
-figures: install ## figures, summaries and report from the store in $(STORE) (no simulation)
-	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
+figures: install ## figures, summaries and report from $(STORE) (no simulation); fails on corrupt runs unless SKIP_CORRUPT=1
+	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)$(if $(SKIP_CORRUPT), --skip-corrupt)
 
 check-outputs: install ## fail if a figure, a summary key or the report is missing in $(OUT)
 	$(BIN)/python -m pipelines --out $(OUT) --check

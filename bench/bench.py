@@ -1,22 +1,35 @@
 """Throughput benchmark of forage (``make bench``): a script, not a test.
 
+These machines differ by up to 3x in speed from one session to the next, so every rate is
+reported as a ratio to the per-robot Python reference (``bench/reference.py``, the same model
+one robot at a time) measured in the same run, on the same model: the reference is timed on a
+subset of the seeds (or of the sweep's configurations) and scaled per robot-step.
+
 Prints a table and writes ``outputs/bench/bench.json``:
 
-* robot-steps per second of ``forage.trial.run`` for N=15 robots at B=1, 20 and 1000 trials,
-  and for N=1000 and N=10000 robots in one arena, the arena side scaled by sqrt(N/15) (and the
-  nest radius with it) with objects at the paper's density (65 on 3 m x 3 m);
-* the per-robot Python reference (bench/reference.py, the same model one robot at a time) on
-  the same machine, and the ratio forage / reference;
-* the wall time of the Set II sweep of 20 seeds through the CLI (a fresh interpreter, imports
-  included, into a temporary store) and of the simulation alone (``trial.run`` of the 20 seeds);
+* robot-steps per second of ``forage.trial.run`` for N=15 robots at B=1, 20 and 1000 trials
+  (Set II), each beside the reference on the same model, and for N=1000 and N=10000 robots in
+  one arena (side and nest radius scaled by sqrt(N/15), objects at the paper's density, 65 on
+  3 m x 3 m), beside the reference's rate at N=15 (the reference is O(N^2) in robots);
+* the Set II sweep of 20 seeds through the CLI (``python -m forage +experiment=set2 -m
+  'seed=range(20)'``: a fresh interpreter, imports and writes included, into a temporary store)
+  and the mixed sweep of 600 runs (``+experiment=set1 -m 'seed=range(100)'
+  robot.speed=0.1,0.2,0.3 algorithm.leave.delta=0.0003,0.001``), as wall time, robot-steps per
+  second and ratio to the reference (timed on one seed of each of the six configurations);
 * the reproduction (both sweeps and the figure pipelines, as ``make reproduce``) unless
   ``--no-reproduce``;
-* the neighbour-search threshold: dense against grid query time by trial size;
+* the neighbour search: dense against grid query time by trial size, and a full robot-contact
+  query at N=1000 and N=10000 with forage's grid against ``scipy.spatial.cKDTree``
+  (``query_pairs``, ``sparse_distance_matrix``, ``query_ball_point``, each with the exact
+  squared-distance recheck, so every method gives the same answer; checked);
 * peak resident memory (RSS) of every measurement.
 
+The goals are printed beside the figures as targets, met or NOT MET; they are not assertions.
 Every measurement runs in its own interpreter (so its peak RSS is its own) and is repeated
 ``--repeat`` times; the best wall time is kept, since other work on a shared machine only ever
-makes a run slower. CPU time is reported next to it, and the load average before and after.
+makes a run slower. CPU time is reported next to it, and the load average before and after. A
+measurement that fails is reported as FAILED (with its error in bench.json) and the script
+exits 1 after writing the rest.
 """
 from __future__ import annotations
 
@@ -34,69 +47,111 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
+SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
+MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
+CONTACT_RADIUS = 0.08   # 2 robot radii + clearance (docs/model.md)
 
-# Targets of issue 5 (robot-steps/s, seconds, MB).
-TARGETS = {
-    "n15_b20_rate": 2.0e6, "n15_b20_vs_reference": 5.0, "n15_b1000_rate": 3.0e6,
-    "n10000_rate": 1.0e6, "n10000_cost_vs_n15": 3.0, "cli_wall_s": 3.0, "sim_wall_s": 0.5,
-    "reproduce_wall_s": 30.0, "reproduce_rss_mb": 500.0, "n10000_rss_mb": 2000.0,
-}
+# Goals: the core-redesign issue (ratios to the reference, the mission's sweep) and issue 5
+# (what is not a rate). (value key, comparison, target, label)
+TARGETS = [
+    ("mixed_vs_reference", ">=", 40.0, "mixed sweep (600 runs, CLI) / reference"),
+    ("n15_b20_vs_reference", ">=", 10.0, "N=15, B=20 simulation / reference"),
+    ("n15_b1000_vs_reference_per_core", ">=", 30.0, "N=15, B=1000 / reference, per core"),
+    ("cli_set2_wall_s", "<=", 2.5, "Set II sweep (20 seeds, CLI) wall s"),
+    ("n10000_cost_vs_n15", "<=", 3.0, "N=10000 cost / N=15 B=1000 cost"),
+    ("sim_set2_wall_s", "<=", 0.5, "Set II sweep, simulation alone s"),
+    ("n10000_rss_mb", "<=", 2000.0, "N=10000 peak RSS MB"),
+    ("reproduce_wall_s", "<=", 30.0, "reproduction wall s"),
+    ("reproduce_rss_mb", "<=", 500.0, "reproduction peak RSS MB"),
+]
 
 
 # ---------------------------------------------------------------------------------------------
 # Child side: one measurement in this interpreter, printed as JSON.
 
 
-def _config(robots: int, duration: float, experiment: str = "set2"):
-    """The paper's Set II (or Set I) config; more robots: a larger arena at the same densities."""
-    from forage.config import AlgorithmConfig, ForageConfig, PickupRule, VDRRule
-
-    cfg = ForageConfig()
-    cfg.experiment = experiment
-    if experiment == "set2":   # Tables V-IX
-        cfg.timing.search_time = 25.0
-        cfg.algorithm = AlgorithmConfig(name="modified", leave=VDRRule(delta=0.0015),
-                                        pickup=PickupRule(p_initial=0.075, p_min=0.002, p_max=0.15, delta=0.0025))
-    else:                      # Tables I-IV
-        cfg.timing.search_time = 15.0
-    cfg.timing.duration = duration
-    cfg.timing.search_time = min(cfg.timing.search_time, duration)
+def _overrides(robots: int, duration: float) -> list[str]:
+    """Set II (Tables V-IX); more robots: a larger arena at the same densities."""
     scale = math.sqrt(robots / 15)
-    cfg.swarm.robots = robots
-    cfg.arena.side = 3.0 * scale
-    cfg.arena.nest_radius = 0.3 * scale
     m = round(65 * robots / 15)
-    cfg.swarm.objects = [m * 30 // 65, m - m * 30 // 65]
-    return cfg
+    return ["+experiment=set2", f"timing.duration={duration}", f"timing.search_time={min(25.0, duration)}",
+            f"swarm.robots={robots}", f"arena.side={3.0 * scale}", f"arena.nest_radius={0.3 * scale}",
+            f"swarm.objects=[{m * 30 // 65},{m - m * 30 // 65}]"]
+
+
+def _model(overrides):
+    """The Model the CLI would run for these overrides (composed by Hydra as the CLI does)."""
+    import copy
+
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    import forage.__main__  # noqa: F401  registers the schema
+    from forage.config import Model, from_dict
+
+    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+        cfg = compose("config", overrides=list(overrides))
+    return Model.from_config(from_dict(copy.deepcopy(OmegaConf.to_container(cfg, resolve=True))))
 
 
 def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def child_trial(spec: dict) -> dict:
-    from forage import trial
-    from forage.config import Model
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (worker processes, if any)."""
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
 
-    model = Model.from_config(_config(spec["robots"], spec["duration"]))
-    seeds = list(range(spec["batch"]))
+
+def child_trial(spec: dict) -> dict:
+    """forage's ``trial.run`` (or the reference) on each job: (overrides, seeds)."""
+    from forage import trial
+
+    jobs = [(_model(j["overrides"]), list(j["seeds"])) for j in spec["jobs"]]
     if spec.get("reference"):
         sys.path.insert(0, str(REPO / "bench"))
         import reference
-        run = lambda: reference.run(model, seeds)
+        run = reference.run
     else:
-        run = lambda: trial.run(model, seeds)
-    t0, c0 = time.perf_counter(), time.process_time()
-    recs = run()
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    steps = model.n_steps * model.n_robots * len(seeds)
-    return {"robot_steps": steps, "wall_s": wall, "cpu_s": cpu, "rate": steps / wall,
-            "delivered": int(sum(sum(r.delivered) for r in recs)), "rss_mb": _rss_mb()}
+        run = trial.run
+    t0, c0 = time.perf_counter(), _cpu_s()
+    delivered = 0
+    for model, seeds in jobs:
+        delivered += int(sum(sum(r.delivered) for r in run(model, seeds)))
+    wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
+    steps = sum(m.n_steps * m.n_robots * len(s) for m, s in jobs)
+    return {"robot_steps": steps, "wall_s": wall, "cpu_s": cpu, "rate": steps / wall, "cpu_rate": steps / cpu,
+            "delivered": delivered, "rss_mb": _rss_mb()}
+
+
+# Thresholds of neighbours.robot_path that force each robot path (where the path exists).
+FORCE_PATH = {"pairs": {"DENSE_MAX_ROBOTS": 1 << 62, "ROBOT_ROWS_MIN": 1 << 62},
+              "tree": {"DENSE_MAX_ROBOTS": 0, "TREE_MAX_ROBOTS": 1 << 62},
+              "grid": {"DENSE_MAX_ROBOTS": 0, "TREE_MAX_ROBOTS": 0}}
+
+
+def _robot_query(neighbours, path: str, B: int, N: int):
+    """A full robot-contact query on one of ``neighbours.robot_search``'s paths, forced the way
+    the tests force one (its thresholds): ``query(xy, active) -> other`` for every active robot;
+    None if ``robot_search`` has no such path."""
+    force = {k: v for k, v in FORCE_PATH[path].items() if hasattr(neighbours, k)}
+    saved = {k: getattr(neighbours, k) for k in force}
+    for k, v in force.items():
+        setattr(neighbours, k, v)
+    try:
+        if neighbours.robot_path(B, N) != path:
+            return None
+        search = neighbours.robot_search(B, N, CONTACT_RADIUS, None)
+    finally:
+        for k, v in saved.items():
+            setattr(neighbours, k, v)
+    return lambda xy, active: search(xy, active, 0, None, None)
 
 
 def child_threshold(spec: dict) -> dict:
-    """Seconds per query robot of the dense and grid paths, robots and objects, by trial size."""
+    """Seconds per query robot of each path by trial size: robots dense (``pairs``), ``tree``
+    and ``grid`` (those ``robot_search`` has), objects dense and grid."""
     import numpy as np
 
     from forage import neighbours
@@ -106,16 +161,19 @@ def child_threshold(spec: dict) -> dict:
     for n in spec["sizes"]:
         side = 3.0 * math.sqrt(n / 15)
         B = max(1, 4096 // n)
-        x, y = rng.uniform(-side / 2, side / 2, (2, B, n))
-        active = rng.random((B, n)) < 0.9
+        xy = rng.uniform(-side / 2, side / 2, (2, B * n))
+        active = rng.random(B * n) < 0.9
         row = {"n": n}
-        for method in ("dense", "grid"):
+        for path, label in (("pairs", "dense"), ("tree", "tree"), ("grid", "grid")):
+            query = _robot_query(neighbours, path, B, n)
+            if query is None:
+                continue
             best = math.inf
             for _ in range(5):
                 t0 = time.perf_counter()
-                neighbours.robot_contacts(x, y, active, 0.08, method=method)
+                query(xy, active)
                 best = min(best, time.perf_counter() - t0)
-            row[method] = best / (B * n)
+            row[label] = best / (B * n)
         out["robots"].append(row)
         m = round(65 * n / 15)
         opos = rng.uniform(-side / 2, side / 2, (B, m, 2))
@@ -127,161 +185,350 @@ def child_threshold(spec: dict) -> dict:
             best = math.inf
             for _ in range(5):
                 t0 = time.perf_counter()
-                oc.query(x.ravel()[q], y.ravel()[q], q // n, np.full(q.size, -1))
+                oc.query(xy[0, q], xy[1, q], q // n, np.full(q.size, -1))
                 best = min(best, time.perf_counter() - t0)
             row["grid" if grid else "dense"] = best / max(1, q.size)
         out["objects"].append(row)
     return out
 
 
+def _grid_contacts(neighbours, xy, active, radius: float):
+    """The hand grid's robot-contact query of one trial: candidate pairs from
+    ``neighbours.pairs_within`` (a ``GridIndex`` of cell ``radius``, exact squared distances),
+    resolved by ``nearest_per_row`` (ties to the lower index). Until the tree replaced it this
+    was ``neighbours.robot_contacts(method="grid")``, line for line."""
+    import numpy as np
+
+    out = np.full(xy.shape[1], -1, np.int64)
+    ids = active.nonzero()[0]
+    pts = np.stack([xy[0, ids], xy[1, ids]], axis=1)
+    i, j, d2 = neighbours.pairs_within(pts, pts, radius)
+    keep = i != j
+    near = neighbours.nearest_per_row(i[keep], j[keep], d2[keep], ids.size)
+    hit = near >= 0
+    out[ids[hit]] = ids[near[hit]]
+    return out
+
+
+def _kdtree_contacts(neighbours, xy, active, radius: float, how: str):
+    """The same query with candidates from a ``scipy.spatial.cKDTree`` of the active robots.
+
+    The tree is queried a little beyond ``radius`` (its own distance arithmetic may round a
+    pair at the edge either way), then every candidate is rechecked with forage's squared
+    distance and resolved by ``nearest_per_row``, as on every path.
+    """
+    import itertools
+
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    out = np.full(xy.shape[1], -1, np.int64)
+    ids = active.nonzero()[0]
+    pts = np.stack([xy[0, ids], xy[1, ids]], axis=1)
+    tree = cKDTree(pts)
+    reach = radius * (1 + 1e-9)
+    if how == "query_pairs":
+        pairs = tree.query_pairs(reach, output_type="ndarray")
+        i, j = np.concatenate([pairs[:, 0], pairs[:, 1]]), np.concatenate([pairs[:, 1], pairs[:, 0]])
+    elif how == "sparse_distance_matrix":
+        m = tree.sparse_distance_matrix(tree, reach, output_type="ndarray")
+        i, j = m["i"].astype(np.int64), m["j"].astype(np.int64)
+    elif how == "query_ball_point":
+        lists = tree.query_ball_point(pts, reach, return_sorted=False)
+        counts = np.fromiter(map(len, lists), np.int64, len(lists))
+        i = np.repeat(np.arange(len(lists)), counts)
+        j = np.fromiter(itertools.chain.from_iterable(lists), np.int64, int(counts.sum()))
+    else:
+        raise ValueError(how)
+    keep = i != j
+    i, j = i[keep], j[keep]
+    dx, dy = pts[i, 0] - pts[j, 0], pts[i, 1] - pts[j, 1]
+    d2 = dx * dx
+    d2 += dy * dy
+    close = d2 < radius * radius
+    near = neighbours.nearest_per_row(i[close], j[close], d2[close], ids.size)
+    hit = near >= 0
+    out[ids[hit]] = ids[near[hit]]
+    return out
+
+
+def child_contacts(spec: dict) -> dict:
+    """A full robot-contact query (every active robot of one trial) at N robots: the hand grid
+    against cKDTree (forage's ``tree`` path and three ways of asking scipy), best of ``repeat``
+    calls each with the methods alternated, the build of the index included."""
+    import numpy as np
+
+    from forage import neighbours
+
+    rng = np.random.default_rng(1)
+    out = []
+    for n in spec["sizes"]:
+        side = 3.0 * math.sqrt(n / 15)
+        xy = rng.uniform(-side / 2, side / 2, (2, n))
+        active = rng.random(n) < 0.9
+        methods = {"grid pairs_within": lambda: _grid_contacts(neighbours, xy, active, CONTACT_RADIUS)}
+        for path in ("grid", "tree"):
+            query = _robot_query(neighbours, path, 1, n)
+            if query is not None:
+                methods[f"forage {path} path"] = (lambda q=query: q(xy, active))
+        for how in ("query_pairs", "sparse_distance_matrix", "query_ball_point"):
+            methods[f"cKDTree {how}"] = (lambda h=how: _kdtree_contacts(neighbours, xy, active, CONTACT_RADIUS, h))
+        want = _grid_contacts(neighbours, xy, active, CONTACT_RADIUS)
+        row = {"n": n, "active": int(active.sum()), "robots_in_contact": int((want >= 0).sum()),
+               "same_answer": {name: bool(np.array_equal(fn(), want)) for name, fn in methods.items()},
+               "s": {name: math.inf for name in methods}}
+        for _ in range(spec["repeat"]):        # the methods alternate: each sees the same load
+            for name, fn in methods.items():
+                t0 = time.perf_counter()
+                fn()
+                row["s"][name] = min(row["s"][name], time.perf_counter() - t0)
+        grid = min(v for k, v in row["s"].items() if "grid" in k)
+        tree = min(v for k, v in row["s"].items() if "grid" not in k)
+        row["best_grid_s"], row["best_ckdtree_s"], row["ckdtree_over_grid"] = grid, tree, tree / grid
+        out.append(row)
+    return {"sizes": out}
+
+
+CHILDREN = {"trial": child_trial, "threshold": child_threshold, "contacts": child_contacts}
+
+
 def child_main(spec: dict) -> None:
-    result = child_threshold(spec) if spec["kind"] == "threshold" else child_trial(spec)
-    print(json.dumps(result))
+    print(json.dumps(CHILDREN[spec["kind"]](spec)))
 
 
 # ---------------------------------------------------------------------------------------------
 # Parent side
 
 
-def measure(spec: dict, repeat: int) -> dict:
-    """Run a child ``repeat`` times; the best wall time, its CPU time, the largest RSS."""
-    runs = []
+def _child(spec: dict) -> dict:
+    res = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True, cwd=REPO)
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr.strip()[-3000:])
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def best_of(jobs: dict, repeat: int) -> dict:
+    """Run every job (name -> a callable returning a dict with ``wall_s``) ``repeat`` times,
+    alternating between the jobs so that each sees the same machine load; per job the run with
+    the best wall time, its ``repeats`` and the largest ``rss_mb``; ``{"error": ...}`` for a
+    job that failed."""
+    runs: dict = {name: [] for name in jobs}
+    errors: dict = {}
     for _ in range(repeat):
-        res = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True,
-                             text=True, check=True, cwd=REPO)
-        runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
-    if spec["kind"] == "threshold":
-        return runs[-1]
-    best = min(runs, key=lambda r: r["wall_s"])
-    return dict(best, rss_mb=max(r["rss_mb"] for r in runs), repeats=[r["wall_s"] for r in runs])
+        for name, fn in jobs.items():
+            if name in errors:
+                continue
+            try:
+                runs[name].append(fn())
+            except RuntimeError as e:
+                errors[name] = {"error": str(e)}
+    out = {}
+    for name, rs in runs.items():
+        if name in errors:
+            out[name] = errors[name]
+            continue
+        best = min(rs, key=lambda r: r["wall_s"])
+        out[name] = dict(best, rss_mb=max(r["rss_mb"] for r in rs), repeats=[r["wall_s"] for r in rs])
+    return out
 
 
-def timed_command(cmd: list, cwd: Path) -> tuple[float, float]:
-    """(wall seconds, peak RSS MB) of a command, RSS measured with a wrapper interpreter."""
+def measure(spec: dict) -> dict:
+    """One child measurement (no repeats), or ``{"error": ...}``."""
+    try:
+        return _child(spec)
+    except RuntimeError as e:
+        return {"error": str(e)}
+
+
+def timed_command(cmd: list, cwd: Path) -> tuple[float, float, float]:
+    """(wall seconds, CPU seconds, peak RSS MB) of a command run in a fresh interpreter. CPU and
+    RSS cover the command and the processes it waits for: not workers forked by a forkserver
+    (the launcher's pool), so CPU is a lower bound there."""
     wrapper = ("import resource, runpy, sys, time; t=time.perf_counter(); sys.argv=sys.argv[1:]; "
                "code=0\ntry:\n    runpy.run_module(sys.argv[0], run_name='__main__', alter_sys=True)\n"
                "except SystemExit as e:\n    code=e.code or 0\n"
-               "print('BENCH', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(code)")
+               "s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)\n"
+               "print('BENCH', max(s.ru_maxrss, c.ru_maxrss), file=sys.stderr); sys.exit(code)")
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     res = subprocess.run([sys.executable, "-c", wrapper, *cmd], cwd=cwd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-3000:]}")
-    rss = [int(l.split()[1]) for l in res.stderr.splitlines() if l.startswith("BENCH ")]
-    return wall, rss[-1] / 1024
+        raise RuntimeError(f"{' '.join(cmd)} failed (exit {res.returncode}):\n{res.stderr[-3000:]}")
+    rss = [int(line.split()[1]) for line in res.stderr.splitlines() if line.startswith("BENCH ")]
+    cpu = (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
+    return wall, cpu, rss[-1] / 1024
 
 
-def measure_cli(repeat: int, extra: tuple) -> dict:
-    walls, rss = [], 0.0
-    for _ in range(repeat):
-        tmp = Path(tempfile.mkdtemp(prefix="forage-bench-"))
-        try:
-            w, r = timed_command(["forage", *SWEEP, f"store.root={tmp / 'store'}", *extra], tmp)
-            walls.append(w)
-            rss = max(rss, r)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-    return {"wall_s": min(walls), "repeats": walls, "rss_mb": rss,
-            "command": "python -m forage " + " ".join(SWEEP + ("store.root=<tmp>",) + extra)}
+def _stored_robot_steps(root: Path) -> tuple[int, int]:
+    """(runs, robot-steps) in the ``runs`` table of a store: what the command simulated."""
+    import pyarrow.dataset as ds
+
+    t = ds.dataset(root / "runs", format="parquet", partitioning="hive").to_table(columns=["n_steps", "n_robots"])
+    steps, robots = t.column("n_steps").to_pylist(), t.column("n_robots").to_pylist()
+    return len(steps), int(sum(s * r for s, r in zip(steps, robots)))
 
 
-def measure_reproduce(extra: tuple) -> dict:
+def cli_run(args: tuple, runs_expected: int) -> dict:
+    """``python -m forage *args`` into a fresh temporary store: wall, CPU, RSS, robot-steps."""
+    tmp = Path(tempfile.mkdtemp(prefix="forage-bench-"))
+    try:
+        wall, cpu, rss = timed_command(["forage", *args, f"store.root={tmp / 'store'}"], tmp)
+        n, steps = _stored_robot_steps(tmp / "store")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if n != runs_expected:
+        raise RuntimeError(f"{n} runs in the store, {runs_expected} expected")
+    return {"wall_s": wall, "cpu_s_waited": cpu, "rss_mb": rss, "robot_steps": steps, "rate": steps / wall,
+            "runs": runs_expected,
+            "command": "python -m forage " + " ".join(args + ("store.root=<tmp>",))}
+
+
+def measure_reproduce() -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="forage-bench-"))
     try:
         steps, rss, t0 = {}, 0.0, time.perf_counter()
         for exp in ("set1", "set2"):
-            w, r = timed_command(["forage", f"+experiment={exp}", "-m", "seed=range(20)",
-                                  f"store.root={tmp / 'store'}", *extra], tmp)
+            w, _, r = timed_command(["forage", f"+experiment={exp}", "-m", "seed=range(20)",
+                                     f"store.root={tmp / 'store'}"], tmp)
             steps[exp], rss = w, max(rss, r)
-        w, r = timed_command(["pipelines", "--store", str(tmp / "store"), "--out", str(tmp / "out")], tmp)
+        w, _, r = timed_command(["pipelines", "--store", str(tmp / "store"), "--out", str(tmp / "out")], tmp)
         steps["pipelines"], rss = w, max(rss, r)
         return {"wall_s": time.perf_counter() - t0, "steps_s": steps, "rss_mb": rss}
+    except RuntimeError as e:
+        return {"error": str(e)}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def sweeper_option() -> tuple:
-    """Select forage's sweeper on the command line unless the config already does."""
-    text = (REPO / "conf" / "config.yaml").read_text()
-    return () if "hydra/sweeper: forage" in text else ("hydra/sweeper=forage",)
+def _ratio(a: dict, b: dict, key: str = "rate"):
+    if "error" in a or "error" in b:
+        return None
+    return a[key] / b[key]
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(REPO / "outputs" / "bench"))
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="short runs, one repeat (a smoke run)")
+    ap.add_argument("--quick", action="store_true", help="short runs, one repeat, 10-seed mixed sweep (a smoke run)")
     ap.add_argument("--no-reproduce", action="store_true")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        return child_main(json.loads(args.child))
+        child_main(json.loads(args.child))
+        return 0
     repeat = 1 if args.quick else args.repeat
     q = 0.1 if args.quick else 1.0
     load0 = os.getloadavg()
     t_start = time.perf_counter()
+    results: dict = {}
+
+    def show(name: str, r: dict, ref=None, extra: str = "") -> None:
+        if "error" in r:
+            print(f"  {name:16s} FAILED: {r['error'].strip().splitlines()[-1] if r['error'].strip() else '?'}", flush=True)
+            return
+        vs = f"{r['rate'] / ref['rate']:6.1f}x ref" if ref and "error" not in ref else " " * 10
+        cpu = f"{r['cpu_s']:.2f} s cpu, " if "cpu_s" in r else ""
+        print(f"  {name:16s} {r['rate'] / 1e6:7.3f} M robot-steps/s {vs}  ({r['wall_s']:.2f} s wall, "
+              f"{cpu}{r['rss_mb']:.0f} MB{extra})", flush=True)
+
+    # forage.trial.run, each N=15 case beside the reference on the same model (3 seeds at most),
+    # forage and reference alternated.
     cases = {
-        "n15_b1": dict(robots=15, batch=1, duration=300.0 * q),
-        "n15_b20": dict(robots=15, batch=20, duration=300.0),          # the mission's batch
-        "n15_b1000": dict(robots=15, batch=1000, duration=60.0 * q),
-        "n1000": dict(robots=1000, batch=1, duration=100.0 * q),
-        "n10000": dict(robots=10000, batch=1, duration=40.0 * q),
-        "reference_n15": dict(robots=15, batch=1, duration=300.0 * q, reference=True),
+        "n15_b1": (15, 1, 300.0 * q),
+        "n15_b20": (15, 20, 300.0),          # the mission's batch: Set II, seeds 0..19
+        "n15_b1000": (15, 1000, 60.0 * q),
+        "n1000": (1000, 1, 100.0 * q),
+        "n10000": (10000, 1, 40.0 * q),
     }
-    results = {}
-    for name, spec in cases.items():
-        results[name] = measure(dict(spec, kind="trial"), 1 if name == "reference_n15" and args.quick else repeat)
-        r = results[name]
-        print(f"  {name:14s} {r['rate'] / 1e6:7.3f} M robot-steps/s  (best of {len(r['repeats'])}: "
-              f"{r['wall_s']:.2f} s wall, {r['cpu_s']:.2f} s cpu, {r['rss_mb']:.0f} MB)", flush=True)
-    # The simulation alone of the mission's sweep is the n15_b20 run: Set II, seeds 0..19.
-    extra = sweeper_option()
-    results["cli_set2_20"] = measure_cli(repeat, extra)
-    print(f"  {'cli_set2_20':14s} {results['cli_set2_20']['wall_s']:.2f} s wall", flush=True)
-    results["threshold"] = measure(dict(kind="threshold", sizes=[8, 16, 32, 64, 128, 256, 1024]), 1)
+    for name, (robots, batch, duration) in cases.items():
+        job = {"overrides": _overrides(robots, duration), "seeds": list(range(batch))}
+        jobs = {name: lambda j=job: _child({"kind": "trial", "jobs": [j]})}
+        if robots == 15:
+            ref_job = dict(job, seeds=list(range(min(batch, 3))))
+            jobs[f"reference_{name}"] = lambda j=ref_job: _child({"kind": "trial", "jobs": [j], "reference": True})
+        results.update(best_of(jobs, repeat))
+        show(name, results[name], results.get(f"reference_{name}", results.get("reference_n15_b20")),
+             "" if robots == 15 else "; vs the reference at N=15")
+    ref15 = results["reference_n15_b20"]
+    show("reference N=15", ref15, extra=", 3 seeds of Set II")
+
+    # Through the CLI: the mission's sweep and the mixed sweep, each alternated with the
+    # reference on the same models (for the mixed sweep: seed 0 of each configuration).
+    ref_set2 = {"overrides": ["+experiment=set2"], "seeds": [0, 1, 2]}
+    results.update(best_of({"cli_set2": lambda: cli_run(SET2_SWEEP, 20),
+                            "reference_cli_set2": lambda: _child({"kind": "trial", "jobs": [ref_set2], "reference": True})},
+                           repeat))
+    show("cli set2 x20", results["cli_set2"], results["reference_cli_set2"])
+    n_mixed = 10 if args.quick else 100
+    mixed = ("+experiment=set1", "-m", f"seed=range({n_mixed})", f"robot.speed={','.join(MIXED_SPEEDS)}",
+             f"algorithm.leave.delta={','.join(MIXED_DELTAS)}")
+    ref_jobs = [{"overrides": ["+experiment=set1", f"robot.speed={s}", f"algorithm.leave.delta={d}"], "seeds": [0]}
+                for s in MIXED_SPEEDS for d in MIXED_DELTAS]
+    n_runs = n_mixed * len(MIXED_SPEEDS) * len(MIXED_DELTAS)
+    results.update(best_of({"mixed": lambda: cli_run(mixed, n_runs),
+                            "reference_mixed": lambda: _child({"kind": "trial", "jobs": ref_jobs, "reference": True})},
+                           min(repeat, 2)))
+    show(f"cli mixed x{n_runs}", results["mixed"], results["reference_mixed"])
+    show("reference mixed", results["reference_mixed"], extra=", seed 0 of each of the 6 configurations")
+
+    results["threshold"] = measure({"kind": "threshold", "sizes": [8, 16, 32, 64, 128, 256, 1024]})
+    results["contacts"] = measure({"kind": "contacts", "sizes": [1000, 10000], "repeat": 3 if args.quick else 7})
     if not args.no_reproduce:
-        results["reproduce"] = measure_reproduce(extra)
-        print(f"  {'reproduce':14s} {results['reproduce']['wall_s']:.2f} s wall", flush=True)
+        results["reproduce"] = measure_reproduce()
+        if "error" not in results["reproduce"]:
+            print(f"  {'reproduce':16s} {results['reproduce']['wall_s']:.2f} s wall", flush=True)
 
-    ref = results["reference_n15"]["rate"]
-    per15 = 1 / results["n15_b1000"]["rate"]
-    checks = {
-        "n15_b20_rate": (results["n15_b20"]["rate"], ">="),
-        "n15_b20_vs_reference": (results["n15_b20"]["rate"] / ref, ">="),
-        "n15_b1000_rate": (results["n15_b1000"]["rate"], ">="),
-        "n10000_rate": (results["n10000"]["rate"], ">="),
-        "n10000_cost_vs_n15": ((1 / results["n10000"]["rate"]) / per15, "<="),
-        "cli_wall_s": (results["cli_set2_20"]["wall_s"], "<="),
-        "sim_wall_s": (results["n15_b20"]["wall_s"], "<="),
-        "n10000_rss_mb": (results["n10000"]["rss_mb"], "<="),
+    # Goals
+    r = results
+    per_core = None
+    if "error" not in r["n15_b1000"] and "error" not in r["reference_n15_b1000"]:
+        per_core = r["n15_b1000"]["cpu_rate"] / r["reference_n15_b1000"]["cpu_rate"]
+    values = {
+        "mixed_vs_reference": _ratio(r["mixed"], r["reference_mixed"]),
+        "n15_b20_vs_reference": _ratio(r["n15_b20"], r["reference_n15_b20"]),
+        "n15_b1000_vs_reference_per_core": per_core,
+        "cli_set2_wall_s": r["cli_set2"].get("wall_s"),
+        "n10000_cost_vs_n15": _ratio(r["n15_b1000"], r["n10000"]),
+        "sim_set2_wall_s": r["n15_b20"].get("wall_s"),
+        "n10000_rss_mb": r["n10000"].get("rss_mb"),
+        "reproduce_wall_s": r.get("reproduce", {}).get("wall_s"),
+        "reproduce_rss_mb": r.get("reproduce", {}).get("rss_mb"),
     }
-    if "reproduce" in results:
-        checks["reproduce_wall_s"] = (results["reproduce"]["wall_s"], "<=")
-        checks["reproduce_rss_mb"] = (results["reproduce"]["rss_mb"], "<=")
-    verdicts = {k: {"value": v, "target": TARGETS[k], "op": op,
-                    "met": bool(v >= TARGETS[k] if op == ">=" else v <= TARGETS[k])} for k, (v, op) in checks.items()}
-
+    verdicts = {}
     print()
-    print(f"{'measurement':34s} {'value':>12s} {'target':>12s}  verdict")
-    labels = {
-        "n15_b20_rate": "N=15, B=20 robot-steps/s", "n15_b20_vs_reference": "N=15, B=20 / per-robot reference",
-        "n15_b1000_rate": "N=15, B=1000 robot-steps/s", "n10000_rate": "N=10000 robot-steps/s",
-        "n10000_cost_vs_n15": "N=10000 cost / N=15 B=1000 cost", "cli_wall_s": "Set II sweep, CLI wall s",
-        "sim_wall_s": "Set II sweep, simulation alone s", "reproduce_wall_s": "reproduction wall s",
-        "reproduce_rss_mb": "reproduction peak RSS MB", "n10000_rss_mb": "N=10000 peak RSS MB",
-    }
-    for k, v in verdicts.items():
-        fmt = (lambda x: f"{x / 1e6:.2f} M") if k.endswith("_rate") else (lambda x: f"{x:.2f}")
-        print(f"{labels[k]:34s} {fmt(v['value']):>12s} {v['op'] + ' ' + fmt(v['target']):>12s}  "
-              f"{'met' if v['met'] else 'NOT MET'}")
-    print(f"\nN=15 B=1 {results['n15_b1']['rate'] / 1e6:.3f} M/s, N=1000 {results['n1000']['rate'] / 1e6:.3f} M/s, "
-          f"reference {ref / 1e6:.3f} M/s (forage B=1 / reference {results['n15_b1']['rate'] / ref:.1f}x)")
-    print("neighbour search, us per query robot (dense / grid):")
-    for kind in ("robots", "objects"):
-        cells = "  ".join(f"{r['n']}: {r['dense'] * 1e6:.2f}/{r['grid'] * 1e6:.2f}" for r in results["threshold"][kind])
-        print(f"  {kind:8s} {cells}")
+    print(f"{'goal':42s} {'value':>9s} {'target':>10s}  verdict")
+    for key, op, target, label in TARGETS:
+        v = values[key]
+        if key.startswith("reproduce") and args.no_reproduce:
+            continue
+        met = None if v is None else bool(v >= target if op == ">=" else v <= target)
+        verdicts[key] = {"value": v, "target": target, "op": op, "met": met, "label": label}
+        unit = "x" if "_vs_" in key else ""
+        shown = "FAILED" if v is None else f"{v:.2f}{unit}"
+        print(f"{label:42s} {shown:>9s} {op + ' ' + f'{target:g}' + unit:>10s}  "
+              f"{'-' if met is None else 'met' if met else 'NOT MET'}")
+
+    if "error" not in r["threshold"]:
+        paths = [k for k in ("dense", "tree", "grid") if k in r["threshold"]["robots"][0]]
+        print(f"\nneighbour search, us per query robot (robots: {' / '.join(paths)}; objects: dense / grid):")
+        for kind, cols in (("robots", paths), ("objects", ["dense", "grid"])):
+            cells = "  ".join(f"{x['n']}: " + "/".join(f"{x[c] * 1e6:.2f}" for c in cols) for x in r["threshold"][kind])
+            print(f"  {kind:8s} {cells}")
+    if "error" not in r["contacts"]:
+        print("\nfull robot-contact query, one trial, ms (best; all methods give the same answer unless marked):")
+        for row in r["contacts"]["sizes"]:
+            cells = "  ".join(f"{k} {v * 1e3:.2f}{'' if row['same_answer'][k] else ' (DIFFERENT ANSWER)'}"
+                              for k, v in row["s"].items())
+            faster = "cKDTree" if row["ckdtree_over_grid"] < 1 else "grid"
+            print(f"  N={row['n']:<6d} {cells}\n           best cKDTree / best grid = {row['ckdtree_over_grid']:.2f}: "
+                  f"{faster} faster")
+    else:
+        print("\nfull robot-contact query: FAILED")
     load1 = os.getloadavg()
-    print(f"load average {load0[0]:.2f} before, {load1[0]:.2f} after; {os.cpu_count()} cpus; "
+    print(f"\nload average {load0[0]:.2f} before, {load1[0]:.2f} after; {os.cpu_count()} cpus; "
           f"bench took {time.perf_counter() - t_start:.0f} s")
 
     import numpy
@@ -291,12 +538,18 @@ def main() -> None:
            "machine": {"cpus": os.cpu_count(), "load_before": load0, "load_after": load1,
                        "python": platform.python_version(), "numpy": numpy.__version__,
                        "platform": platform.platform()},
-           "method": "best wall time of --repeat fresh interpreters per measurement; rates include "
-                     "setup (initial placement, draws); N>15 arenas scaled by sqrt(N/15), nest too",
+           "method": "best wall time of --repeat fresh interpreters per measurement; rates include set-up "
+                     "(initial placement, draws); ratios are to bench/reference.py timed in the same run on the "
+                     "same models (a subset of the seeds, scaled per robot-step); per core: robot-steps per CPU "
+                     "second; N>15 arenas scaled by sqrt(N/15), nest too",
            "quick": args.quick}
     (out / "bench.json").write_text(json.dumps(doc, indent=2))
     print(f"wrote {out / 'bench.json'}")
+    failed = [k for k, v in results.items() if isinstance(v, dict) and "error" in v]
+    if failed:
+        print(f"FAILED: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -30,6 +30,21 @@ def _vdr(p, ns, nf, success, p_min, p_max, delta):
     return max(p_min, p - nf * delta), ns, nf
 
 
+def _constant(p, ns, nf, success, p_min, p_max, delta):
+    """The constant-delta baseline on scalars (docs/model.md sec. 3.4)."""
+    if success:
+        return min(p_max, p + delta), ns + 1, 0
+    return max(p_min, p - delta), 0, nf + 1
+
+
+def _fixed(p, ns, nf, success, p_min, p_max, delta):
+    """No learning (docs/model.md sec. 3.4)."""
+    return (p, ns + 1, 0) if success else (p, 0, nf + 1)
+
+
+RULES = {"vdr": _vdr, "constant": _constant, "fixed": _fixed}
+
+
 def _unit(x, y):
     n = math.sqrt(x * x + y * y)
     n = n if n > 0 else 1.0
@@ -76,6 +91,8 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     M = len(kind)
     modified, per_attempt = model.modified, model.pickup_per_attempt
     pmin_o, pmax_o, delta_o = model.pobj_min, model.pobj_max, model.pobj_delta
+    # Only the shipped rules: a user's rule has no reference here.
+    leave_rule, pickup_rule = RULES[model.leave_rule], RULES[model.pickup_rule or "vdr"]
 
     # Sec. III-B: robots resting in the nest, capabilities per type, objects on the floor.
     cap = g_init.uniform(sw.capability[0], sw.capability[1], size=(N, 2)).tolist()
@@ -133,7 +150,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
 
     def update_pobj(i, k, success):
         t = k - 1
-        pobj[i][t], nso[i][t], nfo[i][t] = _vdr(pobj[i][t], nso[i][t], nfo[i][t], success,
+        pobj[i][t], nso[i][t], nfo[i][t] = pickup_rule(pobj[i][t], nso[i][t], nfo[i][t], success,
                                                pmin_o[t], pmax_o[t], delta_o[t])
 
     for j in range(M):
@@ -159,7 +176,9 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
         for i in range(N):
             if phase[i] == RESTING and u_leave[i] < p1[i]:
                 phase[i], timer[i], trips[i] = SEARCHING, model.search_steps, trips[i] + 1
-                if modified:
+                if modified and model.assign == "uniform":
+                    assigned[i] = 1 if u_type[i] < 0.5 else 2
+                elif modified:
                     assigned[i] = 1 if u_type[i] < pobj[i][0] / (pobj[i][0] + pobj[i][1]) else 2
                 event(i, step, LEAVE, assigned[i], -1)
 
@@ -239,18 +258,15 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
                 h_nest = (not h_obj and not h_rob and px * px + py * py < r_nest * r_nest
                           and hx[i] * rx + hy[i] * ry < 0)
                 if square:
-                    gap = arena.half - max(abs(px), abs(py))
-                    if abs(px) >= abs(py):
-                        wx, wy = float(np.sign(px)), 0.0
-                    else:
-                        wx, wy = 0.0, float(np.sign(py))
-                    if wx == 0 and wy == 0:
-                        wx = 1.0
+                    # Each wall on its own: in a corner both may be within reach and ahead.
+                    sx, sy = float(np.sign(px)), float(np.sign(py))
+                    wx = sx if arena.half - abs(px) < wall_margin and hx[i] * sx > 0 else 0.0
+                    wy = sy if arena.half - abs(py) < wall_margin and hy[i] * sy > 0 else 0.0
+                    h_wall = wx != 0 or wy != 0
                 else:
                     r = float(np.hypot(px, py))
-                    gap = arena.half - r
                     wx, wy = (px / r, py / r) if r > 0 else (1.0, 0.0)
-                h_wall = gap < wall_margin and hx[i] * wx + hy[i] * wy > 0
+                    h_wall = arena.half - r < wall_margin and hx[i] * wx + hy[i] * wy > 0
                 if h_obj or h_rob or h_nest or h_wall:
                     if h_wall:
                         ax, ay = -wx, -wy
@@ -292,7 +308,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
                 timer[i] -= 1
                 if timer[i] <= 0:
                     phase[i], ignore[i], failures[i] = RETURNING, -1, failures[i] + 1
-                    p1[i], ns1[i], nf1[i] = _vdr(p1[i], ns1[i], nf1[i], False, lv.p_min, lv.p_max, lv.delta)
+                    p1[i], ns1[i], nf1[i] = leave_rule(p1[i], ns1[i], nf1[i], False, lv.p_min, lv.p_max, lv.delta)
                     if modified and not per_attempt:
                         update_pobj(i, assigned[i], False)
                     event(i, step, TIMEOUT, assigned[i], -1)
@@ -305,7 +321,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
                 phase[i] = RESTING
                 if k > 0:
                     successes[i] += 1
-                    p1[i], ns1[i], nf1[i] = _vdr(p1[i], ns1[i], nf1[i], True, lv.p_min, lv.p_max, lv.delta)
+                    p1[i], ns1[i], nf1[i] = leave_rule(p1[i], ns1[i], nf1[i], True, lv.p_min, lv.p_max, lv.delta)
                     if modified and not per_attempt:
                         update_pobj(i, k, True)
                     respawn.append(j)

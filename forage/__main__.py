@@ -3,12 +3,15 @@
 argv is normalised first: hydra-core 1.3.8 rejects ``-m``/``--multirun`` placed after an
 override (Hydra issue 3053), so the flag is moved to the front wherever it is written.
 
-Before Hydra composes anything, ``check_overrides`` pre-flights the command line against the
-schema: an unknown key (also one added with ``+`` or ``++``, which Hydra accepts), an unknown
-group option (``algorithm=foo``) or a misspelt experiment is rejected with one line naming the
-key, the value and the rule. A single run then validates its config, simulates and writes one
-run to the store; a sweep goes through forage's launcher (forage.launcher), which validates
-every job first and batches by seed.
+Before Hydra composes anything, ``check_overrides`` pre-flights the config groups of the command
+line: an unknown option (``algorithm=foo``), a misspelt experiment or ``experiment=`` without
+``+`` is rejected with one line naming the key, the value and the rule. Keys and types are
+OmegaConf's: Hydra composes against the schema ``forage_schema`` (forage.config.ForageConfig), and
+``composition_error`` turns the OmegaConf error behind a composition error (an unknown key, a
+value of the wrong type) into the same one-line ConfigError; a key added with ``+`` or ``++``,
+which Hydra accepts, is rejected by ``forage.config.from_dict`` before the job runs. A single run
+then validates its config, simulates and writes one run to the store; a sweep goes through
+forage's launcher (forage.launcher), which validates every job first and batches by seed.
 
 Exit status: 0 success; 2 the configuration was rejected (nothing was written to the store);
 1 a run failed (store not writable, simulation error). Either failure prints one line on stderr,
@@ -22,6 +25,7 @@ import os
 import sys
 from importlib import resources
 from pathlib import Path
+from typing import Optional
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
 EXIT_FAILED, EXIT_REJECTED = 1, 2
@@ -45,20 +49,26 @@ from hydra.core.override_parser.types import ChoiceSweep, Glob, Override, RangeS
 from hydra.errors import HydraException  # noqa: E402
 from hydra.types import RunMode  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
-from omegaconf.errors import OmegaConfBaseException  # noqa: E402
+from omegaconf.errors import OmegaConfBaseException, ValidationError  # noqa: E402
 
 from forage import launcher, progress, runs  # noqa: E402
-from forage.config import ConfigError, ForageConfig, check_key, from_dict  # noqa: E402
+from forage.config import ConfigError, ForageConfig, config_error, from_dict  # noqa: E402
 from forage.store import StoreError  # noqa: E402
 from forage.trial import SimulationError  # noqa: E402
 
 ConfigStore.instance().store(name="forage_schema", node=ForageConfig, provider="forage")
 log = logging.getLogger("forage")
 
+# Set when Hydra first calls the task function: an AssertionError raised before it came from
+# composing the config (see ``cli``).
+_job_started = False
+
 
 @hydra.main(version_base="1.3", config_path="pkg://forage.conf", config_name="config")
 def main(cfg: DictConfig) -> None:
     """One job: validate the composed config, simulate and write the run (skipped if complete)."""
+    global _job_started
+    _job_started = True
     try:
         fc = from_dict(launcher.job_config(cfg) if "hydra" in cfg else OmegaConf.to_container(cfg, resolve=True))
     except ConfigError as e:
@@ -114,13 +124,16 @@ def _shown(o: Override) -> str:
 
 
 def check_overrides(overrides: list[str]) -> None:
-    """Reject an override that names no key of the schema or no option of a group.
+    """Reject an override of a config group that names no option of it, or no group.
+
+    Keys of the schema (``swarm.robots=...``) are left to Hydra and OmegaConf: see
+    ``composition_error`` and ``forage.config.from_dict``.
 
     Args:
         overrides: command-line overrides (``key=value``, ``+key=value``, ``group=option``,
             sweeps such as ``seed=range(20)``); ``hydra.*`` and ``hydra/...`` are left to Hydra.
     Raises:
-        ConfigError: naming the key, the value and the rule (valid keys or options).
+        ConfigError: naming the key, the value and the rule (valid options).
     """
     groups = config_groups()
     in_defaults = default_groups()
@@ -138,8 +151,36 @@ def check_overrides(overrides: list[str]) -> None:
                                                   f"(valid: {', '.join(options)})")
         elif "/" in key:
             raise ConfigError(key, _shown(o), f"unknown config group; valid: {', '.join(groups)}")
-        else:
-            check_key(key, _shown(o) if o.is_sweep_override() else o.value())
+
+
+def composition_error(exc: BaseException, overrides: list[str]) -> Optional[ConfigError]:
+    """The ConfigError behind an error of Hydra composing the config, or None if there is none.
+
+    Hydra raises OmegaConf's error typing an override against the schema (ConfigKeyError,
+    ValidationError, ...) as the ``__cause__`` of its own; ``forage.config.config_error`` words it.
+
+    Args:
+        exc: what Hydra raised while composing.
+        overrides: the command-line overrides, to name the value of an unknown key (OmegaConf
+            carries only the value of a wrong type) and an override reaching below a value.
+    """
+    cause: Optional[BaseException] = exc
+    while cause is not None and not isinstance(cause, OmegaConfBaseException):
+        cause = cause.__cause__
+    if cause is None or not cause.full_key:
+        return None
+    key = cause.full_key
+    parsed = [o for o in OverridesParser.create().parse_overrides(overrides) if not o.is_hydra_override()]
+    below = next((o for o in parsed if o.key_or_group.startswith(f"{key}.")), None)
+    if below is not None and isinstance(cause, ValidationError):
+        return ConfigError(below.key_or_group, _value(below), f"{key} is a value, it has no keys below it")
+    given = next((o for o in parsed if o.key_or_group == key.partition("[")[0]), None)
+    return config_error(cause, _value(given) if cause.value is None and given is not None else cause.value)
+
+
+def _value(o: Override):
+    """The value of an override (a sweep as written)."""
+    return _shown(o) if o.is_sweep_override() else o.value()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -170,16 +211,6 @@ def one_line(exc: BaseException) -> str:
     return ": ".join(parts) or type(exc).__name__
 
 
-def _in_composition(exc: BaseException) -> bool:
-    """True if ``exc`` was raised while Hydra applied the overrides to the config."""
-    tb = exc.__traceback__
-    while tb is not None:
-        if tb.tb_frame.f_code.co_name == "_apply_overrides_to_config":
-            return True
-        tb = tb.tb_next
-    return False
-
-
 def _rejected(message: str) -> SystemExit:
     print(f"forage: {message}", file=sys.stderr)
     return SystemExit(EXIT_REJECTED)
@@ -187,6 +218,10 @@ def _rejected(message: str) -> SystemExit:
 
 def cli() -> None:
     """``python -m forage``: pre-flight the overrides, run Hydra, turn its errors into one line."""
+    # Hydra has no public API for its command-line parser (hydra.main parses sys.argv itself);
+    # forage needs the overrides before Hydra composes them, to pre-flight the config groups and
+    # to name the value in a composition error. hydra._internal.utils.get_args_parser is the
+    # parser hydra.main uses, so both read the command line alike.
     from hydra._internal.utils import get_args_parser
 
     sys.argv[1:] = normalise_argv(sys.argv[1:])
@@ -208,18 +243,22 @@ def cli() -> None:
     try:
         main()
     except (HydraException, OmegaConfBaseException) as e:  # composition: before any job ran
-        raise _rejected(f"invalid config: {one_line(e)}") from None
-    except AssertionError as e:
-        # OmegaConf asserts when an override reaches below a null node; in forage's schema the
-        # only optional group is algorithm.pickup (null for the original algorithm).
-        if not _in_composition(e):
+        err = composition_error(e, args.overrides)
+        raise _rejected(str(err) if err is not None else f"invalid config: {one_line(e)}") from None
+    except AssertionError:
+        # OmegaConf 2.3 asserts instead of raising a ConfigTypeError when an override reaches
+        # below a null structured node (omry/omegaconf#1035, fixed by #1281); in forage's schema
+        # that is algorithm.pickup, null for the original algorithm. No public API says where
+        # the AssertionError was raised: one raised before Hydra called the task function came
+        # from composing the config.
+        if _job_started:
             raise
-        pickup = [o for o in args.overrides if o.lstrip("+~").startswith("algorithm.pickup.")]
-        if pickup:
-            key, _, value = pickup[0].lstrip("+").partition("=")
-            raise _rejected(str(ConfigError(key, value, "algorithm.pickup is null here: pick-up parameters apply only "
-                                                          "to algorithm=modified (select it with algorithm=modified or "
-                                                          "+experiment=set2)"))) from None
+        parsed = OverridesParser.create().parse_overrides(args.overrides)
+        pickup = next((o for o in parsed if o.key_or_group.startswith("algorithm.pickup.")), None)
+        if pickup is not None:
+            raise _rejected(str(ConfigError(pickup.key_or_group, _value(pickup),
+                                            "algorithm.pickup is null here: pick-up parameters apply only to "
+                                            "algorithm=modified (select it with algorithm=modified or +experiment=set2)"))) from None
         raise _rejected(f"invalid config: an override reaches below a null key ({' '.join(args.overrides)})") from None
     except (StoreError, SimulationError, OSError) as e:
         print(f"forage: run failed: {type(e).__name__}: {e}", file=sys.stderr)

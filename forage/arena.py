@@ -60,6 +60,29 @@ class Arena:
         r = np.where(inside, r, 1.0)
         return np.where(inside, x / r, 1.0), np.where(inside, y / r, 0.0)
 
+    def walls_ahead(self, x, y, hx, hy, margin: float, rows=None):
+        """The walls within ``margin`` of each position that the heading points into.
+
+        Square: each of the two walls nearest a position (x = +-half, y = +-half) counts on its
+        own, so a robot in a corner within reach of both sees both. Circle: the one wall.
+
+        Args:
+            x, y, hx, hy: (C,) positions and headings; rows: their rows of ``half`` when it is
+                one value per row (a mixed batch), else None.
+        Returns:
+            (into, nx, ny): (C,) bool, some wall ahead; the sum of the outward unit normals of
+            the walls ahead (a zero vector where none is).
+        """
+        half = self.half if np.ndim(self.half) == 0 or rows is None else self.half[rows]
+        if self.shape == "square":
+            sx, sy = np.sign(x), np.sign(y)
+            nx = np.where((half - np.abs(x) < margin) & (hx * sx > 0), sx, 0.0)
+            ny = np.where((half - np.abs(y) < margin) & (hy * sy > 0), sy, 0.0)
+            return (nx != 0) | (ny != 0), nx, ny
+        wx, wy = self.wall_normal_xy(x, y)
+        into = (half - np.hypot(x, y) < margin) & (hx * wx + hy * wy > 0)
+        return into, np.where(into, wx, 0.0), np.where(into, wy, 0.0)
+
     def clamp(self, pos, margin: float):
         """Positions pulled back to at least ``margin`` inside the wall (new array)."""
         return np.stack(self.clamp_xy(pos[..., 0], pos[..., 1], margin), axis=-1)

@@ -5,18 +5,33 @@ These dataclasses are the schema of the Hydra groups in ``conf/`` (registered wi
 simulator core reads. Field names mirror the override keys of the public interface
 (``algorithm.leave.p_initial``, ``swarm.robots``, ``timing.dt``, ...).
 
-``validate`` checks what types cannot: ranges, orderings and geometry. Every failure names the
-key, the value and the rule, so a bad sweep fails before anything is written.
+Typing is OmegaConf's: ``from_dict`` merges a plain mapping into ``OmegaConf.structured(ForageConfig)``
+and builds the dataclasses with ``OmegaConf.to_object``, so unknown keys are rejected and values
+converted to the field's type (an int where a float is declared becomes a float: ``timing.duration=20``
+is the run of ``20.0``); Hydra types the command line against the same schema while composing.
+``config_error`` turns OmegaConf's errors into ``ConfigError``. ``validate`` checks what types
+cannot: ranges, orderings, geometry and the names of learning rules. Every failure names the key,
+the value and the rule, in one line, so a bad sweep fails before anything is written.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import hashlib
 import json
 import math
 import re
+import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Optional
+
+from omegaconf import OmegaConf
+from omegaconf.errors import (ConfigAttributeError, ConfigKeyError, ConfigTypeError, InterpolationResolutionError,
+                              OmegaConfBaseException, ValidationError)
+
+from . import rules
 
 ALGORITHMS = ("original", "modified")
 ARENA_SHAPES = ("square", "circle")
@@ -34,12 +49,17 @@ class ConfigError(ValueError):
 
 @dataclass
 class VDRRule:
-    """Variable Delta Rule parameters (paper Sec. IV-A, Algorithm 1; Tables IV, VIII, IX)."""
+    """P1 and its learning rule (paper Sec. IV-A, Algorithm 1; Tables IV, VIII).
+
+    ``rule`` names the rule of forage.rules (``vdr``, the paper's Variable Delta Rule; ``constant``;
+    ``fixed``) or a user's function, ``package.module:function``.
+    """
 
     p_initial: float = 0.04
     p_min: float = 0.002
     p_max: float = 0.08
     delta: float = 0.0003
+    rule: str = "vdr"
 
 
 @dataclass
@@ -47,8 +67,10 @@ class PickupRule:
     """Per-type pick-up probabilities P_obj-1, P_obj-2 (paper Sec. IV-B, Algorithm 2; Table IX).
 
     Each of p_initial, p_min, p_max, delta is one number shared by both types (as in the paper)
-    or a list of two, one per type. ``update`` says when P_obj-k is updated: ``attempt`` (at each
-    pick-up attempt) or ``trip`` (once per trip, at its end); see docs/model.md.
+    or a list of two, one per type: typed ``Any`` because OmegaConf 2.3 has no unions with
+    containers; ``per_type`` and ``validate`` check them. ``update`` says when P_obj-k is updated:
+    ``attempt`` (at each pick-up attempt) or ``trip`` (once per trip, at its end); see
+    docs/model.md. ``rule`` is the learning rule of P_obj-k, as ``VDRRule.rule``.
     """
 
     p_initial: Any = 0.075
@@ -56,13 +78,19 @@ class PickupRule:
     p_max: Any = 0.15
     delta: Any = 0.0025
     update: str = "attempt"
+    rule: str = "vdr"
 
 
 @dataclass
 class AlgorithmConfig:
+    """``name``: original or modified; ``pickup`` is null for the original algorithm. ``assign``
+    (modified only, Sec. IV-B): the type assignment on leaving, ``proportional`` (P_obj-k / sum,
+    the paper's) or ``uniform`` (a fair coin)."""
+
     name: str = "original"
     leave: VDRRule = field(default_factory=VDRRule)
     pickup: Optional[PickupRule] = None
+    assign: str = "proportional"
 
 
 @dataclass
@@ -126,94 +154,152 @@ class ForageConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-# Building from plain mappings (the entry point hands over ``OmegaConf.to_container`` output).
+# Typing by OmegaConf, its errors as ConfigError.
 
 
-def _build(cls, data: Any, prefix: str):
-    if not isinstance(data, dict):
-        raise ConfigError(prefix or "<root>", data, f"expected a mapping for {cls.__name__}")
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
-        raise ConfigError(key, data[unknown[0]], _unknown_rule(cls, prefix))
-    kwargs = {}
-    for name, value in data.items():
-        sub = _SUBCONFIGS.get((cls, name))
-        key = f"{prefix}.{name}" if prefix else name
-        if sub is not None and value is not None:
-            kwargs[name] = _build(sub, value, key)
-        else:
-            kwargs[name] = _as_float(value) if names[name].type in _FLOAT_TYPES else value
-    return cls(**kwargs)
+def from_dict(data: Mapping) -> ForageConfig:
+    """Type a plain nested mapping against the schema, build the ForageConfig and validate it.
 
+    Keys left out take the schema's defaults.
 
-def _unknown_rule(cls, prefix: str) -> str:
-    where = f"in {prefix}" if prefix else "at the top level"
-    return f"unknown key; valid keys {where}: {', '.join(f.name for f in dataclasses.fields(cls))}"
-
-
-# Field annotations (strings: ``from __future__ import annotations``) whose ints become floats,
-# so ``timing.duration=20`` from a plain dict hashes like ``20.0`` composed by Hydra.
-_FLOAT_TYPES = ("float", "Optional[float]", "list[float]", "Any")
-
-
-def _as_float(value: Any) -> Any:
-    if isinstance(value, bool):
-        return value
-    if isinstance(value, int):
-        return float(value)
-    if isinstance(value, (list, tuple)):
-        return [_as_float(v) for v in value]
-    return value
-
-
-def check_key(key: str, value: Any = None) -> None:
-    """Raise ConfigError unless the dotted ``key`` names a field of the schema.
-
-    Used on command-line overrides before Hydra composes anything: Hydra's own check misses keys
-    added with ``+`` or ``++`` and reports the rest over several lines.
-
-    Args:
-        key: dotted override key, e.g. ``swarm.robots`` or ``algorithm.pickup.p_min``.
-        value: the override's value, only for the message.
+    Raises:
+        ConfigError: an unknown key, a value of the wrong type, or a rule of ``validate`` broken.
     """
-    cls, prefix = ForageConfig, ""
-    parts = key.split(".")
-    for i, part in enumerate(parts):
-        names = {f.name: f for f in dataclasses.fields(cls)}
-        if part not in names:
-            raise ConfigError(key, value, _unknown_rule(cls, prefix))
-        prefix = f"{prefix}.{part}" if prefix else part
-        if i == len(parts) - 1:
-            return
-        sub = _SUBCONFIGS.get((cls, part))
-        if sub is None:
-            rest = parts[i + 1:]
-            if names[part].type.startswith(("list", "Any")) and len(rest) == 1 and rest[0].isdigit():
-                return  # an element of a list, e.g. swarm.objects.0
-            raise ConfigError(key, value, f"{prefix} is a value, it has no keys below it")
-        cls = sub
+    if not isinstance(data, Mapping):
+        raise ConfigError("<config>", data, "must be a mapping")
+    seed = data.get("seed", 0)
+    if type(seed) is int and 0 <= seed < 2**63:
+        # The jobs of a sweep differ mostly in the seed: type the rest once (a merge costs tens
+        # of ms), then set the seed on a copy.
+        try:
+            key = json.dumps({k: v for k, v in data.items() if k != "seed"}, sort_keys=True)
+        except TypeError:
+            key = None
+        if key is not None:
+            cfg = copy.deepcopy(_typed(key))
+            cfg.seed = seed
+            return cfg
+    return _from_dict(data)
 
 
-_SUBCONFIGS = {
-    (ForageConfig, "algorithm"): AlgorithmConfig,
-    (ForageConfig, "arena"): ArenaConfig,
-    (ForageConfig, "swarm"): SwarmConfig,
-    (ForageConfig, "timing"): TimingConfig,
-    (ForageConfig, "robot"): RobotConfig,
-    (ForageConfig, "record"): RecordConfig,
-    (ForageConfig, "store"): StoreConfig,
-    (AlgorithmConfig, "leave"): VDRRule,
-    (AlgorithmConfig, "pickup"): PickupRule,
-}
+@functools.lru_cache(maxsize=1024)
+def _typed(key: str) -> ForageConfig:
+    """``_from_dict`` of a JSON mapping without its seed (cached: treat as read-only)."""
+    return _from_dict(json.loads(key))
 
 
-def from_dict(data: dict) -> ForageConfig:
-    """Build and validate a ForageConfig from a plain nested mapping."""
-    cfg = _build(ForageConfig, data, "")
+def _from_dict(data: Mapping) -> ForageConfig:
+    try:
+        cfg = OmegaConf.to_object(OmegaConf.merge(_schema(), data))
+    except OmegaConfBaseException as e:
+        raise config_error(e, _at(data, e.full_key) if e.value is None else e.value, data) from None
+    if cfg.algorithm.pickup is not None:
+        pk = cfg.algorithm.pickup
+        for name in ("p_initial", "p_min", "p_max", "delta"):
+            setattr(pk, name, _ints_as_floats(getattr(pk, name)))
     validate(cfg)
     return cfg
+
+
+@functools.cache
+def _schema():
+    """``OmegaConf.structured(ForageConfig)``, built once: it costs about as much as the merge
+    (which copies it and leaves it unchanged)."""
+    return OmegaConf.structured(ForageConfig)
+
+
+def _ints_as_floats(value: Any) -> Any:
+    """A pick-up parameter's ints as floats: OmegaConf leaves an ``Any`` field as given, and
+    ``p_min=0`` must be the run of ``p_min=0.0``. Anything else is left to ``validate``."""
+    if isinstance(value, list):
+        return [_ints_as_floats(v) for v in value]
+    return float(value) if isinstance(value, int) and not isinstance(value, bool) else value
+
+
+def config_error(exc: OmegaConfBaseException, value: Any = None, data: Optional[Mapping] = None) -> ConfigError:
+    """OmegaConf's error typing a config against the schema, as a one-line ConfigError.
+
+    Args:
+        exc: raised by OmegaConf (merge, to_object, or Hydra applying an override); its
+            ``full_key`` names the key, ``object_type`` the dataclass holding it.
+        value: the value to name; OmegaConf carries the value of a wrong type, not that of an
+            unknown key.
+        data: the mapping being merged, if any: OmegaConf's merge error for a value where the
+            schema has a mapping names the enclosing mapping, this finds the key below it.
+    """
+    key, cls = exc.full_key, exc.object_type
+    if isinstance(exc, (ConfigKeyError, ConfigAttributeError)) and dataclasses.is_dataclass(cls):
+        prefix = key.rpartition(".")[0]
+        where = f"in {prefix}" if prefix else "at the top level"
+        return ConfigError(key, value, f"unknown key; valid keys {where}: {', '.join(f.name for f in dataclasses.fields(cls))}")
+    if isinstance(exc, InterpolationResolutionError):
+        return ConfigError(key or "<config>", value, f"cannot resolve: {_first_line(exc)}")
+    if isinstance(exc, (ValidationError, ConfigTypeError)):
+        if exc.key is None and isinstance(data, Mapping):  # a merge error, named by the enclosing mapping
+            found = _not_a_mapping(ForageConfig, data, "")
+            if found is not None:
+                return ConfigError(found[0], found[1], f"must be {_expected(found[2])}")
+        expected = _field_type(exc)
+        if expected is not None:
+            return ConfigError(key, value, f"must be {_expected(expected)}")
+    return ConfigError(key or "<config>", value, _first_line(exc))
+
+
+def _first_line(exc: OmegaConfBaseException) -> str:
+    lines = str(getattr(exc, "msg", None) or exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
+
+
+def _field_type(exc: OmegaConfBaseException) -> Any:
+    """The declared type of the node ``exc`` is about: a field of a dataclass or an element of a list."""
+    cls, key = exc.object_type, exc.key
+    if dataclasses.is_dataclass(cls) and isinstance(key, str):
+        return typing.get_type_hints(cls).get(key)
+    if cls is list and isinstance(key, int):
+        args = typing.get_args(exc.ref_type)
+        return args[0] if args else None
+    return None
+
+
+def _expected(t: Any) -> str:
+    """A declared type in words, for the rule of a message: ``an integer``, ``a number or null``."""
+    args = [a for a in typing.get_args(t) if a is not type(None)]
+    if typing.get_origin(t) is typing.Union and len(args) == 1:
+        return f"{_expected(args[0])} or null"
+    if typing.get_origin(t) is list:
+        return "a list"
+    if dataclasses.is_dataclass(t):
+        return f"a mapping with keys {', '.join(f.name for f in dataclasses.fields(t))}"
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false"}.get(t, getattr(t, "__name__", str(t)))
+
+
+def _not_a_mapping(cls, data: Mapping, prefix: str):
+    """(key, value, type) of the first key of ``data`` whose schema type is a dataclass but whose
+    value is not a mapping (nor null where the field is Optional), depth first; None if none."""
+    hints = typing.get_type_hints(cls)
+    for name, value in data.items():
+        t = hints.get(name)
+        optional = type(None) in typing.get_args(t)
+        t = next((a for a in typing.get_args(t) if dataclasses.is_dataclass(a)), t)
+        if not dataclasses.is_dataclass(t) or (value is None and optional):
+            continue
+        if not isinstance(value, Mapping):
+            return f"{prefix}{name}", value, t
+        found = _not_a_mapping(t, value, f"{prefix}{name}.")
+        if found is not None:
+            return found
+    return None
+
+
+def _at(data: Any, key: Optional[str]) -> Any:
+    """The value at a dotted key of a nested mapping (None where there is none)."""
+    if not key:
+        return None
+    for part in key.split("."):
+        if not isinstance(data, Mapping):
+            return None
+        data = data.get(part)
+    return data
 
 
 def to_dict(cfg: ForageConfig) -> dict:
@@ -293,7 +379,11 @@ def _check_rule(prefix: str, p_initial, p_min, p_max, delta, key=None) -> None:
 
 
 def validate(cfg: ForageConfig) -> None:
-    """Raise ConfigError on the first value that breaks a rule."""
+    """Raise ConfigError on the first value that breaks a rule.
+
+    The learning rules and the type assignment are looked up here (an import path is imported),
+    so a rule that does not resolve to a function fails before anything runs.
+    """
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
         raise ConfigError("seed", cfg.seed, "must be an integer in [0, 2**63) (stored as int64)")
     if not isinstance(cfg.experiment, str) or not _NAME.fullmatch(cfg.experiment):
@@ -308,6 +398,7 @@ def validate(cfg: ForageConfig) -> None:
         raise ConfigError("algorithm.name", alg.name, f"unknown algorithm; valid: {', '.join(ALGORITHMS)}")
     lv = alg.leave
     _check_rule("algorithm.leave", lv.p_initial, lv.p_min, lv.p_max, lv.delta)
+    _resolve("algorithm.leave.rule", lv.rule, rules.get)
     if alg.name == "modified":
         if alg.pickup is None:
             raise ConfigError("algorithm.pickup", None, "the modified algorithm needs pick-up parameters")
@@ -321,8 +412,13 @@ def validate(cfg: ForageConfig) -> None:
             raise ConfigError("algorithm.pickup.p_min", pk.p_min, "P_obj-1 + P_obj-2 must stay > 0 (type assignment divides by it)")
         if pk.update not in PICKUP_UPDATES:
             raise ConfigError("algorithm.pickup.update", pk.update, f"valid: {', '.join(PICKUP_UPDATES)}")
+        _resolve("algorithm.pickup.rule", pk.rule, rules.get)
+        _resolve("algorithm.assign", alg.assign, rules.get_assignment)
     elif alg.pickup is not None:
         raise ConfigError("algorithm.pickup", "<set>", "pick-up probabilities apply only to algorithm=modified "
+                          "(select it with algorithm=modified or +experiment=set2)")
+    elif alg.assign != AlgorithmConfig.assign:
+        raise ConfigError("algorithm.assign", alg.assign, "the type assignment applies only to the modified algorithm "
                           "(select it with algorithm=modified or +experiment=set2)")
 
     sw = cfg.swarm
@@ -395,6 +491,17 @@ def validate(cfg: ForageConfig) -> None:
         raise ConfigError("swarm.objects", sw.objects, f"{sum(sw.objects)} objects of radius {sw.object_radius} do not fit on {floor:.3g} m^2 of floor")
 
 
+def _resolve(key: str, name: Any, lookup) -> None:
+    """Look ``name`` up (``rules.get``, ``rules.get_assignment``; an import path is imported now,
+    before anything runs); its LookupError becomes the rule of a ConfigError."""
+    if not isinstance(name, str):
+        raise ConfigError(key, name, "must be a string")
+    try:
+        lookup(name)
+    except LookupError as e:
+        raise ConfigError(key, name, str(e)) from None
+
+
 def _multiple_of_dt(key: str, value: float, dt: float) -> None:
     k = value / dt
     if abs(k - round(k)) > 1e-6 * max(1.0, k):
@@ -407,7 +514,12 @@ def _multiple_of_dt(key: str, value: float, dt: float) -> None:
 
 @dataclass(frozen=True)
 class Model:
-    """Derived, validated parameters in the units of the step loop."""
+    """Derived, validated parameters in the units of the step loop.
+
+    ``leave_rule``, ``pickup_rule`` and ``assign`` are names for ``forage.rules.get`` and
+    ``forage.rules.get_assignment``; ``pickup_rule`` is None for the original algorithm (it has
+    no P_obj-k), whose ``assign`` is always ``proportional`` (validate rejects any other).
+    """
 
     cfg: ForageConfig
     n_robots: int
@@ -421,6 +533,9 @@ class Model:
     pobj_min: tuple[float, float]
     pobj_max: tuple[float, float]
     pobj_delta: tuple[float, float]
+    leave_rule: str
+    pickup_rule: Optional[str]
+    assign: str
 
     @classmethod
     def from_config(cls, cfg: ForageConfig) -> "Model":
@@ -442,7 +557,22 @@ class Model:
             pobj_min=per_type(pk.p_min, "algorithm.pickup.p_min"),
             pobj_max=per_type(pk.p_max, "algorithm.pickup.p_max"),
             pobj_delta=per_type(pk.delta, "algorithm.pickup.delta"),
+            leave_rule=alg.leave.rule,
+            pickup_rule=pk.rule if modified else None,
+            assign=alg.assign,
         )
+
+    def shape_key(self) -> tuple:
+        """Runs whose models share this key can run in one batch, whatever their other values:
+        it holds what fixes array shapes and the code path (robots, objects per type, steps,
+        recording, algorithm, rules, arena shape) and the contact geometry the neighbour search
+        is built for (robot and object radii, clearance). Everything else (probabilities, rules'
+        parameters, speed, heading noise, search time, arena and nest size, capability range,
+        dt at equal steps) may differ per trial (docs/performance.md, mixed batches)."""
+        c = self.cfg
+        return (self.n_robots, self.n_objects, self.n_steps, self.record_every, self.modified,
+                self.pickup_per_attempt, c.arena.shape, self.leave_rule, self.pickup_rule, self.assign,
+                c.robot.radius, c.swarm.object_radius, c.robot.clearance)
 
     def batch_key(self) -> str:
         """Runs whose model differs only in the seed share this key and can run as one batch."""

@@ -1,19 +1,24 @@
-"""forage's default Hydra launcher: pre-flight, batch by seed, one summary.
+"""forage's default Hydra launcher: pre-flight, batch by shape, every core, one summary.
 
 Hydra hands a launcher every job of a sweep at once. This one
 
 1. composes and validates every job's config before any job runs (a bad value anywhere in the
    sweep stops it with one message and nothing written);
-2. groups the jobs whose models differ only in ``seed`` and simulates each group as one batch
-   (``forage.runs.execute``), writing one run per seed to the store, exactly the values the
-   jobs would have written one by one;
+2. hands them to ``forage.runs.execute``, which groups the jobs whose models share a shape key
+   (robots, objects, steps, recording, algorithm, rules, arena shape: the other values may
+   differ from trial to trial), cuts the groups into batches of at most ``max_batch`` trials,
+   simulates each batch as one vectorised ``trial.run`` and writes one run per job, exactly the
+   values the jobs would have written one by one. The batches run in ``n_jobs`` worker
+   processes (default: every core; 1: in this process), or as one submitit job each
+   (``executor: submitit``, e.g. SLURM);
 3. reports every failed job with its overrides and error, and a one-line summary.
 
-Composition is the costly part of a sweep (about 70 ms a job, against ~2 ms of simulation per
-trial of Set II), so ``compose_jobs`` composes one config per group of jobs whose overrides
-differ only in a plain ``seed=<int>`` and sets the seed on a copy for the others. The first
-such copy of each group is checked against a full composition of its job; on any difference
-(say a value interpolating a per-job Hydra field) the group falls back to composing each job.
+Composition is the costly part of a sweep in Hydra (about 70 ms a job, against ~2 ms of
+simulation per trial of Set II), so ``compose_jobs`` composes one config per group of jobs whose
+overrides differ only in a plain ``seed=<int>`` and sets the seed on a copy for the others. The
+first such copy of each group is checked against a full composition of its job; on any
+difference (say a value interpolating a per-job Hydra field) the group falls back to composing
+each job.
 
 It is the default (``hydra/launcher: forage`` in conf/config.yaml); ``hydra/launcher=basic``
 runs the same jobs one at a time through the task function instead. ``ForageSweeper`` (in the
@@ -24,10 +29,12 @@ from __future__ import annotations
 
 import copy
 import logging
+import os
+import re
 import sys
 import time
-from dataclasses import dataclass
-from typing import Any, Dict, Optional, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Sequence
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.utils import JobReturn, JobStatus
@@ -37,8 +44,8 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
-from . import progress, runs, store
-from .config import ConfigError, config_hash, from_dict
+from . import progress, runs
+from .config import ConfigError, from_dict
 
 log = logging.getLogger("forage")
 
@@ -62,8 +69,22 @@ def _task_dict(full: DictConfig) -> dict:
     return OmegaConf.to_container(full, resolve=True)
 
 
+# ``seed=<int>`` as Hydra's grammar reads an int (no leading zeros, optional sign).
+_PLAIN_SEED = re.compile(r"seed=([+-]?(?:0|[1-9][0-9]*))")
+# An override that may touch ``seed`` in any other way (add, delete, package, other value).
+_ANY_SEED = re.compile(r"[~+]*seed(?:@|=|$)")
+
+
 def _seed_override(parser: OverridesParser, overrides: Sequence[str]):
-    """(position, seed) of the single plain ``seed=<int>`` override of a job, else None."""
+    """(position, seed) of the single plain ``seed=<int>`` override of a job, else None.
+
+    The common forms are read without the grammar (parsing the overrides of a 600-job sweep took 2-4 s): a
+    job whose overrides touch ``seed`` once, as ``seed=<int>``; anything else is parsed."""
+    touching = [i for i, o in enumerate(overrides) if _ANY_SEED.match(o)]
+    if len(touching) == 1:
+        m = _PLAIN_SEED.fullmatch(overrides[touching[0]])
+        if m:
+            return touching[0], int(m.group(1))
     found = None
     for i, o in enumerate(parser.parse_overrides(list(overrides))):
         if o.key_or_group != "seed":
@@ -117,12 +138,32 @@ def precompose(loader, master: DictConfig, job_overrides: Sequence[Sequence[str]
 
 
 @dataclass
+class SubmititConf:
+    """``hydra.launcher.submitit``: how each batch runs as a job with ``executor: submitit``
+    (submitit's ``AutoExecutor``; SLURM on a cluster, local processes elsewhere)."""
+    cluster: Optional[str] = None   # "slurm", "local", "debug"; null: SLURM if srun is found, else local
+    folder: str = "${hydra.sweep.dir}/.submitit/%j"   # pickles and logs; on a shared filesystem for SLURM
+    timeout_min: int = 60
+    cpus_per_task: int = 1          # forage's step loop is single-threaded numpy
+    mem_gb: float = 4.0
+    partition: Optional[str] = None
+    account: Optional[str] = None
+    array_parallelism: int = 64     # at most this many jobs of the array at once
+    setup: List[str] = field(default_factory=list)   # shell lines before a job, e.g. activate a venv
+    parameters: Dict[str, Any] = field(default_factory=dict)   # any other update_parameters key
+
+
+@dataclass
 class ForageLauncherConf:
     """``hydra/launcher=forage`` (the default). Defined here, not in the plugin module, so that a
     pickled config store (submitit pickles it with its launcher) unpickles where only ``forage``
     is importable."""
     _target_: str = "hydra_plugins.forage_launcher.forage_launcher.ForageLauncher"
-    max_batch: int = 256
+    max_batch: int = runs.MAX_BATCH  # most trials simulated in one batch (one worker task, one job)
+    n_jobs: Optional[int] = None    # worker processes; null: every core this process may use; 1: this process
+    min_parallel_s: float = runs.MIN_PARALLEL_S  # estimated seconds of work below which a sweep runs here
+    executor: str = "processes"     # "processes" (n_jobs local workers) or "submitit" (one job per batch)
+    submitit: SubmititConf = field(default_factory=SubmititConf)
 
 
 @dataclass
@@ -133,11 +174,43 @@ class ForageSweeperConf:
     params: Optional[Dict[str, str]] = None
 
 
+EXECUTORS = ("processes", "submitit")
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def submitit_parameters(conf: dict) -> dict:
+    """``SubmititConf`` as ``runs.execute``'s ``submitit`` argument: AutoExecutor's folder and
+    cluster, and its ``update_parameters`` keys (SLURM's prefixed; ignored by other clusters)."""
+    conf = dict(conf)
+    out = {k: conf.pop(k) for k in ("folder", "cluster", "timeout_min", "cpus_per_task", "mem_gb")}
+    for k in ("partition", "account", "array_parallelism", "setup"):
+        v = conf.pop(k)
+        if v is not None and v != []:
+            out[f"slurm_{k}"] = v
+    out.update(conf.pop("parameters") or {})
+    return out
+
+
 class BatchLauncher(Launcher):
     """The launcher's behaviour; Hydra needs the registered class itself in hydra_plugins."""
 
-    def __init__(self, max_batch: int = 256) -> None:
+    def __init__(self, max_batch: int = runs.MAX_BATCH, n_jobs: Optional[int] = None,
+                 min_parallel_s: float = runs.MIN_PARALLEL_S,
+                 executor: str = "processes", submitit: Any = None) -> None:
         self.max_batch = max_batch
+        self.n_jobs = n_jobs if n_jobs is not None and n_jobs >= 1 else cores()
+        self.min_parallel_s = min_parallel_s
+        self.executor = executor
+        if OmegaConf.is_config(submitit):
+            submitit = OmegaConf.to_container(submitit, resolve=True)
+        self.submitit = submitit if submitit is not None else OmegaConf.to_container(OmegaConf.structured(SubmititConf))
         self.config: Optional[DictConfig] = None
         self.hydra_context: Optional[HydraContext] = None
         self.task_function: Optional[TaskFunction] = None
@@ -148,6 +221,10 @@ class BatchLauncher(Launcher):
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         assert self.config is not None and self.hydra_context is not None
         t0 = time.perf_counter()
+        if self.executor not in EXECUTORS:
+            print(f"forage: sweep rejected before any job ran: hydra.launcher.executor={self.executor!r}: "
+                  f"must be one of {', '.join(EXECUTORS)}", file=sys.stderr)
+            raise SystemExit(2)
         try:
             composed = compose_jobs(self.hydra_context.config_loader, self.config, job_overrides)
         except (HydraException, OmegaConfBaseException, AssertionError) as e:
@@ -161,47 +238,26 @@ class BatchLauncher(Launcher):
                 print(f"forage: sweep rejected before any job ran: job {initial_job_idx + i} "
                       f"({' '.join(overrides)}): {e}", file=sys.stderr)
                 raise SystemExit(2) from None
-        returns: list[tuple[int, JobReturn]] = []
-        done = skipped = 0
-        failed: list[tuple[int, Sequence[str], BaseException]] = []
-        index = {id(c): i for i, c in enumerate(cfgs)}
         with progress.sweep(total=len(cfgs)) as bar:
-            for group in runs.batches(cfgs):
-                before = bar.done
-                try:
-                    results: list[Any] = runs.execute(group, max_batch=self.max_batch, bar=bar)
-                except Exception as e:  # one bad batch does not stop the others
-                    results = [_written_or(c, e) for c in group]
-                    bar.advance(before + len(group) - bar.done)
-                for cfg, res in zip(group, results):
-                    i = index[id(cfg)]
-                    ret = JobReturn(overrides=list(job_overrides[i]), cfg=None, hydra_cfg=None, working_dir=None,
-                                    task_name="forage")
-                    if isinstance(res, BaseException):
-                        ret.status, ret._return_value = JobStatus.FAILED, res
-                        failed.append((initial_job_idx + i, job_overrides[i], res))
-                    else:
-                        ret.status, ret._return_value = JobStatus.COMPLETED, res
-                        done += res.status == "done"
-                        skipped += res.status == "skipped"
-                    returns.append((i, ret))
-        returns.sort(key=lambda x: x[0])
-        for num, overrides, err in failed:
-            log.error("job %d failed (%s): %s: %s", num, " ".join(overrides), type(err).__name__, err)
+            results = runs.execute(cfgs, max_batch=self.max_batch, bar=bar, n_jobs=self.n_jobs, keep_going=True,
+                                   min_parallel_s=self.min_parallel_s,
+                                   submitit=submitit_parameters(self.submitit) if self.executor == "submitit" else None)
+        returns = []
+        for i, res in enumerate(results):
+            ret = JobReturn(overrides=list(job_overrides[i]), cfg=None, hydra_cfg=None, working_dir=None, task_name="forage")
+            if res.status == "failed":
+                ret.status, ret._return_value = JobStatus.FAILED, res.error
+                log.error("job %d failed (%s): %s: %s", initial_job_idx + i, " ".join(job_overrides[i]),
+                          type(res.error).__name__, res.error)
+            else:
+                ret.status, ret._return_value = JobStatus.COMPLETED, res
+            returns.append(ret)
+        count = lambda status: sum(r.status == status for r in results)
         roots = sorted({c.store.root for c in cfgs})
-        log.info(progress.summary(done, skipped, len(failed), roots, time.perf_counter() - t0))
-        return [r for _, r in returns]
+        log.info(progress.summary(count("done"), count("skipped"), count("failed"), roots, time.perf_counter() - t0))
+        return returns
 
 
 def _first_line(e: BaseException) -> str:
     text = str(e).strip().splitlines()
     return f"{type(e).__name__}: {text[0] if text else ''}"
-
-
-def _written_or(cfg, err: BaseException):
-    """The outcome of a run of a batch that raised: ``done`` if the run got completely into the
-    store before the failure (an earlier chunk of the batch), else the error."""
-    rid = config_hash(cfg)
-    if not store.run_problems(cfg.store.root, cfg.experiment, rid):
-        return runs.Outcome(rid, cfg.experiment, cfg.seed, "done")
-    return err

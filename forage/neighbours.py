@@ -3,19 +3,26 @@
 The answer of a query is the index of the nearest eligible neighbour within ``radius`` (squared
 distance ``dx*dx + dy*dy < radius**2``), or -1. Ties go to the lower index, so every path agrees
 exactly: a path only decides which pairs are *candidates*; the distance of a candidate is always
-computed with the same formula, and every pair within ``radius`` is a candidate on every path.
+computed with that formula from the original coordinates, and every pair within ``radius`` is a
+candidate on every path. tests/test_neighbours.py holds each path to an all-pairs loop.
 
-Two paths:
+Robots: ``robot_search(B, N, radius, step_len)`` chooses the path once, from the batch shape
+(``robot_path``), and returns one function ``contacts(xy, active, step, left, clear)``:
 
-* dense: all pairs of a trial, laid out with the neighbour axis first, (N, B, N) for robots and
-  (M, Q) for objects, so that the elementwise work runs over long contiguous rows (numpy
-  reductions over a short trailing axis cost ~10 ns per element, elementwise ops ~0.5 ns);
-* grid: a uniform grid of square cells of side >= ``radius``, points sorted by (trial, cell);
-  a query point scans the three rows of three cells around its own cell (``GridIndex``).
+* ``pairs`` (N <= DENSE_MAX_ROBOTS, B*N*N <= ROBOT_ROWS_MIN): every pair i < j of each trial,
+  every step, on the (2, B*N) coordinate rows;
+* ``rows`` (N <= DENSE_MAX_ROBOTS, B*N*N > ROBOT_ROWS_MIN): only the robots whose robot
+  clearance ran out, as (N, Q) distances to the robots of their trial; the exact distance to
+  the nearest other robot bounds the steps before the next query;
+* ``tree`` (N > DENSE_MAX_ROBOTS, B*N <= TREE_MAX_ROBOTS): candidate pairs of all active
+  robots from one ``scipy.spatial.cKDTree`` of the batch (the trials side by side along x),
+  every step;
+* ``grid`` (N > DENSE_MAX_ROBOTS, B*N > TREE_MAX_ROBOTS): the same from a ``GridIndex`` of
+  cells of side ``radius`` (``pairs_within``), every step.
 
-``nearest_robot`` / ``nearest_object`` choose the path from the trial size
-(``DENSE_MAX_ROBOTS``, ``DENSE_MAX_OBJECTS``, measured in docs/performance.md); the trial loop
-uses the row-level functions below and keeps a ``GridIndex`` of the objects between steps.
+Objects: ``ObjectContacts``, kept current by the loop (``picked``, ``placed``): dense (M, Q)
+distances up to DENSE_MAX_OBJECTS objects a trial, else a ``GridIndex`` of the floor objects
+kept between steps. ``pairs_within`` (initial placement) uses a ``GridIndex`` too.
 """
 from __future__ import annotations
 
@@ -23,68 +30,64 @@ import math
 from functools import lru_cache
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-# Above these per-trial sizes the grid is cheaper than the dense path (docs/performance.md).
+# ---------------------------------------------------------------------------------------------
+# Tuning constants, each with the measurement behind it: docs/performance.md, "Neighbour
+# search: one interface" (CPU time inside the contact calls of trial.run, bench models).
+# Tests force each path by setting them.
+
+# Robots a trial up to which the dense robot paths beat the tree (ms a step, dense / tree:
+# N=64 B=20 0.46 / 0.63; N=128 B=1 0.22 / 0.23, B=20 1.55 / 1.19).
 DENSE_MAX_ROBOTS = 64
+# Robots a batch (B*N) up to which the cKDTree beats the grid (ms a step, tree / grid:
+# N=1000 0.91 / 1.18; N=3000 2.22 / 2.42; N=5000 3.02 / 2.92; N=10000 5.91 / 5.30).
+TREE_MAX_ROBOTS = 4000
+# B*N*N above which dense robot queries go by clearance, the ``rows`` path (robot-contact s,
+# pairs / rows: N=15 B=20 0.19 / 0.47; B=1000 0.73 / 0.52).
+ROBOT_ROWS_MIN = 10_000
+# Objects a trial up to which the dense object query beats the grid (object s, dense / grid:
+# M=511 B=1 0.06 / 0.23, B=20 0.50 / 0.60; M=1023 B=1 0.12 / 0.25, B=10 0.74 / 0.52).
 DENSE_MAX_OBJECTS = 512
-# The object grid is rebuilt once this many objects were placed since it was built (they
-# are kept in a small second index until then).
+# The object grid is rebuilt once more than this many objects were placed since it was built;
+# until then they are kept in a small second index (object s at N=10000: 0.31 against 0.84
+# rebuilt at every placement; any value 16-1024 the same).
 GRID_REBUILD = 1024
-# Far-away parking coordinate for robots that take no part in a robot query: distinct per
-# robot and at least 16 m apart, so parked robots are never within reach of anything.
+# Not a speed knob: memory cap of a grid's table of cell starts (int64 entries, 64 MB); a
+# larger grid finds its cell ranges by binary search instead.
+GRID_TABLE_MAX = 1 << 23
+
+# Far-away parking coordinate for robots and objects that take no part in a dense query:
+# distinct per row and at least 16 m apart, so a parked row is never within reach of anything.
 _PARK = 1.0e9
 _PARK_GAP = 16.0
-# Dense object queries of up to this many (object, robot) pairs gather both coordinates at once.
-_XY_GATHER_MAX = 1 << 14
-
-
-_MINUS_ONES = [np.full(1024, -1, np.int64)]
 
 
 def _none_found(n: int) -> np.ndarray:
-    """(n,) int64 filled with -1, a new array (a copy of a slice of a kept one: at small n a
-    third of the cost of ``np.full``)."""
-    if n > _MINUS_ONES[0].size:
-        _MINUS_ONES[0] = np.full(2 * n, -1, np.int64)
-    return _MINUS_ONES[0][:n].copy()
+    """(n,) int64 -1: no neighbour found."""
+    return np.full(n, -1, np.int64)
 
 
 # ---------------------------------------------------------------------------------------------
 # Resolution of candidate pairs
 
 
-def nearest_per_row(rows, cols, d2, n_rows: int, grouped: bool = False):
+def nearest_per_row(rows, cols, d2, n_rows: int):
     """The nearest candidate of each row: smallest ``d2``, ties to the lowest ``cols``.
 
     Args:
-        rows, cols, d2: (P,) candidate pairs (row, column) and their squared distances.
+        rows, cols, d2: (P,) candidate pairs (row, column), in any order, and their squared
+            distances (a pair may be given twice).
         n_rows: number of rows.
-        grouped: the pairs of a row are adjacent (e.g. from ``nonzero`` of a row-major mask or
-            a grid query); then only rows with several candidates are sorted.
     Returns:
         (n_rows,) int64 column of each row's nearest candidate, -1 for rows without one.
     """
     out = _none_found(n_rows)
-    if rows.size < 2:
-        out[rows] = cols
+    # Nearly always each row has one candidate column: then that is its answer. A row with
+    # two different columns is caught by reading back (the last write wins).
+    out[rows] = cols
+    if rows.size < 2 or not np.count_nonzero(out[rows] != cols):
         return out
-    if grouped:
-        dup = np.zeros(rows.size, bool)
-        same = rows[1:] == rows[:-1]
-        dup[1:] = same
-        dup[:-1] |= same
-        if not np.count_nonzero(dup):
-            out[rows] = cols
-            return out
-        single = ~dup
-        out[rows[single]] = cols[single]
-        rows, cols, d2 = rows[dup], cols[dup], d2[dup]
-    else:
-        # Nearly always each row has one candidate column: then that is its answer. A row
-        # with two different columns is caught by reading back (the last write wins).
-        out[rows] = cols
-        if not np.count_nonzero(out[rows] != cols):
-            return out
     o = np.lexsort((cols, d2, rows))
     r = rows[o]
     first = np.empty(r.size, bool)
@@ -136,20 +139,18 @@ class GridIndex:
     every indexed point in the 3 x 3 cells around the query's cell, a superset of the indexed
     points within ``cell`` of the query. Points are sorted by key (group, cx, cy), so the three
     cells of a grid row are one contiguous range; the ranges come from a table of cell starts
-    when it is small enough (``TABLE_MAX`` cells), else from binary search.
+    when it has at most ``GRID_TABLE_MAX`` cells, else from binary search.
     """
 
-    TABLE_MAX = 1 << 23
-
     def __init__(self, pts, group, lo: float, hi: float, cell: float, n_groups: int, table=None):
-        """``table``: use a table of cell starts (None: if it has at most TABLE_MAX cells)."""
+        """``table``: use a table of cell starts (None: if it has at most GRID_TABLE_MAX cells)."""
         self.lo, self.cell = float(lo), float(cell)
         self.n = int(math.floor((hi - lo) / cell)) + 3   # cells per side, one spare on each side
         self.n_groups = int(n_groups)
         keys = self.keys(pts, group)
         self.order = np.argsort(keys, kind="stable")
         total = self.n_groups * self.n * self.n
-        if total <= self.TABLE_MAX if table is None else table:
+        if total <= GRID_TABLE_MAX if table is None else table:
             self.start = np.zeros(total + 1, np.int64)
             np.cumsum(np.bincount(keys, minlength=total), out=self.start[1:])
             self.sorted = None
@@ -168,7 +169,8 @@ class GridIndex:
         return (group * self.n + cx) * self.n + cy
 
     def candidates(self, pts, group):
-        """Candidate pairs for query points: (query row, indexed point id), both int64."""
+        """Candidate pairs for query points: (query row, indexed point id), both int64,
+        grouped by query row (ascending)."""
         cx, cy = self.cells(pts)
         np.clip(cx, 1, self.n - 2, out=cx)
         np.clip(cy, 1, self.n - 2, out=cy)
@@ -177,8 +179,8 @@ class GridIndex:
         if self.start is not None:
             start, stop = self.start[lo_keys], self.start[lo_keys + 3]
         else:
-            start = np.searchsorted(self.sorted, lo_keys, "left")
-            stop = np.searchsorted(self.sorted, lo_keys + 3, "left")
+            start = self.sorted.searchsorted(lo_keys, "left")
+            stop = self.sorted.searchsorted(lo_keys + 3, "left")
         return _expand(start, stop - start, self.order, 3)
 
 
@@ -217,7 +219,61 @@ def pairs_within(a, b, radius: float, group_a=None, group_b=None):
 
 
 # ---------------------------------------------------------------------------------------------
-# Robots
+# Robots: one factory, the path chosen once per batch shape
+
+
+def robot_path(B: int, N: int) -> str:
+    """The path ``robot_search`` uses for B trials of N robots: "pairs", "rows", "tree" or "grid"."""
+    if N > DENSE_MAX_ROBOTS:
+        return "tree" if B * N <= TREE_MAX_ROBOTS else "grid"
+    return "rows" if B * N * N > ROBOT_ROWS_MIN else "pairs"
+
+
+def robot_search(B: int, N: int, radius: float, step_len):
+    """``contacts(xy, active, step, left, clear) -> other``: (K,) the row of the nearest other
+    active robot of the same trial within ``radius``, -1 none (resting robots neither see nor
+    are seen; docs/model.md sec. 2, phase 2). The path is chosen here, once (``robot_path``;
+    the module docstring); every path gives the same answer.
+
+    Args:
+        B, N: trials and robots a trial (rows K = B*N, robot n of trial b is row b*N + n).
+        radius: reach of a robot contact.
+        step_len: (K,) metres a robot moves per step (bounds how fast a pair closes in).
+    The returned function's arguments: xy (2, K) positions; active (K,) bool; step the step
+    number; left: rows that just left the nest; clear: (K,) the robot clearance, the last step
+    up to which no other active robot can be in reach (read and updated on the ``rows`` path
+    only: there only robots whose clearance ran out are queried; a robot that just left the
+    nest is new to the others, so it and the robots that could reach it query at once).
+    """
+    path = robot_path(B, N)
+    if path == "pairs":
+        return lambda xy, active, step, left, clear: _pairs_contacts(xy, active, radius, B, N)
+    if path == "tree":
+        return lambda xy, active, step, left, clear: _tree_contacts(xy, active, radius, B, N)
+    if path == "grid":
+        return lambda xy, active, step, left, clear: _grid_contacts(xy, active, radius, B, N)
+    rate = (1 - 1e-9) / step_len / 2              # steps per metre of a pair's closing speed
+    offset = radius * rate + 1
+
+    def contacts(xy, active, step, left, clear):
+        x, y = xy[0], xy[1]
+        if left.size:
+            rows = (left // N)[:, None] * N + np.arange(N)
+            reach = radius + (clear[rows] - step + 1) * 2 * step_len[rows]
+            dx, dy = x[rows] - x[left][:, None], y[rows] - y[left][:, None]
+            clear[left] = -np.inf
+            clear[rows[dx * dx + dy * dy < reach * reach]] = -np.inf
+        rq = (active & (clear < step)).nonzero()[0]
+        o, d2min = _rows_contacts(xy, active, radius, rq, B, N)
+        other = _none_found(B * N)
+        other[rq] = o
+        # Steps in which no other robot can come within reach, less one for safety.
+        free = np.floor(np.sqrt(d2min) * rate[rq] - offset[rq])
+        free += step
+        clear[rq] = free
+        return other
+
+    return contacts
 
 
 @lru_cache(maxsize=8)
@@ -225,41 +281,6 @@ def _parking(n: int):
     p = _PARK + _PARK_GAP * np.arange(n, dtype=float)
     p.setflags(write=False)
     return p
-
-
-@lru_cache(maxsize=8)
-def _self_pairs(n: int):
-    """(n, n) zeros with inf on the diagonal: added to distances, it removes each robot itself."""
-    d = np.zeros((n, n))
-    np.fill_diagonal(d, np.inf)
-    d.setflags(write=False)
-    return d
-
-
-def _grid(method: str, n: int, dense_max: int) -> bool:
-    if method not in ("auto", "dense", "grid"):
-        raise ValueError(f"method must be 'auto', 'dense' or 'grid', not {method!r}")
-    return method == "grid" or (method == "auto" and n > dense_max)
-
-
-def robot_contacts(x, y, active, radius: float, method: str = "auto"):
-    """Nearest other active robot within ``radius``, for a batch of trials (flat robot ids).
-
-    Args:
-        x, y: (B, N) positions; active: (B, N) bool (resting robots neither see nor are seen).
-        method: "auto" (dense up to ``DENSE_MAX_ROBOTS`` robots a trial), "dense" or "grid".
-    Returns:
-        (B*N,) int64 flat id ``b*N + j`` of the neighbour of each robot, -1 when none (or when
-        the robot itself is inactive).
-    """
-    if _grid(method, x.shape[1], DENSE_MAX_ROBOTS):
-        return _robot_contacts_grid(x, y, active, radius)
-    return _robot_contacts_dense(x, y, active, radius)
-
-
-# The dense robot query over the pairs i < j of each trial (half the work, no broadcasting over a
-# short trailing axis) up to this many pairs; the (B, N, N) layout beyond.
-PAIRS_MAX = 1 << 16
 
 
 @lru_cache(maxsize=8)
@@ -273,125 +294,45 @@ def _trial_pairs(B: int, N: int):
     return i, j
 
 
-def _robot_contacts_dense(x, y, active, radius):
-    B, N = x.shape
-    if B * N * (N - 1) // 2 <= PAIRS_MAX:
-        return _robot_contacts_pairs(x, y, active, radius)
-    # Inactive robots are parked far apart, so no pair with one of them is within reach.
-    park = _parking(B * N).reshape(B, N)
-    xm = np.where(active, x, park)
-    ym = np.where(active, y, park)
-    d2 = _sq(xm[:, :, None] - xm[:, None, :], ym[:, :, None] - ym[:, None, :])   # (B, N_i, N_j)
-    d2 += _self_pairs(N)
-    # Flat nonzero: several times cheaper than nonzero of a 3-D mask.
-    k = (d2 < radius * radius).ravel().nonzero()[0]
-    if k.size == 0:
-        return _none_found(B * N)
-    row = k // N                                   # b*N + i, ascending
-    col = k // (N * N) * N + k % N                 # b*N + j
-    return nearest_per_row(row, col, d2.ravel()[k], B * N, grouped=True)
+def _symmetric_nearest(i, j, d2, n: int):
+    """``nearest_per_row`` of pairs (i, j) with i < j, each standing for both directions (a
+    distance is symmetric bit for bit: (-d)*(-d) == d*d)."""
+    return nearest_per_row(np.concatenate([i, j]), np.concatenate([j, i]), np.concatenate([d2, d2]), n)
 
 
-def _robot_contacts_pairs(x, y, active, radius):
-    """The dense path over pairs i < j: a distance is symmetric bit for bit ((-d)*(-d) == d*d)."""
-    B, N = x.shape
-    park = _parking(B * N)
-    act = active.ravel()
-    xm = np.where(act, x.ravel(), park)
-    ym = np.where(act, y.ravel(), park)
-    i, j = _trial_pairs(B, N)
-    dx = xm.take(i)
-    dx -= xm.take(j)
-    dy = ym.take(i)
-    dy -= ym.take(j)
-    _sq_(dx, dy)                                   # d2, in dx
-    k = (dx < radius * radius).nonzero()[0]
-    if k.size == 0:
-        return _none_found(B * N)
-    a, b, d2 = i[k], j[k], dx[k]
-    return nearest_per_row(np.concatenate([a, b]), np.concatenate([b, a]), np.concatenate([d2, d2]), B * N)
-
-
-def robot_contacts_pairs_xy(xy, active, radius: float, B: int, N: int):
-    """``robot_contacts`` on the dense pairs path (B*N*(N-1)/2 <= ``PAIRS_MAX``, N <=
-    ``DENSE_MAX_ROBOTS``) for positions as (2, B*N) coordinate rows and a flat ``active``: both
-    coordinates in each call, the same arithmetic as ``_robot_contacts_pairs``."""
+def _pairs_contacts(xy, active, radius: float, B: int, N: int):
+    """``pairs`` path: every pair i < j of each trial; inactive robots are parked far apart."""
     xm = np.where(active, xy, _parking(B * N))
     i, j = _trial_pairs(B, N)
     d = xm.take(i, axis=1)
     d -= xm.take(j, axis=1)
     d *= d
     d2 = d[0]
-    d2 += d[1]
+    d2 += d[1]                                     # dx*dx + dy*dy, as ``_sq``
     k = (d2 < radius * radius).nonzero()[0]
     if k.size == 0:
         return _none_found(B * N)
-    a, b, d2 = i[k], j[k], d2[k]
-    return nearest_per_row(np.concatenate([a, b]), np.concatenate([b, a]), np.concatenate([d2, d2]), B * N)
+    return _symmetric_nearest(i[k], j[k], d2[k], B * N)
 
 
-class RobotIndex:
-    """The active robots of a batch on a grid, for the queries of one step (grid path)."""
+def _rows_contacts(xy, active, radius: float, rows, B: int, N: int):
+    """``rows`` path: the query robots ``rows`` (ascending active rows) against every robot of
+    their trial, as (N, Q) distances.
 
-    def __init__(self, x, y, active, cell: float):
-        """x, y: (B, N) positions; active: (B, N) bool; cell: grid cell side."""
-        B, N = x.shape
-        self.N, self.cell = N, float(cell)
-        self.x, self.y = x.reshape(-1), y.reshape(-1)
-        self.ids = active.reshape(-1).nonzero()[0]
-        pts = np.stack([self.x[self.ids], self.y[self.ids]], axis=1)
-        self.half = float(np.abs(pts).max(initial=0.0)) + 2 * self.cell
-        self.grid = GridIndex(pts, self.ids // N, -self.half, self.half, self.cell, B)
-
-    def near(self, rows, dist: float):
-        """Flat ids of the active robots within ``dist`` (<= cell) of the robots ``rows``."""
-        if rows.size == 0 or self.ids.size == 0:
-            return np.empty(0, np.int64)
-        q, k = self.grid.candidates(np.stack([self.x[rows], self.y[rows]], axis=1), rows // self.N)
-        k = self.ids[k]
-        d2 = _sq(self.x[k] - self.x[rows[q]], self.y[k] - self.y[rows[q]])
-        return k[d2 < dist * dist]
-
-    def contacts(self, rows, radius: float):
-        """(other, d2min) of the active robots ``rows``, as ``robot_contacts_rows``."""
-        if rows.size == 0:
-            return np.empty(0, np.int64), np.empty(0)
-        qx, qy = self.x[rows], self.y[rows]
-        q, k = self.grid.candidates(np.stack([qx, qy], axis=1), rows // self.N)
-        k = self.ids[k]
-        keep = k != rows[q]
-        q, k = q[keep], k[keep]
-        d2 = _sq(self.x[k] - qx[q], self.y[k] - qy[q])
-        # A robot outside the 3 x 3 block of cells around a query is at least one cell away.
-        d2min = segment_min(q, d2, rows.size, self.cell * self.cell)
-        close = d2 < radius * radius
-        return nearest_per_row(q[close], k[close], d2[close], rows.size, grouped=True), d2min
-
-
-def robot_contacts_rows(x, y, active, radius: float, rows, cell: float = 0.0, method: str = "auto"):
-    """``robot_contacts`` for the query robots ``rows`` only, and a bound on their clearance.
-
-    Args:
-        x, y: (B, N) positions; active: (B, N) bool; rows: (Q,) ascending flat ids of active
-            robots to answer for.
-        cell: grid cell side (>= radius, grid path): the bound reaches at least that far.
     Returns:
-        other: (Q,) flat id of the nearest other active robot within ``radius``, -1 none;
-        d2min: (Q,) lower bound of the squared distance to the nearest other active robot
-            (dense path: exact, or > 1e17 when there is no other active robot in the trial).
+        other: (Q,) row of the nearest other active robot within ``radius``, -1 none;
+        d2min: (Q,) squared distance to the nearest other active robot (exact; > 1e17 when the
+            robot is the only active one of its trial: the distance to a parked one).
     """
-    B, N = x.shape
     if rows.size == 0:
         return np.empty(0, np.int64), np.empty(0)
-    if _grid(method, N, DENSE_MAX_ROBOTS):
-        return RobotIndex(x, y, active, max(cell, radius)).contacts(rows, radius)
     park = _parking(B * N).reshape(B, N)
-    xm = np.where(active, x, park).T          # (N, B)
-    ym = np.where(active, y, park).T
+    xm = np.where(active.reshape(B, N), xy[0].reshape(B, N), park).T          # (N, B)
+    ym = np.where(active.reshape(B, N), xy[1].reshape(B, N), park).T
     qb = rows // N
     dx, dy = xm.take(qb, axis=1), ym.take(qb, axis=1)
-    dx -= x.ravel()[rows]
-    dy -= y.ravel()[rows]
+    dx -= xy[0, rows]
+    dy -= xy[1, rows]
     d2 = _sq_(dx, dy)                                                            # (N, Q)
     d2[rows - qb * N, np.arange(rows.size)] = np.inf
     d2min = d2.min(axis=0)
@@ -403,34 +344,56 @@ def robot_contacts_rows(x, y, active, radius: float, rows, cell: float = 0.0, me
     return other, d2min
 
 
-def _robot_contacts_grid(x, y, active, radius):
-    B, N = x.shape
-    ids = active.ravel().nonzero()[0]
-    out = np.full(B * N, -1, np.int64)
+def _tree_contacts(xy, active, radius: float, B: int, N: int):
+    """``tree`` path: candidate pairs of the active robots from one cKDTree of the batch.
+
+    Trial b is shifted by b * gap along x, gap = 2 (max |x| + radius), so robots of two
+    trials are at least 2 radius apart in the tree. The tree is asked for pairs a little
+    beyond ``radius`` (its own arithmetic, on shifted coordinates, may round a pair at the edge
+    either way); every candidate's distance is then computed from the original coordinates.
+    Robots with a non-finite position take no part (as on the dense paths; the trial loop
+    reports them).
+    """
+    out = _none_found(B * N)
+    ids = (active & np.isfinite(xy).all(axis=0)).nonzero()[0]
     if ids.size < 2:
         return out
-    pts = np.stack([x.ravel()[ids], y.ravel()[ids]], axis=1)
-    i, j, d2 = pairs_within(pts, pts, radius, ids // N, ids // N)
-    keep = i != j
-    near = nearest_per_row(i[keep], j[keep], d2[keep], ids.size)
+    x, y = xy[0].take(ids), xy[1].take(ids)
+    tx = x
+    if B > 1:
+        tx = x + (ids // N) * (2 * (float(np.abs(x).max()) + radius))
+    ask = radius * (1 + 1e-9) + 1e-12 * (float(np.abs(tx).max()) + float(np.abs(y).max()))
+    # The sliding-midpoint build: the whole call 5.9 against 6.8 ms a step with the default
+    # (median) build at N=10000, 0.91 against 1.00 at N=1000 (docs/performance.md).
+    tree = cKDTree(np.stack([tx, y], axis=1), balanced_tree=False, compact_nodes=False)
+    p = tree.query_pairs(ask, output_type="ndarray")
+    i, j = p[:, 0], p[:, 1]
+    dx, dy = x.take(i), y.take(i)
+    dx -= x.take(j)
+    dy -= y.take(j)
+    d2 = _sq_(dx, dy)
+    k = (d2 < radius * radius).nonzero()[0]
+    near = _symmetric_nearest(i[k], j[k], d2[k], ids.size)
     hit = near >= 0
     out[ids[hit]] = ids[near[hit]]
     return out
 
 
-def nearest_robot(pos, active, radius, method: str = "auto"):
-    """Nearest other active robot within ``radius`` of each robot.
-
-    Args:
-        pos: (B, N, 2) positions; active: (B, N) bool (resting robots neither see nor are seen).
-        method: "auto", "dense" or "grid" (same answer; see the module docstring).
-    Returns:
-        (B, N) int index of the neighbour, -1 when none (or when the robot itself is inactive).
-    """
-    pos = np.asarray(pos, float)
-    B, N, _ = pos.shape
-    flat = robot_contacts(pos[..., 0], pos[..., 1], np.asarray(active, bool), radius, method)
-    return np.where(flat >= 0, flat % max(N, 1), -1).reshape(B, N)
+def _grid_contacts(xy, active, radius: float, B: int, N: int):
+    """``grid`` path: candidate pairs of the active robots from ``pairs_within`` (trials as
+    groups); robots with a non-finite position take no part (as on the tree path)."""
+    out = _none_found(B * N)
+    ids = (active & np.isfinite(xy).all(axis=0)).nonzero()[0]
+    if ids.size < 2:
+        return out
+    pts = np.stack([xy[0].take(ids), xy[1].take(ids)], axis=1)
+    trial = ids // N
+    i, j, d2 = pairs_within(pts, pts, radius, trial, trial)
+    other = i != j
+    near = nearest_per_row(i[other], j[other], d2[other], ids.size)
+    hit = near >= 0
+    out[ids[hit]] = ids[near[hit]]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -470,10 +433,8 @@ class ObjectContacts:
             park = _PARK + _PARK_GAP * np.arange(self.B * self.M, dtype=float).reshape(self.B, self.M)
             self._park = park.T.copy()
             on = self.floor.reshape(self.B, self.M)
-            # (2, M, B): both coordinates in one array (one call gathers both), _xT, _yT its rows.
-            self._xyT = np.stack([np.where(on, self.x.reshape(self.B, self.M), park).T,
-                                  np.where(on, self.y.reshape(self.B, self.M), park).T])
-            self._xT, self._yT = self._xyT[0], self._xyT[1]
+            self._xT = np.where(on, self.x.reshape(self.B, self.M), park).T.copy()     # (M, B)
+            self._yT = np.where(on, self.y.reshape(self.B, self.M), park).T.copy()
         self._index = None
         self._placed: list = []
         self._extra = None     # index of the objects placed since ``_index`` was built
@@ -615,18 +576,10 @@ class ObjectContacts:
     def _dist_dense(self, qxy, qb):
         """(M, Q) squared distances of the query points (2, Q) to the objects of their trials,
         and their minimum over the objects (inf without objects)."""
-        if self.M * qb.size <= _XY_GATHER_MAX:
-            d = self._xyT.take(qb, axis=2)       # (2, M, Q): both coordinates in each call
-            d -= qxy[:, None, :]
-            d *= d
-            d2 = d[0]
-            d2 += d[1]                           # dx*dx + dy*dy, as ``_sq``
-        else:
-            # Large queries: the 2-D gathers from (M, B) rows are the cheaper (measured).
-            dx, dy = self._xT.take(qb, axis=1), self._yT.take(qb, axis=1)
-            dx -= qxy[0]
-            dy -= qxy[1]
-            d2 = _sq_(dx, dy)
+        dx, dy = self._xT.take(qb, axis=1), self._yT.take(qb, axis=1)
+        dx -= qxy[0]
+        dy -= qxy[1]
+        d2 = _sq_(dx, dy)
         return d2, (d2.min(axis=0) if self.M else np.full(qb.size, np.inf))
 
     def _pairs_grid(self, qx, qy, qb):
@@ -640,25 +593,3 @@ class ObjectContacts:
             rows.append(q[close]); cols.append(g[close]); dist.append(d2[close])
         q, g = np.concatenate(rows), np.concatenate(cols)
         return q, g - qb[q] * self.M, np.concatenate(dist), d2min
-
-
-def nearest_object(pos, opos, on_floor, radius, ignore, method: str = "auto"):
-    """Nearest floor object within ``radius`` of each robot, and the same ignoring one object each.
-
-    Args:
-        pos: (B, N, 2) robot positions; opos: (B, M, 2) object positions; on_floor: (B, M) bool.
-        ignore: (B, N) int object each robot disregards (-1 none), e.g. the one it just failed on.
-        method: "auto" (dense up to ``DENSE_MAX_OBJECTS`` objects a trial), "dense" or "grid".
-    Returns:
-        any_hit: (B, N) nearest floor object in reach, -1 none (what a returning robot avoids);
-        hit: (B, N) nearest floor object in reach other than ``ignore``, -1 none;
-        still: (B, N) bool, the ignored object is still in reach.
-    """
-    pos = np.asarray(pos, float)
-    B, N, _ = pos.shape
-    opos = np.ascontiguousarray(opos, dtype=float)
-    half = float(max(np.abs(pos).max(initial=1.0), np.abs(opos).max(initial=1.0))) + radius
-    oc = ObjectContacts(opos, np.ascontiguousarray(on_floor, dtype=bool), radius, half, grid=_grid(method, opos.shape[1], DENSE_MAX_OBJECTS))
-    qb = np.repeat(np.arange(B), N)
-    a, h, s, _ = oc.query(pos[..., 0].ravel(), pos[..., 1].ravel(), qb, np.asarray(ignore).ravel())
-    return a.reshape(B, N), h.reshape(B, N), s.reshape(B, N)

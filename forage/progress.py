@@ -4,14 +4,18 @@ Two levels, both optional for the caller:
 
 - a *sweep* bar counts runs (``total`` = jobs of the sweep); runs skipped because they are
   already complete count as done at once;
-- a *trial* bar counts control steps of the batch being simulated (``trial.run`` calls its
-  callback with the number of steps done so far).
+- below it, a *trial* bar counts the control steps of the batch being simulated (``trial.run``
+  calls its callback with the number of steps done so far) or, when batches run in worker
+  processes, a *steps* bar counts the trial-steps of all batches (the workers report their
+  steps to the process that draws).
 
-A bar is drawn only when its stream (stderr by default) is a terminal and ``FORAGE_PROGRESS``
-is not ``0``; ``FORAGE_PROGRESS=1`` forces it on. In CI, under pipes and in submitit jobs
-(stderr is a log file) nothing is printed and the logs stay clean. A joblib worker may inherit
-the terminal, so a caller that runs inside a launcher's job passes ``enable=False`` (forage's
-task function does so in multirun mode). ``summary`` is the one line that ends a sweep.
+Whether a bar is drawn is tqdm's ``disable=None``: only when its stream (stderr by default) is a
+terminal, so CI, pipes and submitit jobs (stderr is a log file) stay silent.
+``FORAGE_PROGRESS=0`` turns bars off and ``FORAGE_PROGRESS=1`` forces them on; a caller that
+runs inside a launcher's job passes ``enable=False`` (forage's task function does so in
+multirun mode, where a joblib worker may inherit the terminal). tqdm's own ``TQDM_DISABLE``
+does not apply: tqdm reads it as the default of ``disable``, which forage always passes.
+``summary`` is the one line that ends a sweep.
 
 Example::
 
@@ -37,37 +41,27 @@ ENV = "FORAGE_PROGRESS"
 MIN_INTERVAL = 0.2
 
 
-def enabled(stream: Optional[TextIO] = None) -> bool:
-    """True when a bar should be drawn on ``stream`` (default: sys.stderr).
-
-    ``FORAGE_PROGRESS=0`` turns bars off, ``FORAGE_PROGRESS=1`` forces them on; otherwise a bar
-    is drawn only if the stream is a terminal.
-    """
-    flag = os.environ.get(ENV)
-    if flag == "0":
-        return False
-    if flag == "1":
-        return True
-    stream = sys.stderr if stream is None else stream
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):  # a closed or unusual stream is not a terminal
-        return False
-
-
-class _Null:
-    """The silent stand-in for a bar."""
-
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _bar(total: int, desc: str, unit: str, stream: TextIO, position: int, leave: bool):
+def _bar(total: int, desc: str, unit: str, stream: Optional[TextIO], position: int, leave: bool,
+         enable: Optional[bool], **kw) -> tqdm:
+    """A tqdm bar; ``enable`` None: ``FORAGE_PROGRESS`` if set, else tqdm decides (terminal or not)."""
+    if enable is None:
+        enable = {"0": False, "1": True}.get(os.environ.get(ENV, ""))
+    if stream is None:  # sys.stderr is None when the process has no stderr
+        enable = False
     return tqdm(total=total, desc=desc, unit=unit, file=stream, position=position, leave=leave,
-                mininterval=MIN_INTERVAL, dynamic_ncols=True)
+                mininterval=MIN_INTERVAL, dynamic_ncols=True, disable=None if enable is None else not enable, **kw)
+
+
+def _ticks(bar: tqdm) -> Callable[[int], None]:
+    """``tick(steps_done)`` for a bar: absolute counts; a repeated or smaller count adds nothing."""
+    seen = [0]
+
+    def tick(steps_done: int) -> None:
+        if steps_done > seen[0]:
+            bar.update(steps_done - seen[0])
+            seen[0] = steps_done
+
+    return tick
 
 
 @contextlib.contextmanager
@@ -79,30 +73,21 @@ def trial(n_steps: int, n_trials: int = 1, stream: Optional[TextIO] = None, posi
         n_steps: steps of the batch (``Model.n_steps``).
         n_trials: trials simulated together (shown in the label).
         stream: where to draw (default sys.stderr).
-        enable: False: never draw; None: draw if ``enabled(stream)``.
+        enable: False: never draw; True: always; None: ``FORAGE_PROGRESS``, else on a terminal.
 
     Yields:
         ``tick(steps_done)``: report the number of steps done so far (monotone, absolute).
     """
     stream = sys.stderr if stream is None else stream
-    draw = enabled(stream) if enable is None else enable
-    bar = _bar(n_steps, f"{n_trials} trial{'s' if n_trials != 1 else ''}", "step", stream, position, leave) \
-        if draw else _Null()
-    seen = [0]
-
-    def tick(steps_done: int) -> None:
-        if steps_done > seen[0]:
-            bar.update(steps_done - seen[0])
-            seen[0] = steps_done
-
+    bar = _bar(n_steps, f"{n_trials} trial{'s' if n_trials != 1 else ''}", "step", stream, position, leave, enable)
     try:
-        yield tick
+        yield _ticks(bar)
     finally:
         bar.close()
 
 
 class Sweep:
-    """Progress of a sweep: counts runs; hands out trial bars drawn below its own bar.
+    """Progress of a sweep: counts runs; hands out the bars drawn below its own bar.
 
     ``Sweep.off()`` is one that never draws (the default of callers that take a ``Sweep``).
     """
@@ -112,8 +97,8 @@ class Sweep:
         self.stream = sys.stderr if stream is None else stream
         self.total = total
         self.done = 0
-        self.draw = enabled(self.stream) if enable is None else enable
-        self._bar = _bar(total, desc, "run", self.stream, 0, True) if self.draw else _Null()
+        self._bar = _bar(total, desc, "run", self.stream, 0, True, enable)
+        self.draw = not self._bar.disable
 
     @classmethod
     def off(cls, total: int = 0) -> "Sweep":
@@ -127,6 +112,16 @@ class Sweep:
     def trial(self, n_steps: int, n_trials: int = 1):
         """A trial bar (see ``trial``) on the line below the sweep bar."""
         return trial(n_steps, n_trials, stream=self.stream, position=1, leave=False, enable=self.draw)
+
+    @contextlib.contextmanager
+    def steps(self, total: int, desc: str) -> Iterator[Callable[[int], None]]:
+        """A bar over ``total`` trial-steps (steps times trials) on the line below the sweep bar,
+        for batches simulated elsewhere. Yields ``add(n)``: ``n`` more trial-steps are done."""
+        bar = _bar(total, desc, "trial-step", self.stream, 1, False, self.draw, unit_scale=True)
+        try:
+            yield bar.update
+        finally:
+            bar.close()
 
     def close(self) -> None:
         self._bar.close()
@@ -159,4 +154,3 @@ def summary(done: int, skipped: int, failed: int, roots: Sequence[str], wall_s: 
     took = f"; {wall_s:.1f} s" if wall_s is not None else ""
     return (f"forage: {done} run{'s' if done != 1 else ''} done, {skipped} skipped (already complete), "
             f"{failed} failed; store: {where}{took}")
-

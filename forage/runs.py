@@ -1,21 +1,36 @@
-"""Turning configs into stored runs: batch, simulate, convert records to tables, write.
+"""Turning configs into stored runs: plan batches, simulate, convert records to tables, write.
 
-``execute(cfgs)`` groups the validated configs whose models differ only in the seed, simulates
-each group as one batch (``trial.run``), and writes one run per seed to the store. Runs already
-complete in the store are skipped (logged), so a rerun of a sweep redoes only what is missing or
-incomplete; since a trial's values do not depend on its batch, the rerun writes exactly the
-values an uninterrupted sweep would have.
+``execute(cfgs)`` skips the runs already complete in the store, groups the others by
+``Model.shape_key()`` (what fixes array shapes and the code path: robots, objects per type,
+steps, recording, algorithm, rules, arena shape), cuts each group into batches of at most
+``max_batch`` trials (``plan``), simulates each batch with one ``trial.run`` call (one Model per
+trial, so a batch may mix parameter values) and writes one run per trial under its own config.
+
+A batch runs in this process (``n_jobs=1``), in a pool of worker processes (``n_jobs > 1``), or as
+one submitit job (``submitit=...``, a SLURM job on a cluster). A worker writes its own runs
+(atomically, as every write) and reports back outcomes, steps simulated and log records; the
+caller's process draws the progress and logs what was written. A trial's records do not depend on
+its batch, its position in it or the process that runs it, so every way writes the same values,
+and a rerun of an interrupted sweep writes exactly what an uninterrupted one would have.
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import logging
+import logging.handlers
+import math
+import multiprocessing
+import signal
 import time
+from concurrent import futures
 from dataclasses import dataclass
-from typing import Optional
 from datetime import datetime, timezone
+from typing import Callable, Iterator, Optional, Sequence
 
 import numpy as np
+import pyarrow as pa
 
 from . import progress, provenance, store, trial
 from .config import ForageConfig, Model, config_hash, model_dict
@@ -23,114 +38,398 @@ from .state import PHASES
 
 log = logging.getLogger(__name__)
 
+# Cost model of a trial, only used to decide whether worker processes pay off and to balance the
+# batches between them (measured on the 2-core development machine, docs/performance.md):
+# seconds per robot-step simulated in a batch of ~100 trials, and per run written (five files).
+STEP_S = 1.4e-6
+WRITE_S = 0.015
+# A worker costs ~0.8 s of start-up (interpreter and imports, once per pool with the forkserver):
+# a sweep estimated below this many seconds of work runs in the calling process.
+MIN_PARALLEL_S = 3.0
+# Most trials in one batch (one trial.run call, one worker task, one submitit job): bounds the
+# memory of the records held until they are written.
+MAX_BATCH = 256
+# ``plan`` splits batches until the busiest of n_jobs workers has at most this much more than
+# an equal share of the estimated work.
+BALANCE = 1.1
+
+
+class WorkerError(ChildProcessError):
+    """A worker process or a submitit job died before it reported its batch (killed, out of
+    memory, time limit); its runs were not written, or only some of them."""
+
 
 @dataclass
 class Outcome:
     run_id: str
     experiment: str
     seed: int
-    status: str   # "done" | "skipped"
+    status: str   # "done" | "skipped" | "failed"
+    error: Optional[BaseException] = None
+
+
+# ---------------------------------------------------------------------------------------------
+# Records to tables: the columns and their order come from store.SCHEMAS.
+
+
+@functools.lru_cache(maxsize=None)
+def _fields(table: str) -> tuple:
+    """(name, numpy dtype or None for a string column) of each column of ``store.SCHEMAS[table]``."""
+    return tuple((f.name, None if pa.types.is_string(f.type) else np.dtype(f.type.to_pandas_dtype()))
+                 for f in store.SCHEMAS[table])
+
+
+def _named(names: Sequence[str], codes: np.ndarray) -> pa.Array:
+    """Codes 0..k-1 as the strings ``names[code]``."""
+    return pa.array(list(names), pa.string()).take(pa.array(codes.astype(np.int64)))
+
+
+def _columns(table: str, cols: dict, per_run: dict) -> dict:
+    """The columns of ``store.SCHEMAS[table]``: from ``cols`` (one value per row), else the
+    run's value from ``per_run`` repeated on every row."""
+    n = len(next(iter(cols.values())))
+    out = {}
+    for name, dtype in _fields(table):
+        if name in cols:
+            out[name] = cols[name]
+        elif name not in per_run:
+            raise KeyError(f"no value for column {table}.{name} of store.SCHEMAS in the trial's records")
+        elif dtype is None:
+            out[name] = pa.repeat(per_run[name], n)   # ~25x faster than a list of n equal strings
+        else:
+            out[name] = np.full(n, per_run[name], dtype=dtype)
+    return out
 
 
 def tables(cfg: ForageConfig, model: Model, rec: trial.TrialRecord, run_id: str, wall_s: float, prov: dict) -> dict:
-    """The five store tables of one trial as column dicts."""
+    """The five store tables of one trial as column dicts (names and order of store.SCHEMAS)."""
     dt = cfg.timing.dt
-    alg = cfg.algorithm.name
-    N = model.n_robots
-    r = rec.robots
-    robots = dict(r, run_id=[run_id] * N, algorithm=[alg] * N, seed=np.full(N, rec.seed))
-    ev = rec.events
-    ne = len(ev["robot"])
-    events = {
-        "run_id": [run_id] * ne, "seed": np.full(ne, rec.seed), "robot": ev["robot"], "seq": np.arange(ne),
-        "step": ev["step"], "t": ev["step"] * dt, "kind": np.array(trial.EVENT_KINDS, dtype=object)[ev["kind"].astype(int)],
-        "object_type": ev["object_type"], "object": ev["object"], "p1": ev["p1"], "pobj1": ev["pobj1"],
-        "pobj2": ev["pobj2"], "x": ev["x"], "y": ev["y"],
+    ev, tr, ob = rec.events, rec.trajectories, rec.objects
+    per_run = {"run_id": run_id, "algorithm": cfg.algorithm.name, "seed": rec.seed}
+    out = {
+        "robots": _columns("robots", rec.robots, per_run),
+        "events": _columns("events", dict(ev, seq=np.arange(len(ev["robot"])), t=ev["step"] * dt,
+                                          kind=_named(trial.EVENT_KINDS, ev["kind"])), per_run),
+        "trajectories": _columns("trajectories", dict(tr, t=tr["step"] * dt, phase=_named(PHASES, tr["phase"])), per_run),
+        "objects": _columns("objects", dict(ob, t=ob["step"] * dt, kind=_named(trial.OBJECT_EVENTS, ob["kind"])), per_run),
     }
-    tr = rec.trajectories
-    nt = len(tr["robot"])
-    trajectories = {
-        "run_id": [run_id] * nt, "seed": np.full(nt, rec.seed), "robot": tr["robot"], "step": tr["step"],
-        "t": tr["step"] * dt, "x": tr["x"], "y": tr["y"],
-        "phase": np.array(PHASES, dtype=object)[tr["phase"].astype(int)], "carrying": tr["carrying"],
-        "p1": tr["p1"], "pobj1": tr["pobj1"], "pobj2": tr["pobj2"],
-    }
-    ob = rec.objects
-    no = len(ob["object"])
-    objects = {
-        "run_id": [run_id] * no, "seed": np.full(no, rec.seed), "object": ob["object"],
-        "object_type": ob["object_type"], "step": ob["step"], "t": ob["step"] * dt, "x": ob["x"], "y": ob["y"],
-        "kind": np.array(trial.OBJECT_EVENTS, dtype=object)[ob["kind"].astype(int)],
-    }
-    runs = {
-        "run_id": [run_id], "algorithm": [alg], "seed": [rec.seed],
-        "config": [json.dumps(model_dict(cfg), sort_keys=True)], "config_hash": [run_id],
-        "schema_version": [store.SCHEMA_VERSION], "forage_version": [prov["forage_version"]],
-        "created_at": [datetime.now(timezone.utc).isoformat(timespec="seconds")], "wall_s": [wall_s],
-        "n_steps": [rec.n_steps], "dt": [dt], "delivered_1": [rec.delivered[0]], "delivered_2": [rec.delivered[1]],
-        "n_robots": [N], "rows_robots": [N], "rows_events": [ne], "rows_trajectories": [nt], "rows_objects": [no],
-        "git_revision": [prov["git_revision"]], "git_dirty": [prov["git_dirty"]],
-        "versions": [json.dumps(prov["versions"], sort_keys=True)], "command": [prov["command"]],
-    }
-    return {"runs": runs, "robots": robots, "events": events, "trajectories": trajectories, "objects": objects}
+    row = dict(
+        per_run, config=json.dumps(model_dict(cfg), sort_keys=True), config_hash=run_id,
+        schema_version=store.SCHEMA_VERSION, created_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        wall_s=wall_s, n_steps=rec.n_steps, dt=dt, delivered_1=rec.delivered[0], delivered_2=rec.delivered[1],
+        n_robots=model.n_robots, versions=json.dumps(prov["versions"], sort_keys=True),
+        **{k: prov[k] for k in ("forage_version", "git_revision", "git_dirty", "command")},
+        **{f"rows_{t}": len(next(iter(out[t].values()))) for t in out},
+    )
+    out["runs"] = _columns("runs", {k: [v] for k, v in row.items()}, {})
+    return out
 
 
-def batches(cfgs: list[ForageConfig]) -> list[list[ForageConfig]]:
-    """Group configs whose models differ only in seed and experiment name, keeping first-seen order."""
+# ---------------------------------------------------------------------------------------------
+# Planning: configs to batches.
+
+
+def _cost(model: Model) -> float:
+    """Estimated seconds to simulate and write one trial of ``model``."""
+    return STEP_S * model.n_robots * model.n_steps + WRITE_S
+
+
+def _even(items: list, k: int) -> list[list]:
+    """``items`` cut into ``k`` consecutive pieces whose lengths differ by at most one."""
+    q, r = divmod(len(items), k)
+    cuts = np.cumsum([0] + [q + (i < r) for i in range(k)])
+    return [items[a:b] for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+def _busiest(costs: list[float], n_jobs: int) -> float:
+    """Work of the busiest of ``n_jobs`` workers taking batches longest first (how a pool fed
+    in that order runs them)."""
+    load = [0.0] * n_jobs
+    for c in sorted(costs, reverse=True):
+        load[load.index(min(load))] += c
+    return max(load)
+
+
+def plan(models: Sequence[Model], n_jobs: int = 1, max_batch: int = MAX_BATCH) -> list[list[int]]:
+    """Batches of indices into ``models``: same shape key, at most ``max_batch`` trials each.
+
+    Each shape group (in first-seen order) is cut into the fewest batches of at most
+    ``max_batch`` trials, of even sizes. For ``n_jobs > 1`` the costliest batch is then halved
+    while that makes the busiest worker less busy, until it has at most ``BALANCE`` times an
+    equal share of the work (600 runs of one shape on 2 workers: 200+200+200 becomes
+    200+200+100+100; 7 runs on 4 workers: 2+2+2+1). Returned costliest first if ``n_jobs > 1``.
+    """
     groups: dict = {}
-    for cfg in cfgs:
-        groups.setdefault(Model.from_config(cfg).batch_key(), []).append(cfg)
-    return list(groups.values())
+    for i, m in enumerate(models):
+        groups.setdefault(m.shape_key(), []).append(i)
+    out = [b for g in groups.values() for b in _even(g, math.ceil(len(g) / max_batch))]
+    if n_jobs <= 1 or not out:
+        return out
+    cost = lambda b: _cost(models[b[0]]) * len(b)
+    fair = sum(map(cost, out)) / n_jobs
+    out.sort(key=cost, reverse=True)
+    busiest = _busiest([cost(b) for b in out], n_jobs)
+    while len(out[0]) > 1 and busiest > BALANCE * fair:
+        split = sorted(_even(out[0], 2) + out[1:], key=cost, reverse=True)
+        after = _busiest([cost(b) for b in split], n_jobs)
+        if after >= busiest:  # as balanced as whole trials allow: smaller batches only cost
+            break
+        out, busiest = split, after
+    return out
 
 
-def execute(cfgs: list[ForageConfig], max_batch: int = 256, bar: Optional[progress.Sweep] = None) -> list[Outcome]:
+# ---------------------------------------------------------------------------------------------
+# One batch: simulate, write. Runs in this process, in a worker or in a submitit job.
+
+
+def _simulate(models: list[Model], seeds: list[int], tick) -> tuple[list, float]:
+    """The records of one ``trial.run`` call, and its wall time per trial. A batch of one
+    config (every trial the same but the seed) is passed as one Model."""
+    t0 = time.perf_counter()
+    same = len({m.batch_key() for m in models}) == 1
+    recs = trial.run(models[0] if same else models, seeds, progress=tick)
+    return recs, (time.perf_counter() - t0) / len(seeds)
+
+
+def run_batch(cfgs: Sequence[ForageConfig], prov: dict, tick: Optional[Callable[[int], None]] = None) -> list[Outcome]:
+    """Simulate the configs (one shape key) as one batch and write one run each.
+
+    Never raises for a run: a failure is that run's Outcome (status ``failed`` and its error).
+    If the simulation of a batch that mixes parameter cells fails, each cell is simulated again
+    on its own, so only the cells that fail alone fail, as when every cell was its own batch.
+    The writes stop at the first that fails (a full or read-only store); the runs after it
+    fail with the same error.
+    """
+    models = [Model.from_config(c) for c in cfgs]
+    seeds = [c.seed for c in cfgs]
+    recs: list = [None] * len(cfgs)
+    wall = [0.0] * len(cfgs)
+    try:
+        recs, w = _simulate(models, seeds, tick)
+        wall = [w] * len(cfgs)
+    except Exception as e:
+        cells: dict = {}
+        for i, m in enumerate(models):
+            cells.setdefault(m.batch_key(), []).append(i)
+        if len(cells) == 1:
+            recs = [e] * len(cfgs)
+        else:
+            log.warning("a batch of %d trials in %d parameter cells failed (%s: %s); simulating each cell on its own",
+                        len(cfgs), len(cells), type(e).__name__, e)
+            for cell in cells.values():
+                try:
+                    got, w = _simulate([models[i] for i in cell], [seeds[i] for i in cell], None)
+                except Exception as e_cell:
+                    got, w = [e_cell] * len(cell), 0.0
+                for i, r in zip(cell, got):
+                    recs[i], wall[i] = r, w
+    out = []
+    write_error: Optional[BaseException] = None
+    for cfg, model, rec, w in zip(cfgs, models, recs, wall):
+        rid = config_hash(cfg)
+        error = write_error or (rec if isinstance(rec, BaseException) else None)
+        if error is None:
+            try:
+                store.write_run(cfg.store.root, cfg.experiment, rid, tables(cfg, model, rec, rid, w, prov),
+                                dict(prov, config=model_dict(cfg), config_hash=rid))
+            except Exception as e:
+                error = write_error = e
+        out.append(Outcome(rid, cfg.experiment, cfg.seed, "failed" if error else "done", error))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Dispatch: this process, worker processes, submitit jobs. Each yields (batch, outcomes) as
+# batches finish.
+
+_queue = None   # in a worker: where its ticks and log records go to the parent
+
+
+def _worker_init(queue, level: int) -> None:
+    global _queue
+    _queue = queue
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
+    root = logging.getLogger()
+    root.handlers[:] = [logging.handlers.QueueHandler(queue)]
+    root.setLevel(level)
+
+
+def _worker_batch(cfgs: list[ForageConfig], prov: dict, key: int, ticks: bool) -> list[Outcome]:
+    tick = (lambda steps: _queue.put((key, steps))) if ticks else None
+    return run_batch(cfgs, prov, tick)
+
+
+def _in_process(batches, cfgs, models, prov, bar) -> Iterator[tuple[list[int], list[Outcome]]]:
+    for b in batches:
+        with bar.trial(models[b[0]].n_steps, len(b)) as tick:
+            outs = run_batch([cfgs[i] for i in b], prov, tick)
+        yield b, outs
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    """forkserver where there is one: the caller has threads (pyarrow's pools), so a plain fork
+    is unsafe, and the server imports forage once for all the workers it forks."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["forage.runs"])
+    return ctx
+
+
+def _in_workers(batches, cfgs, models, prov, bar, n_jobs: int) -> Iterator[tuple[list[int], list[Outcome]]]:
+    ctx = _context()
+    queue = ctx.SimpleQueue()
+    steps = [models[b[0]].n_steps for b in batches]
+    seen = [0] * len(batches)
+    pool = futures.ProcessPoolExecutor(n_jobs, mp_context=ctx, initializer=_worker_init,
+                                       initargs=(queue, logging.getLogger().getEffectiveLevel()))
+
+    def advance(k: int, done: int, add) -> None:
+        add((done - seen[k]) * len(batches[k]))
+        seen[k] = done
+
+    def drain(add) -> None:
+        while not queue.empty():
+            item = queue.get()
+            if isinstance(item, logging.LogRecord):
+                logging.getLogger(item.name).handle(item)
+            else:
+                advance(*item, add)
+
+    try:
+        with bar.steps(sum(s * len(b) for s, b in zip(steps, batches)), f"{len(batches)} batches, {n_jobs} workers") as add:
+            pending = {pool.submit(_worker_batch, [cfgs[i] for i in b], prov, k, bar.draw): k for k, b in enumerate(batches)}
+            while pending:
+                done, _ = futures.wait(pending, timeout=0.2, return_when=futures.FIRST_COMPLETED)
+                drain(add)
+                for f in done:
+                    k = pending.pop(f)
+                    advance(k, steps[k], add)
+                    try:
+                        outs = f.result()
+                    except Exception as e:  # the worker died (BrokenProcessPool) or its result did not pickle
+                        err = WorkerError(f"a worker failed on a batch of {len(batches[k])} trials: {type(e).__name__}: {e}")
+                        outs = [_failed(cfgs[i], err) for i in batches[k]]
+                    yield batches[k], outs
+            drain(add)
+    except BaseException:  # Ctrl-C, or the caller stopped: do not wait for the batches running
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.terminate()
+        raise
+    pool.shutdown()
+
+
+def _on_submitit(batches, cfgs, prov, opts: dict) -> Iterator[tuple[list[int], list[Outcome]]]:
+    import submitit
+
+    opts = dict(opts)
+    executor = submitit.AutoExecutor(folder=opts.pop("folder"), cluster=opts.pop("cluster", None))
+    executor.update_parameters(**opts)
+    with executor.batch():   # one job array
+        jobs = [executor.submit(run_batch, [cfgs[i] for i in b], prov) for b in batches]
+    log.info("forage: %d batches submitted as %s jobs %s", len(jobs), executor.cluster,
+             " ".join(j.job_id for j in jobs[:4]) + (" ..." if len(jobs) > 4 else ""))
+    which = {j.job_id: b for j, b in zip(jobs, batches)}
+    for job in submitit.helpers.as_completed(jobs, poll_frequency=1.0):
+        b = which[job.job_id]
+        try:
+            outs = job.result()
+        except Exception as e:  # the job itself failed: killed, time limit, node failure
+            lines = str(e).strip().splitlines()
+            err = WorkerError(f"submitit job {job.job_id} failed: {type(e).__name__}: {lines[-1] if lines else ''}")
+            outs = [_failed(cfgs[i], err) for i in b]
+        yield b, outs
+
+
+def _failed(cfg: ForageConfig, err: BaseException) -> Outcome:
+    return Outcome(config_hash(cfg), cfg.experiment, cfg.seed, "failed", err)
+
+
+def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[progress.Sweep] = None, *,
+            n_jobs: int = 1, submitit: Optional[dict] = None, keep_going: bool = False,
+            min_parallel_s: float = MIN_PARALLEL_S) -> list[Outcome]:
     """Simulate and store every config; skip the runs already complete in the store.
 
     Every config is validated and every store root checked writable before the first trial
     runs; orphaned temporary files of dead writers are removed. A run that is present but
     incomplete (killed writer, truncated file, wrong row count) is simulated and written again.
 
+    Args:
+        max_batch: most trials of one ``trial.run`` call (one batch, one worker task or job).
+        bar: advanced per run (forage.progress); by default nothing is shown.
+        n_jobs: worker processes. With 1, or when the estimated work is below
+            ``min_parallel_s`` seconds (workers would not pay off), batches run in this process.
+            A worker imports the caller's main module: a script needs the
+            ``if __name__ == "__main__":`` guard of multiprocessing code.
+        submitit: run each batch as one submitit job: ``folder``, ``cluster`` (None: SLURM if
+            available, else local) and keys of ``AutoExecutor.update_parameters``.
+        keep_going: a failed run (or store root) does not stop the others: it is returned as
+            an Outcome with status ``failed`` and its error.
+    Returns:
+        one Outcome per config, in the order of ``cfgs``.
     Raises:
         ConfigError: a config breaks a rule (nothing simulated or written).
-        StoreError: a store root is not writable, or a write failed (that run is left absent).
-
-    ``bar`` (forage.progress) is advanced per run; by default nothing is shown.
+        Without ``keep_going``, the first failure (in this process at once, else once the
+        batches are done): StoreError (a store root not writable, a write failed: that run is
+        left absent), SimulationError (a trial's state became invalid: its batch is not
+        written), WorkerError (a worker process or a submitit job died).
     """
-    for c in cfgs:  # pre-flight: all configs valid before any work
-        Model.from_config(c)
+    models = [Model.from_config(c) for c in cfgs]   # pre-flight: all configs valid before any work
+    unwritable: dict = {}
     for root in sorted({c.store.root for c in cfgs}):
-        store.check_writable(root)
+        try:
+            store.check_writable(root)
+        except store.StoreError as e:
+            if not keep_going:
+                raise
+            unwritable[root] = e
+            continue
         for orphan in store.clean_orphans(root):
             log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
     prov = provenance.collect()
     bar = bar if bar is not None else progress.Sweep.off()
-    out: list[Outcome] = []
-    for group in batches(cfgs):
-        todo = []
-        for cfg in group:
-            rid = config_hash(cfg)
-            problems = store.run_problems(cfg.store.root, cfg.experiment, rid, rid)
-            if not problems:
-                log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
-                out.append(Outcome(rid, cfg.experiment, cfg.seed, "skipped"))
-                bar.advance(1)
-                continue
-            if store.run_status(cfg.store.root, cfg.experiment, rid) != "missing":
-                log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
-                         cfg.store.root, "; ".join(problems))
-            todo.append(cfg)
-        for i in range(0, len(todo), max_batch):
-            chunk = todo[i:i + max_batch]
-            model = Model.from_config(chunk[0])
-            t0 = time.perf_counter()
-            with bar.trial(model.n_steps, len(chunk)) as tick:
-                recs = trial.run(model, [c.seed for c in chunk], progress=tick)
-            wall = (time.perf_counter() - t0) / len(chunk)
-            for cfg, rec in zip(chunk, recs):
-                rid = config_hash(cfg)
-                store.write_run(cfg.store.root, cfg.experiment, rid, tables(cfg, Model.from_config(cfg), rec, rid, wall, prov),
-                                dict(prov, config=model_dict(cfg), config_hash=rid))
-                log.info("run %s (experiment=%s seed=%d) written to %s", rid, cfg.experiment, cfg.seed, cfg.store.root)
-                out.append(Outcome(rid, cfg.experiment, cfg.seed, "done"))
-            bar.advance(len(chunk))
+    out: list = [None] * len(cfgs)
+    todo = []
+    for i, cfg in enumerate(cfgs):
+        rid = config_hash(cfg)
+        if cfg.store.root in unwritable:
+            out[i] = _failed(cfg, unwritable[cfg.store.root])
+            bar.advance(1)
+            continue
+        problems = store.run_problems(cfg.store.root, cfg.experiment, rid, rid)
+        if not problems:
+            log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
+            out[i] = Outcome(rid, cfg.experiment, cfg.seed, "skipped")
+            bar.advance(1)
+            continue
+        if store.run_status(cfg.store.root, cfg.experiment, rid) != "missing":
+            log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
+                     cfg.store.root, "; ".join(problems))
+        todo.append(i)
+    parallel = submitit is None and n_jobs > 1 and sum(_cost(models[i]) for i in todo) >= min_parallel_s
+    batches = [[todo[j] for j in b] for b in plan([models[i] for i in todo], n_jobs if parallel else 1, max_batch)]
+    if submitit is not None:
+        results = _on_submitit(batches, cfgs, prov, submitit)
+    elif parallel and len(batches) > 1:
+        results = _in_workers(batches, cfgs, models, prov, bar, min(n_jobs, len(batches)))
+    else:
+        parallel = False
+        results = _in_process(batches, cfgs, models, prov, bar)
+    first_error = None
+    with contextlib.closing(results):
+        for b, outs in results:
+            for i, o in zip(b, outs):
+                out[i] = o
+                if o.status == "done":
+                    log.info("run %s (experiment=%s seed=%d) written to %s", o.run_id, o.experiment, o.seed,
+                             cfgs[i].store.root)
+                elif first_error is None:
+                    first_error = o.error
+            bar.advance(len(b))
+            if first_error is not None and not keep_going and not parallel and submitit is None:
+                break
+    if first_error is not None and not keep_going:
+        raise first_error
     return out

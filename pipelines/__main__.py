@@ -1,10 +1,11 @@
 """``python -m pipelines``: every analysis of the paper from the results store, or a check of it.
 
-    python -m pipelines --store outputs/store --out outputs [--experiments set1 set2] [--seed 0]
+    python -m pipelines --store outputs/store --out outputs [--experiments set1 set2] [--seed 0] [--skip-corrupt]
     python -m pipelines --out outputs --check [--experiments set1 set2]
 
 The first form loads each experiment (all of them before anything is written, so a store
-lacking one fails at once, exit status 2, naming what is missing), writes the summaries and
+lacking one, or holding an incomplete or corrupt run, fails at once, exit status 2, naming what
+is wrong; ``--skip-corrupt`` leaves corrupt runs out with a warning instead), writes the summaries and
 tables under ``analysis/``, the figures under ``figures/`` and the report under ``report/``.
 The second verifies that every figure, summary key and report file exists (exit status 1 and
 a list of what is missing otherwise). Neither form judges the paper: verdicts are in the report.
@@ -24,14 +25,15 @@ log = logging.getLogger("pipelines.cli")
 DEFAULT_EXPERIMENTS = ("set1", "set2")
 
 
-def run(store, out, experiments: Sequence[str] = DEFAULT_EXPERIMENTS, seed: int = 0) -> dict:
+def run(store, out, experiments: Sequence[str] = DEFAULT_EXPERIMENTS, seed: int = 0, skip_corrupt: bool = False) -> dict:
     """Load, summarise, plot and report every experiment. Returns experiment -> summary path.
 
     Raises:
-        MissingData: the store lacks an experiment or has an incomplete one.
+        MissingData: the store lacks an experiment or has an incomplete one, or (unless
+            ``skip_corrupt``) a corrupt one.
     """
     experiments = list(experiments)
-    loaded = {e: load(store, e) for e in experiments}
+    loaded = {e: load(store, e, skip_corrupt=skip_corrupt) for e in experiments}
     env = layout.environment_source(experiments)
     written = {}
     for e, exp in loaded.items():
@@ -52,6 +54,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--experiments", nargs="+", default=list(DEFAULT_EXPERIMENTS), help="experiment names (default: set1 set2)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the analysis' Monte-Carlo tests and jitters")
     ap.add_argument("--check", action="store_true", help="only verify that every output exists; exit 1 if not")
+    ap.add_argument("--skip-corrupt", action="store_true",
+                    help="leave out runs whose files fail their checksums (warned about) instead of failing")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s",
@@ -67,7 +71,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.store is None:
         ap.error("--store is required (unless --check)")
     try:
-        run(args.store, args.out, args.experiments, args.seed)
+        run(args.store, args.out, args.experiments, args.seed, skip_corrupt=args.skip_corrupt)
     except MissingData as e:
         log.error("%s", e)
         return 2

@@ -11,6 +11,20 @@ from pathlib import Path
 from . import layout
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# Keys of the sturdier statistics (issue 11), beside layout.REQUIRED_KEYS; {q} per learned probability.
+STURDY_KEYS = ("{q}_final.span", "{q}_final.span_ok", "{q}_final.bound_fraction_ci.at_min", "{q}_final.bound_fraction_ci.at_max",
+               "{q}_final.independent_null.dip_empirical_pvalue", "{q}_final.independent_null.bc_empirical_pvalue",
+               "{q}_final.independent_null.exceeds_independent")
+STURDY_KEYS_ALWAYS = ("foragers.fixed_threshold.counts", "foragers.fixed_threshold.gof_pvalue", "multiplicity.family")
+STURDY_KEYS_MODIFIED = ("preference.kappa_ci",)
+VERDICT_KEYS = ("test", "pvalue", "holm_pvalue", "holm_verdict")
+
+
+def sturdy_keys(modified: bool) -> tuple[str, ...]:
+    """The dotted keys of the sturdier statistics an experiment's summary must hold."""
+    qs = ("p1", "pobj1", "pobj2") if modified else ("p1",)
+    return (tuple(k.format(q=q) for q in qs for k in STURDY_KEYS) + STURDY_KEYS_ALWAYS
+            + (STURDY_KEYS_MODIFIED if modified else ()))
 
 
 def lookup(d: dict, dotted: str):
@@ -35,11 +49,15 @@ def _png_problem(path: Path):
 def summary_problems(s: dict, experiment: str) -> list[str]:
     out = []
     modified = s.get("algorithm") == "modified"
-    for key in layout.required_keys(modified):
+    for key in layout.required_keys(modified) + sturdy_keys(modified):
         try:
             lookup(s, key)
         except KeyError:
             out.append(f"{experiment}: summary.json lacks {key}")
+    for v in s.get("verdicts", []) if isinstance(s.get("verdicts"), list) else []:
+        for key in VERDICT_KEYS:
+            if key not in v:
+                out.append(f"{experiment}: verdict {v.get('id')} lacks {key}")
     try:
         counts, n_runs = lookup(s, "foragers.counts"), lookup(s, "n_runs")
         if len(counts) != n_runs:

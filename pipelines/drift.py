@@ -5,16 +5,22 @@
 For every robot of every run: q, its trip success probability, estimated from its events as
 deliveries / (deliveries + timeouts) (``arrive`` events carrying an object; ``timeout``
 events); the observed drift of P1 per completed trip, (p1_final - p1_initial) / trips; and two
-predictions of that drift:
+predictions of that drift, both computed by the run's own P1 rule (``algorithm.leave.rule`` of
+the stored config, ``vdr`` when absent), the ``forage.rules`` function the simulator applied:
 
-- ``predicted``: the analytic drift of the VDR (paper Sec. IV-A, Algorithm 1) for trips that
-  succeed independently with probability q::
+- ``predicted``: the stationary drift, the expected change of P1 per trip for trips that
+  succeed independently with probability q, with no bounds. Before a trip the rule's counters
+  hold the current run of outcomes: m successes with probability (1 - q) q^m, m failures with
+  probability q (1 - q)^m (m >= 1); the rule is applied to every such state for a success and
+  for a failure and the steps are weighted (the sum truncated where the weights vanish). For
+  the VDR (paper Sec. IV-A, Algorithm 1) this is the analytic formula::
 
       E[dP1 per trip] = delta * (q / (1 - q) - (1 - q) / q)
 
   A success adds delta times the current run of successes, whose mean length given a success is
   1 / (1 - q) (a geometric run); a failure subtracts delta times the current run of failures,
   of mean 1 / q. Hence q * delta / (1 - q) - (1 - q) * delta / q. Zero at q = 1/2.
+  (tests/test_drift.py holds the computed drift to it, and to delta (2q - 1) for ``constant``.)
 - ``predicted_bounded``: the same independent-trials model simulated with the rule exactly as
   the simulator applies it (bounds p_min, p_max; counters from 0; the robot's own number of
   trips), averaged over seeded replicates. It keeps every assumption but the three listed last
@@ -31,9 +37,9 @@ Assumptions of the analytic formula, and where it breaks:
 - Stationary runs: the mean run length 1 / (1 - q) is reached only after many trips; counters
   start at 0, and a robot makes a few dozen trips at most in a trial.
 - q near 0 or 1: the formula diverges (-inf at q = 0, +inf at q = 1). A robot whose trips all
-  failed or all succeeded has an infinite prediction: it is counted (``q_is_0``, ``q_is_1``)
-  and left out of the correlations of the analytic prediction; the bounded prediction is finite
-  for every robot.
+  failed or all succeeded has no stationary run length and no prediction (NaN; the VDR's
+  formula gives -inf and +inf): it is counted (``q_is_0``, ``q_is_1``) and left out of the
+  correlations of the stationary prediction; the bounded prediction is finite for every robot.
 
 Outputs: ``drift_<experiment>.png`` (predicted against observed, both predictions) and
 ``drift_<experiment>.json`` (correlations, counts) in ``--out`` (default outputs/figures).
@@ -52,75 +58,88 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from . import plotting
+from forage import rules
+
+from . import plotting, stats
 from .load import Experiment, MissingData, load
 
 log = logging.getLogger(__name__)
 REPLICATES = 400
-CHUNK = 256  # robots simulated at once by bounded_drift
+CHUNK = 256  # robots simulated at once by bounded_drift, weighted at once by stationary_drift
 MIN_TRIPS = 5
+RUN_BLOCK = 1024        # run lengths m evaluated at once by stationary_drift
+RUN_WEIGHT_TOL = 1e-18  # stationary_drift stops once m * (weight of a run of m) is below this,
+MAX_RUN = 1_000_000     # or at runs this long (reached only for q within ~1e-5 of 0 or 1)
+VDR_FORMULA = "delta * (q / (1 - q) - (1 - q) / q)"
 
 
-def analytic_drift(q, delta: float) -> np.ndarray:
-    """delta * (q / (1 - q) - (1 - q) / q): expected change of P1 per trip, no bounds.
-
-    Args:
-        q: (n,) success probabilities; 0 and 1 give -inf and +inf.
-    """
-    q = np.asarray(q, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return delta * (q / (1 - q) - (1 - q) / q)
-
-
-def vdr_paths(outcomes, trips, rule: dict) -> np.ndarray:
-    """P1 after each robot's trips under the bounded VDR (Algorithm 1), from p_initial.
+def stationary_drift(q, params: dict, rule: rules.Rule | str = "vdr") -> np.ndarray:
+    """Expected change of P per trip under ``rule`` without bounds, for independent trips that
+    succeed with probability q, in the stationary regime (module docstring); for the VDR,
+    delta (q / (1 - q) - (1 - q) / q).
 
     Args:
-        outcomes: (R, n, T) bool, True = success; trip k of robot i counts only if k < trips[i].
-        trips: (n,) trips per robot (<= T).
-        rule: p_initial, p_min, p_max, delta.
+        q: (n,) success probabilities; 0 and 1 have no stationary regime and give NaN.
+        params: p_initial (the P the steps are taken from), delta.
+        rule: a ``forage.rules`` learning rule or its name.
 
     Returns:
-        (R, n) final P1.
+        (n,) expected drift per trip.
     """
-    outcomes = np.asarray(outcomes, dtype=bool)
-    R, n, T = outcomes.shape
-    trips = np.asarray(trips, dtype=np.int64)
-    p = np.full((R, n), float(rule["p_initial"]))
-    n_succ = np.zeros((R, n), np.int64)
-    n_fail = np.zeros((R, n), np.int64)
-    for k in range(T):
-        live = k < trips
-        succ, fail = live & outcomes[:, :, k], live & ~outcomes[:, :, k]
-        n_succ = np.where(succ, n_succ + 1, np.where(fail, 0, n_succ))
-        n_fail = np.where(fail, n_fail + 1, np.where(succ, 0, n_fail))
-        p = np.where(succ, np.minimum(rule["p_max"], p + n_succ * rule["delta"]), p)
-        p = np.where(fail, np.maximum(rule["p_min"], p - n_fail * rule["delta"]), p)
-    return p
+    rule = rules.get(rule) if isinstance(rule, str) else rule
+    q = np.asarray(q, dtype=float)
+    out = np.full(q.shape, np.nan)
+    todo = np.flatnonzero((q > 0) & (q < 1))   # robots whose sum has not converged yet
+    out[todo] = 0.0
+    p0, delta = float(params["p_initial"]), params["delta"]
+    start = 1
+    while len(todo) and start <= MAX_RUN:
+        m = np.arange(start, start + RUN_BLOCK)
+        zero = np.zeros_like(m)
+        # The counters before the trip: a run of m successes, or (second half) of m failures.
+        n_succ, n_fail = np.concatenate([m, zero]), np.concatenate([zero, m])
+        p = np.full(2 * RUN_BLOCK, p0)
+        gain = rule(p, n_succ, n_fail, np.ones(2 * RUN_BLOCK, bool), -np.inf, np.inf, delta)[0] - p0
+        loss = rule(p, n_succ, n_fail, np.zeros(2 * RUN_BLOCK, bool), -np.inf, np.inf, delta)[0] - p0
+        done = []
+        for i in range(0, len(todo), CHUNK):
+            idx = todo[i:i + CHUNK]
+            c = q[idx, None]
+            w = np.concatenate([(1 - c) * c ** m, c * (1 - c) ** m], axis=1)
+            out[idx] += (w * (c * gain + (1 - c) * loss)).sum(axis=1)
+            done.append(w[:, [RUN_BLOCK - 1, -1]].max(axis=1) * m[-1] < RUN_WEIGHT_TOL)
+        todo = todo[~np.concatenate(done)]
+        start += RUN_BLOCK
+    return out
 
 
-def bounded_drift(q, trips, rule: dict, rng: np.random.Generator, replicates: int = REPLICATES) -> np.ndarray:
-    """Mean (P1_end - P1_initial) / trips of the bounded VDR under independent trips.
+def bounded_drift(q, trips, params: dict, rng: np.random.Generator, replicates: int = REPLICATES,
+                  rule: rules.Rule | str = "vdr") -> np.ndarray:
+    """Mean (P1_end - P1_initial) / trips of the bounded rule under independent trips.
 
     Each robot makes its own number of trips, each a success with probability q, from
-    p_initial with both counters at 0, with the rule of Algorithm 1 and its bounds.
+    p_initial with both counters at 0, with ``rule`` and its bounds, as the simulator applies it
+    (``stats.replay_final``).
 
     Args:
         q: (n,) success probabilities.
         trips: (n,) completed trips (>= 1).
-        rule: p_initial, p_min, p_max, delta.
+        params: p_initial, p_min, p_max, delta.
         rng: source of the simulated outcomes.
+        rule: a ``forage.rules`` learning rule or its name.
 
     Returns:
         (n,) mean drift per trip over ``replicates`` replicates.
     """
     q = np.asarray(q, dtype=float)
     trips = np.asarray(trips, dtype=np.int64)
+    values = [params[k] for k in ("p_initial", "p_min", "p_max", "delta")]
     out = np.empty(len(q))
     for i in range(0, len(q), CHUNK):  # bounded memory: replicates x CHUNK x trips outcomes at a time
         qi, ti = q[i:i + CHUNK], trips[i:i + CHUNK]
         outcomes = rng.random((replicates, len(qi), int(ti.max(initial=0)))) < qi[None, :, None]
-        out[i:i + CHUNK] = (vdr_paths(outcomes, ti, rule) - rule["p_initial"]).mean(axis=0) / np.maximum(ti, 1)
+        final = stats.replay_final(outcomes, ti[None, :], *values, rule)
+        out[i:i + CHUNK] = (final - params["p_initial"]).mean(axis=0) / np.maximum(ti, 1)
     return out
 
 
@@ -138,9 +157,8 @@ def per_robot(exp: Experiment) -> pd.DataFrame:
     with np.errstate(divide="ignore", invalid="ignore"):
         out["q"] = out["deliveries"] / out["trips"].where(out["trips"] > 0)
         out["observed"] = (out["p1_final"] - out["p1_initial"]) / out["trips"].where(out["trips"] > 0)
-    lv = exp.leave
-    eps = 1e-12
-    out["at_bound"] = (out["p1_final"] <= lv["p_min"] + eps) | (out["p1_final"] >= lv["p_max"] - eps)
+    at_min, at_max = stats.at_bounds(out["p1_final"], exp.leave["p_min"], exp.leave["p_max"])
+    out["at_bound"] = at_min | at_max
     return out.reset_index()
 
 
@@ -158,17 +176,19 @@ def summarise(exp: Experiment, rng: np.random.Generator, min_trips: int = MIN_TR
     Robots with fewer than ``min_trips`` completed trips are kept in the table but left out of
     the comparisons (their q is too noisy to test a formula with).
     """
-    lv = exp.leave
+    lv, name = exp.leave, exp.leave_rule
     df = per_robot(exp)
-    df["predicted"] = analytic_drift(df["q"].to_numpy(), lv["delta"])
+    df["predicted"] = stationary_drift(df["q"].to_numpy(), lv, name)
     used = df["trips"] >= min_trips
     df["predicted_bounded"] = np.nan
-    df.loc[used, "predicted_bounded"] = bounded_drift(df.loc[used, "q"].to_numpy(), df.loc[used, "trips"].to_numpy(), lv, rng)
+    df.loc[used, "predicted_bounded"] = bounded_drift(df.loc[used, "q"].to_numpy(), df.loc[used, "trips"].to_numpy(),
+                                                      lv, rng, rule=name)
     finite = used & np.isfinite(df["predicted"])
     inner = finite & ~df["at_bound"]
     summary = {
         "experiment": exp.name, "n_runs": exp.n_runs, "n_robots": int(len(df)), "rule": lv, "min_trips": min_trips,
-        "formula": "delta * (q / (1 - q) - (1 - q) / q)",
+        "learning_rule": name,
+        "formula": VDR_FORMULA if rules.get(name) is rules.vdr else f"stationary drift of rule {name}, no bounds",
         "robots_used": int(used.sum()), "robots_few_trips": int((~used).sum()),
         "q_is_0": int((used & (df["q"] == 0)).sum()), "q_is_1": int((used & (df["q"] == 1)).sum()),
         "robots_at_bound": int((used & df["at_bound"]).sum()),
@@ -182,11 +202,13 @@ def summarise(exp: Experiment, rng: np.random.Generator, min_trips: int = MIN_TR
 
 
 def plot(df: pd.DataFrame, summary: dict):
-    """Two panels: analytic and bounded prediction against the observed drift, coloured by q."""
+    """Two panels: stationary and bounded prediction against the observed drift, coloured by q."""
     fig, axes = plotting.figure(1, 2, size=(11.0, 4.8), layout="constrained")
     used = df["trips"] >= summary["min_trips"]
-    panels = (("predicted", "analytic", "analytic: delta (q/(1-q) - (1-q)/q)"),
-              ("predicted_bounded", "bounded", "independent trips, bounded VDR (simulated)"))
+    name = summary["learning_rule"]
+    vdr = rules.get(name) is rules.vdr
+    panels = (("predicted", "analytic", "analytic: delta (q/(1-q) - (1-q)/q)" if vdr else f"stationary {name}, no bounds"),
+              ("predicted_bounded", "bounded", f"independent trips, bounded {'VDR' if vdr else name} (simulated)"))
     for ax, (col, key, title) in zip(axes, panels):
         d = df[used & np.isfinite(df[col])]
         sc = ax.scatter(d[col], d["observed"], c=d["q"], cmap="viridis", vmin=0, vmax=1, s=14,
@@ -201,8 +223,9 @@ def plot(df: pd.DataFrame, summary: dict):
         ax.legend(loc="upper left", fontsize=8)
     axes[0].set_ylabel("observed drift (p1_final - p1_initial) / trips")
     fig.colorbar(sc, ax=axes, label="q = deliveries / (deliveries + timeouts)", shrink=0.9)
-    # q = 0 or 1 has an infinite analytic prediction: those robots are only in the right panel.
-    fig.suptitle(f"{summary['experiment']}: drift of P1 per trip under the VDR, {summary['robots_used']} robots with "
+    # q = 0 or 1 has no stationary prediction: those robots are only in the right panel.
+    fig.suptitle(f"{summary['experiment']}: drift of P1 per trip under {'the VDR' if vdr else name}, "
+                 f"{summary['robots_used']} robots with "
                  f">= {summary['min_trips']} trips (black edge: final P1 at a bound; q = 0: {summary['q_is_0']}, "
                  f"q = 1: {summary['q_is_1']}, not in the left panel)", fontsize=10)
     return fig

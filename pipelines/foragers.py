@@ -5,6 +5,11 @@ The counts per run (ordered by seed) are compared with Binomial(N, p_hat), p_hat
 forager fraction, by a Monte-Carlo goodness-of-fit test (``stats.binomial_gof``), and with a
 Poisson-binomial null whose per-robot probabilities come from a logistic fit of forager status
 on the two capabilities, pooled over runs (``stats.poisson_binomial_gof``).
+
+Beside the paper's rule, ``summarise_fixed`` counts the robots whose final P1 is above a fixed
+threshold, p_initial (they ended more eager to forage than they started), and applies the same
+binomial test. The midpoint rule depends on each run's extremes (one robot far above the rest
+moves it), the fixed one does not; the verdict stays with the paper's rule.
 """
 from __future__ import annotations
 
@@ -58,6 +63,27 @@ def summarise(exp: Experiment, rng: np.random.Generator, alpha: float) -> dict:
         },
         "fits": fits,
         "preferred_by_aic": "poisson-binomial" if pb["aic_logistic"] < pb["aic_constant"] else "binomial",
+    }
+
+
+FIXED_METHOD = ("forager: final P1 strictly above p_initial of the P1 rule (a fixed threshold, beside the paper's "
+                "midpoint rule); the same Monte-Carlo binomial GoF, {n} replicates")
+
+
+def summarise_fixed(exp: Experiment, rng: np.random.Generator) -> dict:
+    """Forager counts per run (ordered by seed) under the fixed threshold P1 > p_initial, and their
+    binomial GoF (``stats.binomial_gof``)."""
+    N = exp.n_robots
+    rb = exp.robots.assign(forager=exp.robots["p1_final"] > exp.leave["p_initial"])
+    per_run = rb.groupby("run_id", sort=False).agg(seed=("seed", "first"), foragers=("forager", "sum")).reset_index()
+    k = per_run.sort_values(["seed", "run_id"], kind="stable")["foragers"].to_numpy(int)
+    b = stats.binomial_gof(k, N, rng, N_BOOT_BINOMIAL)
+    return {
+        "method": FIXED_METHOD.format(n=N_BOOT_BINOMIAL), "threshold": exp.leave["p_initial"],
+        "counts": [int(v) for v in k], "mean": float(k.mean()), "p_hat": b["p_hat"],
+        "gof_statistic": b["statistic"], "gof_pvalue": b["gof_pvalue"],
+        "dispersion_index": b["dispersion_index"], "dispersion_pvalue": b["dispersion_pvalue"],
+        "observed": stats.histogram(k, N).astype(int).tolist(), "binomial_expected": b["expected"].tolist(),
     }
 
 

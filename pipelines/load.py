@@ -5,10 +5,12 @@ the runs the store marks complete, checks that every run shares one model config
 (apart from the seed) and returns an ``Experiment``. Rows are ordered by seed, then by their
 natural order (robot; event ``seq``; sampled ``step`` and robot; object log order).
 
-A store without the experiment, or with incomplete runs or mixed configurations, raises
-``MissingData`` naming what is missing (a run is complete when ``forage.store.run_status`` says
-so; a run with some tables written and others not counts as incomplete): a pipeline never turns a bad store into a plausible
-figure.
+A store without the experiment, or with incomplete or corrupt runs or mixed configurations,
+raises ``MissingData`` naming what is missing (a run is complete when ``forage.store.run_status``
+says so; a run with some tables written and others not counts as incomplete, one whose files fail
+their checksums as corrupt, naming the file): a pipeline never turns a bad store into a plausible
+figure. ``skip_corrupt=True`` leaves the corrupt runs out instead, with a warning naming each run
+and file.
 """
 from __future__ import annotations
 
@@ -62,8 +64,14 @@ class Experiment:
 
     @property
     def leave(self) -> dict:
-        """P1 rule: p_initial, p_min, p_max, delta (Tables IV, VIII)."""
-        return {k: float(v) for k, v in self.config["algorithm"]["leave"].items()}
+        """P1 rule: p_initial, p_min, p_max, delta (Tables IV, VIII); the rule's name is ``leave_rule``."""
+        lv = self.config["algorithm"]["leave"]
+        return {k: float(lv[k]) for k in ("p_initial", "p_min", "p_max", "delta")}
+
+    @property
+    def leave_rule(self) -> str:
+        """The learning rule of P1 (forage.rules; ``vdr`` for stores written before rules were plug-ins)."""
+        return self.config["algorithm"]["leave"].get("rule", "vdr")
 
     def pickup(self, k: int) -> dict:
         """P_obj-k rule (Table IX); each value may be one number or one per type."""
@@ -93,7 +101,11 @@ def run_ids_on_disk(root, name: str) -> list[str]:
 
 
 def _read(root, table: str, name: str, run_ids: list[str]) -> pd.DataFrame:
-    df = store.read(root, table, filters=[("experiment", "==", name), ("run_id", "in", run_ids)])
+    """The rows of ``run_ids``; any of them failing its checks now is an error, not a gap."""
+    try:
+        df = store.read(root, table, filters=[("experiment", "==", name), ("run_id", "in", run_ids)], strict=True)
+    except store.StoreError as e:
+        raise MissingData(f"experiment '{name}': {e}") from e
     return df.reset_index(drop=True)
 
 
@@ -110,22 +122,34 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def load(root, name: str) -> Experiment:
+def load(root, name: str, skip_corrupt: bool = False) -> Experiment:
     """Read every complete run of experiment ``name`` from the store at ``root``.
 
+    Args:
+        skip_corrupt: leave out the runs whose files fail their checks (warning naming each
+            run and file) instead of raising.
     Raises:
-        MissingData: no store, no runs of ``name``, an incomplete run, or runs whose model
-            configurations differ (other than in the seed).
+        MissingData: no store, no runs of ``name``, an incomplete or (unless ``skip_corrupt``)
+            corrupt run, or runs whose model configurations differ (other than in the seed).
     """
     root = Path(root)
     if not (root / "runs").exists():
         raise MissingData(f"no results store at {root} (no {root / 'runs'} folder)")
-    bad = [rid for rid in run_ids_on_disk(root, name) if store.run_status(root, name, rid) != "complete"]
+    status = {rid: store.run_status(root, name, rid) for rid in run_ids_on_disk(root, name)}
+    corrupt = [f"{rid} ({store.run_problems(root, name, rid)[0]})" for rid, s in status.items() if s == "corrupt"]
+    if corrupt and not skip_corrupt:
+        raise MissingData(f"experiment '{name}' in {root}: {len(corrupt)} corrupt run(s): {'; '.join(corrupt[:5])}"
+                          f"{' ...' if len(corrupt) > 5 else ''}; move them aside with: python -m forage.store verify "
+                          f"--repair {root}, then rerun the sweep; or leave them out with --skip-corrupt")
+    if corrupt:
+        log.warning("experiment %s in %s: %d corrupt run(s) left out: %s", name, root, len(corrupt), "; ".join(corrupt))
+    bad = [rid for rid, s in status.items() if s not in ("complete", "corrupt")]
     if bad:
         raise MissingData(f"experiment '{name}' in {root}: {len(bad)} incomplete run(s): {', '.join(bad[:5])}"
                           f"{' ...' if len(bad) > 5 else ''}; check with: python -m forage.store verify {root}, "
                           f"then rerun the sweep (complete runs are skipped)")
-    runs = store.read(root, "runs", filters=[("experiment", "==", name)])
+    good = [rid for rid, s in status.items() if s == "complete"]
+    runs = _read(root, "runs", name, good)
     if runs.empty:
         have = experiments_in(root)
         raise MissingData(

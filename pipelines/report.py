@@ -2,7 +2,9 @@
 
 Every number in the report is read from the ``summary.json`` files on disk (``read_summaries``),
 never from the objects that produced them, so the report shows exactly what the summaries say.
-Figures are linked relative to ``report/`` (``../figures/<name>.png``).
+Figures are linked relative to ``report/`` (``../figures/<name>.png``). ``write`` first widens
+the Holm family of the verdicts to every experiment reported (``summary.adjust``, which rewrites
+the summaries), so the adjusted verdicts it shows are those of the summaries on disk.
 """
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import json
 import math
 from pathlib import Path
 
-from . import layout
+from . import layout, summary
 from .figures import caption
 from .verdicts import LABELS, THRESHOLDS
 
@@ -33,6 +35,23 @@ def _v(x) -> str:
     return str(x)
 
 
+def _ci(c: dict) -> str:
+    return f"{_v(c['estimate'])} [{_v(c['low'])}, {_v(c['high'])}]"
+
+
+def _ci_level(c: dict) -> str:
+    return f"{c['level']:.0%}"
+
+
+def _null_rows(n: dict) -> list[tuple[str, str]]:
+    return [(f"independent robots ({n['replicates']} replicates): dip statistic / BC empirical p",
+             f"{_v(n['dip_empirical_pvalue'])} / {_v(n['bc_empirical_pvalue'])}"),
+            ("independent robots: null dip statistic, BC (5 %, 50 %, 95 %)",
+             f"{_v(n['null_dip_q05_q50_q95'])}; {_v(n['null_bc_q05_q50_q95'])}"),
+            ("independent robots: replicates passing the two-peaks test", _v(n["null_pass_fraction"])),
+            ("observed bimodality exceeds independent robots'", _v(n["exceeds_independent"]))]
+
+
 def numbers(kind: str, s: dict) -> list[tuple[str, str]]:
     """The statistics shown beside a figure, (label, value) pairs from the summary ``s``."""
     if kind in ("p1", "pobj1", "pobj2"):
@@ -40,7 +59,11 @@ def numbers(kind: str, s: dict) -> list[tuple[str, str]]:
         return [("robots", _v(q["n"])), ("bimodality coefficient (> 5/9 suggests two peaks)", _v(q["bimodality_coefficient"])),
                 ("dip statistic", _v(q["dip"])), (f"dip p-value (median of {q['dip_jitters']} jitters)", _v(q["dip_pvalue"])),
                 ("dip p-value, raw", _v(q["dip_pvalue_raw"])), ("at / near p_min", f"{q['at_min']} / {q['near_min']}"),
-                ("at / near p_max", f"{q['at_max']} / {q['near_max']}"), ("mean, sd", f"{_v(q['mean'])}, {_v(q['sd'])}")]
+                ("at / near p_max", f"{q['at_max']} / {q['near_max']}"), ("mean, sd", f"{_v(q['mean'])}, {_v(q['sd'])}"),
+                ("mean per-run span / (p_max - p_min) (two peaks need >= "
+                 f"{THRESHOLDS['min_span']})", _v(q["span"]))] + \
+               [(f"fraction at p_{b[3:]} ({_ci_level(q['bound_fraction_ci'][b])} run-bootstrap CI)",
+                 _ci(q["bound_fraction_ci"][b])) for b in ("at_min", "at_max")] + _null_rows(q["independent_null"])
     if kind == "foragers":
         f = s["foragers"]
         pb = f["poisson_binomial"]
@@ -49,12 +72,16 @@ def numbers(kind: str, s: dict) -> list[tuple[str, str]]:
                 (f"binomial chi-square p (pooled, {f['chi2_pooled']['dof']} dof)", _v(f["chi2_pooled"]["pvalue"])),
                 ("dispersion index (1 if binomial)", _v(f["dispersion_index"])), ("dispersion p", _v(f["dispersion_pvalue"])),
                 ("Poisson-binomial GoF p", _v(pb["gof_pvalue"])), ("capability effect LR p", _v(pb["capability_lr_pvalue"])),
-                ("null(s) not rejected", f["fits"]), ("preferred by AIC", f["preferred_by_aic"])]
+                ("null(s) not rejected", f["fits"]), ("preferred by AIC", f["preferred_by_aic"]),
+                ("fixed threshold P1 > p_initial: foragers per run", _v(f["fixed_threshold"]["counts"])),
+                ("fixed threshold: binomial GoF p (verdict uses the paper's midpoint rule)",
+                 _v(f["fixed_threshold"]["gof_pvalue"]))]
     if kind == "preference":
         p = s["preference"]
         conf = "; ".join(f"{e}: " + ", ".join(f"{o} {p['confusion'][e][o]}" for o in p["classes"]) for e in p["classes"])
         return [("confusion (expected: observed counts)", conf), ("accuracy", _v(p["accuracy"])), ("Cohen's kappa", _v(p["kappa"])),
                 ("kappa permutation p", _v(p["kappa_pvalue"])),
+                (f"kappa, {_ci_level(p['kappa_ci'])} run-bootstrap CI", _ci(p["kappa_ci"])),
                 ("recall loafer / type1 / type2", " / ".join(_v(p["recall"][c]) for c in p["classes"])),
                 ("ties (P_obj-1 = P_obj-2, classed type2)", _v(p["ties"])),
                 ("Spearman P_obj-1 vs capability 1", _v(p["pobj1_vs_capability_1"]["rho"])),
@@ -120,6 +147,13 @@ def _sources(summaries) -> list[str]:
     return out
 
 
+def _holm_note(summaries) -> str:
+    m = next(iter(summaries.values()))["multiplicity"]
+    return (f"Holm-adjusted verdicts: each claim's p-value (column 'test') adjusted by Holm's step-down method over the "
+            f"family of {m['family_size']} claims of this report, the claim then judged again with the adjusted p; "
+            f"for the binomial claims 'reproduced' means 'not rejected', which the adjustment can only make easier.")
+
+
 def _verdict_rows(summaries):
     return [v for s in summaries.values() for v in s["verdicts"]]
 
@@ -128,8 +162,10 @@ def markdown(summaries: dict[str, dict]) -> str:
     lines = ["# forage: reproduction report", "",
              "Numbers are read from `analysis/<experiment>/summary.json`; verdicts are computed from them with the "
              f"thresholds alpha = {THRESHOLDS['alpha']}, bimodality coefficient 5/9, recall {THRESHOLDS['recall']} "
-             "(docs/analysis.md).", "", "## Verdicts", "", "| claim | verdict | because |", "|---|---|---|"]
-    lines += [f"| {v['claim']} | **{v['verdict']}** | {v['because']} |" for v in _verdict_rows(summaries)]
+             "(docs/analysis.md).", "", "## Verdicts", "", _holm_note(summaries), "",
+             "| claim | verdict | test: p | Holm p | Holm verdict | because |", "|---|---|---|---|---|---|"]
+    lines += [f"| {v['claim']} | **{v['verdict']}** | {v['test']}: {_v(v['pvalue'])} | {_v(v['holm_pvalue'])} | "
+              f"**{v['holm_verdict']}** | {v['because']} |" for v in _verdict_rows(summaries)]
     lines += ["", "Runs analysed:", ""] + [f"- {line}" for line in _sources(summaries)]
     for heading, items in _blocks(summaries):
         lines += ["", f"## {heading}"]
@@ -155,9 +191,13 @@ def html_page(summaries: dict[str, dict]) -> str:
              f"<style>{_CSS}</style></head><body><h1>forage: reproduction report</h1>",
              "<p>Numbers are read from <code>analysis/&lt;experiment&gt;/summary.json</code>; verdicts are computed from "
              f"them with alpha = {THRESHOLDS['alpha']}, bimodality coefficient 5/9, recall {THRESHOLDS['recall']} "
-             "(docs/analysis.md).</p><h2>Verdicts</h2><table><tr><th>claim</th><th>verdict</th><th>because</th></tr>"]
+             f"(docs/analysis.md).</p><h2>Verdicts</h2><p>{esc(_holm_note(summaries))}</p>"
+             "<table><tr><th>claim</th><th>verdict</th><th>test: p</th><th>Holm p</th><th>Holm verdict</th>"
+             "<th>because</th></tr>"]
     for v in _verdict_rows(summaries):
         parts.append(f"<tr><td>{esc(v['claim'])}</td><td class='{_cls(v['verdict'])}'><b>{esc(v['verdict'])}</b></td>"
+                     f"<td>{esc(v['test'])}: {esc(_v(v['pvalue']))}</td><td>{esc(_v(v['holm_pvalue']))}</td>"
+                     f"<td class='{_cls(v['holm_verdict'])}'><b>{esc(v['holm_verdict'])}</b></td>"
                      f"<td>{esc(v['because'])}</td></tr>")
     parts.append("</table><p>Runs analysed:</p><ul>" + "".join(f"<li>{esc(x)}</li>" for x in _sources(summaries)) + "</ul>")
     for heading, items in _blocks(summaries):
@@ -172,6 +212,7 @@ def html_page(summaries: dict[str, dict]) -> str:
 
 def write(out, experiments: list[str]) -> list[Path]:
     """Write report/index.md and report/index.html from the summaries on disk."""
+    summary.adjust(out, experiments)
     summaries = read_summaries(out, experiments)
     d = layout.report_dir(out)
     d.mkdir(parents=True, exist_ok=True)

@@ -54,7 +54,7 @@ from .load import MissingData
 
 log = logging.getLogger(__name__)
 ALPHA = 0.05
-MIN_RANGE = 0.5
+MIN_RANGE = stats.MIN_SPAN
 N_JITTER = 25
 DURATION = "timing.duration"
 # Axes in the order they are laid out: x, y, then panel rows; keys not listed come after.
@@ -168,6 +168,7 @@ def summarise(runs: pd.DataFrame, p1: pd.DataFrame, rng: np.random.Generator, al
         first = cell.iloc[0]
         lo, hi, delta = first["algorithm.leave.p_min"], first["algorithm.leave.p_max"], first["algorithm.leave.delta"]
         x = cell["p1"].to_numpy(float)
+        at_min, at_max = stats.at_bounds(x, lo, hi)
         p_med, _ = stats.jittered_dip_pvalue(x, delta, rng, N_JITTER)
         g = cell.groupby("run_id")["p1"]
         mid = (g.transform("min") + g.transform("max")) / 2
@@ -176,10 +177,10 @@ def summarise(runs: pd.DataFrame, p1: pd.DataFrame, rng: np.random.Generator, al
                          dip_pvalue=p_med, dip_pvalue_raw=stats.dip_test(x)[1], bimodal=bool(p_med < alpha),
                          bimodality_coefficient=stats.bimodality_coefficient(x),
                          forager_fraction=float(frac.mean()),
-                         p1_range=float(((g.max() - g.min()) / (hi - lo)).mean()),
-                         at_p_max=float(np.mean(x >= hi - 1e-12)), at_p_min=float(np.mean(x <= lo + 1e-12))))
+                         p1_range=stats.relative_span(x, cell["run_id"].to_numpy(), lo, hi),
+                         at_p_max=float(np.mean(at_max)), at_p_min=float(np.mean(at_min))))
     table = pd.DataFrame(rows)
-    table["allocation"] = table["bimodal"] & (table["p1_range"] >= min_range)
+    table["allocation"] = table["bimodal"] & stats.wide_enough(table["p1_range"], min_range)
     algorithm = str(runs["algorithm.name"].iloc[0])
     fixed = {c: _plain(runs[c].iloc[0]) for c in config_cols}
     meta = {"axes": axes + ["duration"], "alpha": alpha, "min_range": min_range, "n_jitter": N_JITTER, "algorithm": algorithm,

@@ -1,5 +1,8 @@
 """The statistics of the analysis: pure functions on numpy arrays, no pandas, no I/O.
 
+The learning rules are ``forage.rules`` (numpy only), the functions the simulator applies, so a
+value replayed here is the simulator's; the simulator itself is never imported.
+
 Every random draw comes from a ``numpy.random.Generator`` passed in by the caller, so a
 summary computed twice from the same store is the same, bit for bit. Shapes are given in the
 docstrings: R runs, N robots per run, M = R * N robots in all, B Monte-Carlo replicates.
@@ -23,7 +26,11 @@ import numpy as np
 from scipy import special
 from scipy import stats as sps
 
+from forage import rules
+
 BC_UNIFORM = 5.0 / 9.0
+BOUND_TOLERANCE = 1e-12  # a probability this close to p_min or p_max is at the bound
+MAX_STREAK = 1000        # needed_streak: longest streak replayed before calling a bound unreachable
 
 
 # ---------------------------------------------------------------------------------------------
@@ -97,10 +104,11 @@ def bound_counts(x, lo: float, hi: float, near: float) -> dict:
         near: a value within ``near`` of a bound counts as near it.
     """
     x = np.asarray(x, dtype=float)
-    eps = 1e-12
+    at_min, at_max = at_bounds(x, lo, hi)
+    near_min, near_max = at_bounds(x, lo + near, hi - near)
     return {
-        "at_min": int(np.sum(x <= lo + eps)), "at_max": int(np.sum(x >= hi - eps)),
-        "near_min": int(np.sum(x <= lo + near + eps)), "near_max": int(np.sum(x >= hi - near - eps)),
+        "at_min": int(np.sum(at_min)), "at_max": int(np.sum(at_max)),
+        "near_min": int(np.sum(near_min)), "near_max": int(np.sum(near_max)),
         "near_tolerance": float(near),
     }
 
@@ -417,22 +425,15 @@ def spearman(x, y) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-# Streaks and the Variable Delta Rule
+# Streaks and the learning rules (the rules themselves are forage.rules, shared with the simulator)
 
 
-def streak_to_bound(distance: float, delta: float) -> int:
-    """Smallest k with delta k (k + 1) / 2 >= distance: consecutive outcomes to reach a bound.
-
-    0 when already there; -1 when delta is 0 (the bound is never reached).
-    """
-    if distance <= 1e-15:
-        return 0
-    if delta <= 0:
-        return -1
-    k = max(0, int(math.floor((-1 + math.sqrt(1 + 8 * distance / delta)) / 2)) - 1)
-    while delta * k * (k + 1) / 2 < distance - 1e-12:
-        k += 1
-    return k
+def at_bounds(x, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """(at p_min, at p_max) masks of ``x`` (n,): within ``BOUND_TOLERANCE`` of the bound, since
+    a rule's steps add up in floating point and P can stop a few ulps short of a bound that the
+    arithmetic of delta says it reached."""
+    x = np.asarray(x, dtype=float)
+    return x <= lo + BOUND_TOLERANCE, x >= hi - BOUND_TOLERANCE
 
 
 def longest_streaks(outcomes) -> tuple[int, int]:
@@ -447,14 +448,176 @@ def longest_streaks(outcomes) -> tuple[int, int]:
     return best[True], best[False]
 
 
-def vdr_replay(outcomes, p_initial: float, p_min: float, p_max: float, delta: float) -> float:
-    """P after replaying outcomes (True = success) through the VDR of paper Algorithm 1."""
-    p, n_s, n_f = p_initial, 0, 0
-    for ok in outcomes:
-        if ok:
-            n_s, n_f = n_s + 1, 0
-            p = min(p_max, p + n_s * delta)
-        else:
-            n_f, n_s = n_f + 1, 0
-            p = max(p_min, p - n_f * delta)
-    return p
+def replay_final(outcomes, lengths, p_initial: float, p_min: float, p_max: float, delta: float,
+                 rule: rules.Rule | str = "vdr") -> np.ndarray:
+    """P after each of many outcome sequences, every sequence replayed through ``rule`` at once.
+
+    Outcome k of every sequence that has one is passed to the rule in one call; a sequence that
+    has ended is not passed. Each value is the simulator's, bit for bit (``forage.rules.replay``
+    of that one sequence: the same rule, the same float operations).
+
+    Args:
+        outcomes: (..., T) bool, True = success.
+        lengths: outcomes per sequence, broadcast against (...); outcome k counts only if
+            k < length (<= T).
+        p_initial, p_min, p_max, delta: the rule's parameters.
+        rule: a ``forage.rules`` learning rule, or its name for ``forage.rules.get``.
+
+    Returns:
+        (...) final P; p_initial for an empty sequence.
+    """
+    rule = rules.get(rule) if isinstance(rule, str) else rule
+    outcomes = np.asarray(outcomes, dtype=bool)
+    shape, T = outcomes.shape[:-1], outcomes.shape[-1]
+    lengths = np.broadcast_to(np.asarray(lengths, dtype=np.int64), shape).ravel()
+    # Longest sequences first, so the sequences with a k-th outcome are a leading slice.
+    order = np.argsort(-lengths, kind="stable")
+    ok = outcomes.reshape(len(lengths), T)[order]
+    remaining = -lengths[order]
+    n = ok.shape[0]
+    p = np.full(n, np.float64(p_initial))
+    n_succ, n_fail = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    for k in range(min(T, int(lengths.max(initial=0)))):
+        m = int(np.searchsorted(remaining, -k, side="left"))  # sequences with length > k
+        p[:m], n_succ[:m], n_fail[:m] = rule(p[:m], n_succ[:m], n_fail[:m], ok[:m, k], p_min, p_max, delta)
+    out = np.empty(n)
+    out[order] = p
+    return out.reshape(shape)
+
+
+def needed_streak(rule: rules.Rule | str, p_initial: float, p_min: float, p_max: float, delta: float,
+                  success: bool, longest: int = MAX_STREAK) -> int:
+    """Consecutive successes (``success``) or failures that take P from p_initial to p_max
+    (p_min) under ``rule``: 0 if already there, -1 if never (within ``longest`` outcomes).
+
+    The VDR's is the closed form ``forage.rules.streak_to_bound``: k successes add
+    delta k (k + 1) / 2. Any other rule is replayed (``forage.rules.replay``) until P is within
+    ``BOUND_TOLERANCE`` of the bound.
+    """
+    rule = rules.get(rule) if isinstance(rule, str) else rule
+    distance = p_max - p_initial if success else p_initial - p_min
+    if rule is rules.vdr:
+        return rules.streak_to_bound(distance, delta)
+    if distance <= BOUND_TOLERANCE:
+        return 0
+    path = np.array(rules.replay([success] * longest, p_initial, p_min, p_max, delta, rule))
+    low, high = at_bounds(path, p_min, p_max)
+    reached = np.flatnonzero(high if success else low)
+    return int(reached[0]) + 1 if reached.size else -1
+
+
+# ---------------------------------------------------------------------------------------------
+# Sturdier statistics: the range guard, run-level bootstrap, Holm, the independent-robots null
+
+MIN_SPAN = 0.5  # two peaks need values spanning at least half of the rule's range p_max - p_min
+
+
+def relative_span(x, groups, lo: float, hi: float) -> float:
+    """Mean over groups (runs) of max - min of ``x``, relative to the rule's range ``hi - lo``.
+
+    0: nothing moved; 1: every run reaches both bounds.
+
+    Args:
+        x: (M,) values; groups: (M,) run of each value (any labels).
+    """
+    x = np.asarray(x, dtype=float)
+    _, g = np.unique(np.asarray(groups), return_inverse=True)
+    lo_g = np.full(g.max(initial=-1) + 1, np.inf)
+    hi_g = np.full_like(lo_g, -np.inf)
+    np.minimum.at(lo_g, g, x)
+    np.maximum.at(hi_g, g, x)
+    return float(np.mean(hi_g - lo_g) / (hi - lo)) if len(lo_g) else math.nan
+
+
+def wide_enough(span, min_span: float = MIN_SPAN):
+    """The range guard: True where a relative span (``relative_span``) is at least ``min_span``.
+
+    Values that moved only a few lattice steps from p_initial form sparse clusters that the dip
+    test reads as modes; they are not a split of the swarm into two groups.
+    """
+    return np.asarray(span, dtype=float) >= min_span
+
+
+def run_bootstrap_ci(per_run, statistic, rng: np.random.Generator, n_boot: int = 2000,
+                     level: float = 0.95) -> dict:
+    """Percentile bootstrap CI of a statistic of the sum over runs, runs resampled with replacement.
+
+    Runs are the independent units (robots of one run interact), so whole runs are resampled.
+
+    Args:
+        per_run: (R, ...) per-run additive tallies (counts, confusion tables).
+        statistic: maps (..., *per_run.shape[1:]) sums to (...) values, vectorised.
+        rng: source of the resampled run indices.
+
+    Returns:
+        dict of estimate (on all runs), low, high, level, n_boot, n_runs; NaN replicates
+        (e.g. an undefined kappa) are left out of the percentiles and counted (``undefined``).
+    """
+    t = np.asarray(per_run, dtype=float)
+    R = t.shape[0]
+    idx = rng.integers(0, R, size=(n_boot, R))
+    reps = np.asarray(statistic(t[idx].sum(axis=1)), dtype=float)
+    ok = reps[np.isfinite(reps)]
+    a = (1 - level) / 2
+    low, high = (np.quantile(ok, [a, 1 - a]) if len(ok) else (math.nan, math.nan))
+    return {"estimate": float(statistic(t.sum(axis=0))), "low": float(low), "high": float(high), "level": level,
+            "n_boot": n_boot, "n_runs": int(R), "undefined": int(len(reps) - len(ok))}
+
+
+def kappa_of_tables(tables) -> np.ndarray:
+    """Cohen's kappa of each (K, K) table in (..., K, K); NaN where undefined."""
+    t = np.asarray(tables, dtype=float)
+    n = t.sum(axis=(-2, -1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        po = np.trace(t, axis1=-2, axis2=-1) / n
+        pe = np.einsum("...i,...i->...", t.sum(axis=-2), t.sum(axis=-1)) / n**2
+        k = (po - pe) / (1 - pe)
+    return np.where((n > 0) & (pe < 1), k, np.nan)
+
+
+def holm(pvalues) -> np.ndarray:
+    """Holm's step-down adjusted p-values (family-wise error control); NaN entries stay NaN and
+    do not count towards the family size.
+
+    Sorted ascending, p_(i) becomes max_{j <= i} min(1, (m - j + 1) p_(j)) (j from 1); rejecting
+    where the adjusted p < alpha is Holm's procedure at level alpha.
+    """
+    p = np.asarray(pvalues, dtype=float)
+    out = np.full(p.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    m = len(ok)
+    order = ok[np.argsort(p[ok], kind="stable")]
+    adj = np.minimum(1.0, (m - np.arange(m)) * p[order])
+    out[order] = np.maximum.accumulate(adj)
+    return out
+
+
+def independent_finals(q, n_outcomes, params: dict, rng: np.random.Generator, replicates: int,
+                       rule: rules.Rule | str = "vdr") -> np.ndarray:
+    """Final values of robots whose outcomes are independent Bernoulli(q) draws, replayed by ``rule``.
+
+    Each robot keeps its own success probability q and its own number of outcomes, starts at
+    p_initial with both counters at 0, and is updated by the rule with its bounds, as the
+    simulator applies it (``replay_final``, the bounded simulation of ``pipelines.drift``).
+
+    Args:
+        q: (M,) success probabilities; n_outcomes: (M,) outcomes per robot (0: stays at p_initial).
+        params: p_initial, p_min, p_max, delta.
+
+    Returns:
+        (replicates, M) final values.
+    """
+    q = np.asarray(q, dtype=float)
+    n = np.asarray(n_outcomes, dtype=np.int64)
+    outcomes = rng.random((replicates, len(q), int(n.max(initial=0)))) < q[None, :, None]
+    values = [params[k] for k in ("p_initial", "p_min", "p_max", "delta")]
+    return replay_final(outcomes, n[None, :], *values, rule)
+
+
+def empirical_pvalue(observed: float, null) -> float:
+    """Upper-tail (1 + #{null >= observed}) / (B + 1); NaN when the observed value is undefined."""
+    if observed is None or not math.isfinite(observed):
+        return math.nan
+    null = np.asarray(null, dtype=float)
+    null = null[np.isfinite(null)]
+    return _mc_pvalue(observed, null)

@@ -2,14 +2,17 @@
 
 Under the VDR (paper Algorithm 1) k consecutive successes raise P by delta k (k + 1) / 2, so a
 robot needs a streak of k_up = min{k : delta k (k + 1) / 2 >= p_max - p_initial} successes to
-reach p_max from p_initial, and k_down failures to reach p_min. A robot's outcomes come from
+reach p_max from p_initial, and k_down failures to reach p_min (``forage.rules.streak_to_bound``;
+a run with another rule gets its streaks by replaying that rule). A robot's outcomes come from
 the event log: for P1, a trip ends in success when it delivers an object (``arrive`` carrying
 one) and in failure at a search ``timeout``; for P_obj-k (Algorithm 2), each pick-up attempt of
 type k is an outcome (``update: attempt``), or each trip assigned type k (``update: trip``).
 If few robots ever string together k_up or k_down outcomes, the final distribution cannot
 reach the bounds in the time given, whatever the rule could do in a longer run.
 
-Replaying every robot's outcomes through the VDR must give its stored final value: the summary
+Replaying every robot's outcomes through the run's own rule (``algorithm.leave.rule``,
+``algorithm.pickup.rule`` of the stored config; ``vdr`` for stores written before rules were
+named), the function the simulator applied, must give its stored final value: the summary
 reports the largest difference as a consistency check of the log.
 """
 from __future__ import annotations
@@ -39,6 +42,14 @@ def outcomes(exp: Experiment, quantity: str) -> pd.DataFrame:
     return ev.loc[m, ["run_id", "seed", "robot", "seq"]].assign(success=ok[m].to_numpy())
 
 
+def learning_rule(exp: Experiment, quantity: str) -> str:
+    """Name (or import path) of the rule that updated ``quantity`` in the stored runs: the config's
+    ``algorithm.leave.rule`` for P1, ``algorithm.pickup.rule`` for P_obj-k; ``vdr`` when absent."""
+    if quantity == "p1":
+        return exp.leave_rule
+    return str(exp.config["algorithm"]["pickup"].get("rule", "vdr"))
+
+
 def per_robot(exp: Experiment, quantity: str) -> pd.DataFrame:
     """One row per robot: outcomes, longest success and failure streaks, replayed final value."""
     r = rule(exp, quantity)
@@ -47,10 +58,15 @@ def per_robot(exp: Experiment, quantity: str) -> pd.DataFrame:
     rb = exp.robots[["run_id", "seed", "robot", "trips", f"{quantity}_final"]].copy()
     rows = [seqs.get((rid, int(n)), np.zeros(0, bool)) for rid, n in zip(rb["run_id"], rb["robot"])]
     streak = [stats.longest_streaks(s) for s in rows]
-    rb["outcomes"] = [len(s) for s in rows]
+    lengths = np.array([len(s) for s in rows], dtype=np.int64)
+    padded = np.zeros((len(rows), int(lengths.max(initial=0))), dtype=bool)
+    for i, s in enumerate(rows):
+        padded[i, :len(s)] = s
+    rb["outcomes"] = lengths
     rb["longest_success"] = [a for a, _ in streak]
     rb["longest_failure"] = [b for _, b in streak]
-    rb["replayed"] = [stats.vdr_replay(s, r["p_initial"], r["p_min"], r["p_max"], r["delta"]) for s in rows]
+    rb["replayed"] = stats.replay_final(padded, lengths, r["p_initial"], r["p_min"], r["p_max"], r["delta"],
+                                        learning_rule(exp, quantity))
     return rb
 
 
@@ -58,12 +74,14 @@ def summarise(exp: Experiment) -> dict:
     """Per learned probability: streaks needed, streaks seen, fraction at the bounds."""
     out = {}
     for q in quantities(exp):
-        r = rule(exp, q)
+        r, name = rule(exp, q), learning_rule(exp, q)
         t = per_robot(exp, q)
-        up = stats.streak_to_bound(r["p_max"] - r["p_initial"], r["delta"])
-        down = stats.streak_to_bound(r["p_initial"] - r["p_min"], r["delta"])
+        up, down = (stats.needed_streak(name, r["p_initial"], r["p_min"], r["p_max"], r["delta"], success)
+                    for success in (True, False))
         final = t[f"{q}_final"]
+        at_min, at_max = stats.at_bounds(final, r["p_min"], r["p_max"])
         out[q] = {
+            "rule": name,
             "needed_success_streak": up, "needed_failure_streak": down,
             "outcomes_per_robot": {"mean": float(t["outcomes"].mean()), "median": float(t["outcomes"].median()),
                                    "max": int(t["outcomes"].max())},
@@ -71,13 +89,18 @@ def summarise(exp: Experiment) -> dict:
                                 "max": int(t["trips"].max())},
             "longest_success": {"median": float(t["longest_success"].median()), "max": int(t["longest_success"].max())},
             "longest_failure": {"median": float(t["longest_failure"].median()), "max": int(t["longest_failure"].max())},
-            "fraction_success_streak_reaching_max": float((t["longest_success"] >= up).mean()),
-            "fraction_failure_streak_reaching_min": float((t["longest_failure"] >= down).mean()),
-            "fraction_at_max": float((final >= r["p_max"] - 1e-12).mean()),
-            "fraction_at_min": float((final <= r["p_min"] + 1e-12).mean()),
+            "fraction_success_streak_reaching_max": _fraction_reaching(t["longest_success"], up),
+            "fraction_failure_streak_reaching_min": _fraction_reaching(t["longest_failure"], down),
+            "fraction_at_max": float(at_max.mean()),
+            "fraction_at_min": float(at_min.mean()),
             "replay_max_abs_error": float((t["replayed"] - final).abs().max()),
         }
     return out
+
+
+def _fraction_reaching(longest: pd.Series, needed: int) -> float:
+    """Fraction of robots whose longest streak is at least ``needed`` (none if the bound is never reached)."""
+    return float((longest >= needed).mean()) if needed >= 0 else 0.0
 
 
 def plot(exp: Experiment, summary: dict, caption: str):

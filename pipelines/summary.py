@@ -4,6 +4,8 @@
 JSON-able dict (the keys of ``layout.REQUIRED_KEYS`` and more). Each step draws from its own
 stream, ``SeedSequence([seed, i])``, so adding a step never changes another's numbers.
 ``write(summary, out)`` writes ``summary.json`` and, from the summary alone, the tables.
+``adjust(out, experiments)`` widens the Holm family of the verdicts to every claim of the
+experiments analysed together and rewrites their summaries and tables.
 """
 from __future__ import annotations
 
@@ -15,10 +17,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import allocation, dynamics, environment, foragers, layout, preference, streaks, verdicts
+from . import allocation, dynamics, environment, foragers, independent, intervals, layout, preference, stats, streaks, verdicts
 from .load import Experiment
 
-STREAMS = {"p1": 1, "pobj1": 2, "pobj2": 3, "foragers": 4, "preference": 5}
+STREAMS = {"p1": 1, "pobj1": 2, "pobj2": 3, "foragers": 4, "preference": 5, "foragers_fixed": 6,
+           "ci_p1": 7, "ci_pobj1": 8, "ci_pobj2": 9, "ci_kappa": 10,
+           "null_p1": 11, "null_pobj1": 12, "null_pobj2": 13}
 
 
 def _rng(seed: int, name: str) -> np.random.Generator:
@@ -69,14 +73,29 @@ def build(exp: Experiment, seed: int = 0, with_environment: bool = False) -> dic
                                 "the same parametric bootstrap",
             "kappa_pvalue": f"permutation test, observed classes shuffled within runs, {preference.N_PERM} permutations",
             "rank_correlation": "Spearman, pooled over all robots of all runs, ties averaged",
+            "span": f"mean over runs of (max - min) / (p_max - p_min) of the final values; below {stats.MIN_SPAN:g} the "
+                    f"values are not two peaks (range guard, shared with pipelines.sensitivity)",
+            "forager_fixed_threshold": foragers.FIXED_METHOD.format(n=foragers.N_BOOT_BINOMIAL),
+            "bootstrap_ci": intervals.METHOD,
+            "independent_null": independent.METHOD.format(n=independent.REPLICATES),
+            "multiplicity": "Holm step-down over the claims of the experiments analysed together; per claim the p-value "
+                            "named by its `test`; holm_verdict is the claim judged again with the adjusted p",
         },
     }
     for q in allocation.quantities(exp):
-        s[f"{q}_final"] = allocation.summarise(exp, q, _rng(seed, q))
+        f = allocation.summarise(exp, q, _rng(seed, q))
+        r = allocation.rule(exp, q)
+        f["span"] = stats.relative_span(exp.robots[f"{q}_final"], exp.robots["run_id"], r["p_min"], r["p_max"])
+        f["span_ok"] = bool(stats.wide_enough(f["span"]))
+        f["bound_fraction_ci"] = intervals.bound_fractions(exp, q, _rng(seed, f"ci_{q}"))
+        f["independent_null"] = independent.summarise(exp, q, f, _rng(seed, f"null_{q}"), verdicts.ALPHA)
+        s[f"{q}_final"] = f
     s["foragers"] = foragers.summarise(exp, _rng(seed, "foragers"), verdicts.ALPHA)
+    s["foragers"]["fixed_threshold"] = foragers.summarise_fixed(exp, _rng(seed, "foragers_fixed"))
     s["capability_p1"] = preference.capability_p1(exp)
     if exp.modified:
         s["preference"] = preference.summarise(exp, _rng(seed, "preference"))
+        s["preference"]["kappa_ci"] = intervals.kappa(exp, _rng(seed, "ci_kappa"))
     s["beyond"] = {
         "p1_time": dynamics.summarise_p1(exp), "foragers_time": dynamics.summarise_foragers(exp),
         "deliveries": dynamics.summarise_deliveries(exp), "streaks": streaks.summarise(exp),
@@ -84,7 +103,16 @@ def build(exp: Experiment, seed: int = 0, with_environment: bool = False) -> dic
     if with_environment:
         s["environment"] = environment.summarise(exp)
     s["verdicts"] = verdicts.claims(exp.name, s)
+    verdicts.adjust({exp.name: s})
     return jsonable(s)
+
+
+def adjust(out, experiments: list[str]) -> list[Path]:
+    """Holm-adjust the verdicts over every claim of ``experiments`` (their summary.json under
+    ``out``) and rewrite each summary and its tables. Idempotent."""
+    summaries = {e: json.loads(layout.summary_path(out, e).read_text()) for e in experiments}
+    verdicts.adjust(summaries)
+    return [write(jsonable(s), out) for s in summaries.values()]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -99,7 +127,8 @@ def tables(s: dict) -> dict[str, pd.DataFrame]:
             "at_min", "near_min", "at_max", "near_max"]
     out["bimodality"] = pd.DataFrame([{"quantity": f"{q}_final", **{c: s[f"{q}_final"][c] for c in cols}} for q in qs])
     f = s["foragers"]
-    out["foragers_per_run"] = pd.DataFrame({"seed": f["seeds"], "run_id": s["run_ids"], "foragers": f["counts"]})
+    out["foragers_per_run"] = pd.DataFrame({"seed": f["seeds"], "run_id": s["run_ids"], "foragers": f["counts"],
+                                            "foragers_fixed_threshold": f["fixed_threshold"]["counts"]})
     out["forager_distribution"] = pd.DataFrame({
         "foragers": range(f["n_robots"] + 1), "observed_runs": f["observed"],
         "binomial_expected": f["binomial_expected"], "poisson_binomial_expected": f["poisson_binomial"]["expected"]})
@@ -109,6 +138,8 @@ def tables(s: dict) -> dict[str, pd.DataFrame]:
         {"test": f"binomial chi-square (pooled, {f['chi2_pooled']['dof']} dof)", "statistic": f["chi2_pooled"]["statistic"],
          "pvalue": f["chi2_pooled"]["pvalue"]},
         {"test": "dispersion index", "statistic": f["dispersion_index"], "pvalue": f["dispersion_pvalue"]},
+        {"test": "binomial GoF, fixed threshold P1 > p_initial (Monte-Carlo)", "statistic": f["fixed_threshold"]["gof_statistic"],
+         "pvalue": f["fixed_threshold"]["gof_pvalue"]},
         {"test": "Poisson-binomial GoF (Monte-Carlo)", "statistic": pb["gof_statistic"], "pvalue": pb["gof_pvalue"]},
         {"test": "capability effect on forager status (LR)", "statistic": pb["capability_lr_statistic"],
          "pvalue": pb["capability_lr_pvalue"]},
@@ -137,7 +168,18 @@ def tables(s: dict) -> dict[str, pd.DataFrame]:
                                        "rate_per_min_first_half": d[f"type{k}"]["rate_per_min_first_half"],
                                        "rate_per_min_second_half": d[f"type{k}"]["rate_per_min_second_half"],
                                        "matches_runs_table": d[f"type{k}"]["matches_runs_table"]} for k in (1, 2)])
-    out["verdicts"] = pd.DataFrame([{k: v[k] for k in ("claim", "verdict", "because", "figure")} for v in s["verdicts"]])
+    out["verdicts"] = pd.DataFrame([{k: v.get(k) for k in ("claim", "verdict", "test", "pvalue", "holm_pvalue", "holm_verdict",
+                                                           "because", "figure")} for v in s["verdicts"]])
+    out["intervals"] = pd.DataFrame(
+        [{"statistic": f"{q}_final fraction {b}", **{k: s[f"{q}_final"]["bound_fraction_ci"][b][k]
+                                                       for k in ("estimate", "low", "high", "level")}}
+         for q in qs for b in ("at_min", "at_max")]
+        + ([{"statistic": "preference kappa", **{k: s["preference"]["kappa_ci"][k] for k in ("estimate", "low", "high", "level")}}]
+           if "preference" in s else []))
+    out["independent_null"] = pd.DataFrame([{"quantity": f"{q}_final", "span": s[f"{q}_final"]["span"],
+                                             **{k: s[f"{q}_final"]["independent_null"][k] for k in
+                                                ("dip_empirical_pvalue", "bc_empirical_pvalue", "null_pass_fraction",
+                                                 "exceeds_independent")}} for q in qs])
     return out
 
 

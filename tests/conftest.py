@@ -143,6 +143,13 @@ STORE_RUNS = {
     # bounds make the clamping happen, in both update modes.
     "narrow": (NARROW, (0, 1)),
     "narrow-trip": (NARROW + ("algorithm.pickup.update=trip",), (0, 1)),
+    # The baselines' rules (docs/model.md sec. 3.4), replayed like the VDR.
+    "set1-constant": (("+experiment=set1", "algorithm.leave.rule=constant"), (0, 1)),
+    "set1-fixed": (("+experiment=set1", "algorithm.leave.rule=fixed"), (0, 1)),
+    "set2-constant": (NARROW + ("algorithm.leave.rule=constant", "algorithm.pickup.rule=constant",
+                                "algorithm.leave.delta=0.002", "algorithm.pickup.delta=0.004"), (0, 1)),
+    "set2-uniform": (("+experiment=set2", "algorithm.assign=uniform", "algorithm.pickup.rule=fixed",
+                      "algorithm.pickup.update=trip"), (0, 1)),
 }
 
 

@@ -19,7 +19,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.types import RunMode
 
-from forage import launcher, neighbours, store, trial
+from forage import launcher, neighbours, phases, store, trial
 from forage.arena import Arena
 from forage.config import Model
 
@@ -99,7 +99,9 @@ PATHS = {
     # dense, robots queried by clearance
     "rows": dict(DENSE_MAX_ROBOTS=10**9, DENSE_MAX_OBJECTS=10**9, ROBOT_ROWS_MIN=-1),
     # grids for robots and objects, the object grid rebuilt often
-    "grid": dict(DENSE_MAX_ROBOTS=0, DENSE_MAX_OBJECTS=0, GRID_REBUILD=3),
+    "grid": dict(DENSE_MAX_ROBOTS=0, TREE_MAX_ROBOTS=0, DENSE_MAX_OBJECTS=0, GRID_REBUILD=3),
+    # the robots' cKDTree (the objects dense)
+    "tree": dict(DENSE_MAX_ROBOTS=0, TREE_MAX_ROBOTS=10**9),
 }
 
 
@@ -115,9 +117,9 @@ def run_with(monkeypatch, model, seeds, **knobs):
 
     with monkeypatch.context() as m:
         for k, v in knobs.items():
-            m.setattr(trial if hasattr(trial, k) else neighbours, k, v)
+            m.setattr(next(mod for mod in (phases, trial, neighbours) if hasattr(mod, k)), k, v)
         m.setattr(neighbours.ObjectContacts, "_pairs_grid", counting(neighbours.ObjectContacts._pairs_grid))
-        m.setattr(neighbours.RobotIndex, "contacts", counting(neighbours.RobotIndex.contacts))
+        m.setattr(neighbours, "_grid_contacts", counting(neighbours._grid_contacts))
         return trial.run(model, seeds), calls["grid"]
 
 
@@ -126,7 +128,7 @@ def test_records_do_not_depend_on_the_neighbour_search_path(compose, monkeypatch
     ref, grid_calls = run_with(monkeypatch, model, [1, 2], **PATHS["dense"])
     assert grid_calls == 0
     assert_eventful(ref)
-    for name in ("rows", "grid"):
+    for name in ("rows", "tree", "grid"):
         recs, grid_calls = run_with(monkeypatch, model, [1, 2], **PATHS[name])
         assert (grid_calls > 0) == (name == "grid")
         for a, b in zip(recs, ref):
@@ -141,7 +143,7 @@ def test_paths_agree_in_a_crowded_batch(compose, monkeypatch):
                                       "timing.search_time=10"))
     ref, _ = run_with(monkeypatch, model, [0, 1, 2], **PATHS["dense"])
     assert_eventful(ref)
-    for name in ("rows", "grid"):
+    for name in ("rows", "tree", "grid"):
         for a, b in zip(run_with(monkeypatch, model, [0, 1, 2], **PATHS[name])[0], ref):
             assert_same_record(a, b, f"crowded, path {name}")
 
@@ -156,14 +158,14 @@ def test_testing_every_candidate_of_a_pool_gives_the_same_respawns(compose, monk
     ref, _ = run_with(monkeypatch, model, [0, 1, 2], FIRST_CANDIDATES=trial.POOL)
     assert sum(sum(r.delivered) for r in ref) > 10
     fallbacks = []
-    real = trial._Stepper._first_free
+    real = phases._first_free
 
-    def first_free(self, pools, b):
-        found, k = real(self, pools, b)
-        fallbacks.append(int((k >= trial.FIRST_CANDIDATES).sum()))
+    def first_free(par, world, pools, b):
+        found, k = real(par, world, pools, b)
+        fallbacks.append(int((k >= phases.FIRST_CANDIDATES).sum()))
         return found, k
 
-    monkeypatch.setattr(trial._Stepper, "_first_free", first_free)
+    monkeypatch.setattr(phases, "_first_free", first_free)
     recs, _ = run_with(monkeypatch, model, [0, 1, 2], FIRST_CANDIDATES=1)
     assert sum(fallbacks) > 0
     for a, b in zip(recs, ref):
@@ -185,24 +187,6 @@ def test_the_observer_gets_copies_the_loop_does_not_write(compose):
             np.testing.assert_array_equal(getattr(swarm, f), v)
         changed += not np.array_equal(snap["pos"], kept[-1][1]["pos"])
     assert changed > 0
-
-
-def test_the_fast_vdr_paths_equal_the_general_rule():
-    """rules.vdr with scalar outcomes and rules.vdr_outcomes give vdr's values bit for bit."""
-    from forage import rules
-
-    rng = np.random.default_rng(3)
-    p = rng.uniform(0.0, 0.2, 500)
-    ns, nf = rng.integers(0, 6, 500), rng.integers(0, 6, 500)
-    ok = rng.random(500) < 0.5
-    lo, hi, d = 0.002, 0.15, np.array([0.0025, 0.004])[rng.integers(0, 2, 500)]
-    yes, no = np.ones(500, bool), np.zeros(500, bool)
-    for fast, general in ((rules.vdr(p, ns, nf, True, False, lo, hi, d), rules.vdr(p, ns, nf, yes, no, lo, hi, d)),
-                          (rules.vdr(p, ns, nf, False, True, lo, hi, d), rules.vdr(p, ns, nf, no, yes, lo, hi, d)),
-                          (rules.vdr_outcomes(p, ns, nf, ok, lo, hi, d), rules.vdr(p, ns, nf, ok, ~ok, lo, hi, d))):
-        for a, b in zip(fast, general):
-            assert a.dtype == b.dtype
-            np.testing.assert_array_equal(a, b)
 
 
 # -- object placement ---------------------------------------------------------------------------
@@ -320,6 +304,9 @@ REFERENCE_CASES = dict(ALGORITHMS, **{
     "circle": ("+experiment=set2", "arena=circle", "algorithm.pickup.update=trip") + SHORT,
     "crowded": ("+experiment=set2", "arena.side=1.6", "swarm.robots=30", "swarm.objects=[12,12]",
                 "swarm.capability=[0.8,1.0]", "algorithm.leave.p_initial=0.08") + SHORT,
+    "constant": ("+experiment=set1", "algorithm.leave.rule=constant", "algorithm.leave.delta=0.002") + SHORT,
+    "fixed-uniform": ("+experiment=set2", "algorithm.leave.rule=fixed", "algorithm.pickup.rule=constant",
+                      "algorithm.assign=uniform") + SHORT,
 })
 
 

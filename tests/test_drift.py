@@ -10,27 +10,37 @@ import pytest
 
 from forage import rules
 from forage import runs as forage_runs
-from pipelines import drift
+from pipelines import drift, stats
 from pipelines.load import Experiment, load
 
 RULE = {"p_initial": 0.04, "p_min": 0.002, "p_max": 0.08, "delta": 0.0015}
 
 
-def test_analytic_drift_known_values():
+def test_stationary_drift_of_the_vdr_is_the_analytic_formula():
     d = 0.001
-    got = drift.analytic_drift([0.5, 0.75, 0.25, 0.0, 1.0], d)
-    np.testing.assert_allclose(got[:3], [0.0, d * (3 - 1 / 3), -d * (3 - 1 / 3)])
-    assert got[3] == -np.inf and got[4] == np.inf
+    got = drift.stationary_drift([0.5, 0.75, 0.25, 0.0, 1.0], {"p_initial": 0.04, "delta": d})
+    np.testing.assert_allclose(got[:3], [0.0, d * (3 - 1 / 3), -d * (3 - 1 / 3)], rtol=1e-12, atol=1e-18)
+    assert np.isnan(got[3]) and np.isnan(got[4])   # no stationary run length (the formula: -inf, +inf)
+    q = np.concatenate([np.linspace(0.01, 0.99, 99), [1 / 60, 59 / 60, 0.999]])
+    np.testing.assert_allclose(drift.stationary_drift(q, RULE), RULE["delta"] * (q / (1 - q) - (1 - q) / q),
+                               rtol=1e-12, atol=1e-18)
 
 
-def test_vdr_paths_match_the_scalar_rule():
+def test_stationary_drift_of_the_other_rules():
+    q = np.linspace(0.05, 0.95, 19)
+    np.testing.assert_allclose(drift.stationary_drift(q, RULE, "constant"), RULE["delta"] * (2 * q - 1),
+                               rtol=1e-12, atol=1e-18)
+    assert (drift.stationary_drift(q, RULE, rules.fixed) == 0).all()
+
+
+def test_bounded_paths_are_the_scalar_rule():
     rng = np.random.default_rng(4)
     outcomes = rng.random((3, 5, 40)) < np.array([0.1, 0.4, 0.5, 0.8, 0.95])[None, :, None]
     trips = np.array([40, 12, 0, 33, 40])
-    got = drift.vdr_paths(outcomes, trips, RULE)
+    got = stats.replay_final(outcomes, trips, *RULE.values())
     for r in range(3):
         for i in range(5):
-            seq = rules.vdr_sequence(list(outcomes[r, i, :trips[i]]), *RULE.values())
+            seq = rules.replay(list(outcomes[r, i, :trips[i]]), *RULE.values())
             assert got[r, i] == (seq[-1] if seq else RULE["p_initial"])
     assert np.isclose(got, RULE["p_max"]).any() and np.isclose(got, RULE["p_min"]).any(), "bounds never bind"
 
@@ -39,10 +49,12 @@ def test_bounded_drift_tends_to_the_formula_without_bounds():
     wide = {"p_initial": 0.0, "p_min": -1e9, "p_max": 1e9, "delta": 0.001}
     q = np.array([0.3, 0.5, 0.7])
     got = drift.bounded_drift(q, np.full(3, 3000), wide, np.random.default_rng(0), replicates=200)
-    np.testing.assert_allclose(got, drift.analytic_drift(q, 0.001), atol=2e-5)
+    np.testing.assert_allclose(got, drift.stationary_drift(q, wide), atol=2e-5)
+    np.testing.assert_allclose(drift.bounded_drift(q, np.full(3, 3000), wide, np.random.default_rng(0), replicates=200,
+                                                   rule="constant"), 0.001 * (2 * q - 1), atol=2e-5)
     # With the paper's bounds and a few dozen trips the drift is much smaller than the formula.
     short = drift.bounded_drift(np.array([0.9]), np.array([30]), RULE, np.random.default_rng(0))
-    assert short[0] < 0.5 * drift.analytic_drift([0.9], RULE["delta"])[0]
+    assert short[0] < 0.5 * drift.stationary_drift([0.9], RULE)[0]
 
 
 def _experiment(events: pd.DataFrame, p1_final: list[float]) -> Experiment:

@@ -23,7 +23,7 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from forage import runs, store, trial
+from forage import phases, rules, runs, store, trial
 from forage.arena import Arena
 from forage.config import config_hash
 
@@ -276,13 +276,13 @@ def test_store_root_check_happens_before_simulating(tmp_path, monkeypatch, cfgs)
 
 
 def _poison_p1(monkeypatch):
-    real = trial.rules.vdr
+    real = rules.vdr
 
     def vdr(p, *a, **k):  # every learning update yields NaN
         p, ns, nf = real(p, *a, **k)
         return np.full_like(p, np.nan), ns, nf
 
-    monkeypatch.setattr(trial.rules, "vdr", vdr)
+    monkeypatch.setitem(rules.RULES, "vdr", vdr)
 
 
 def _poison_position(monkeypatch):
@@ -311,15 +311,14 @@ def _poison_position(monkeypatch):
 
 def _poison_pobj(monkeypatch):
     """From step 3 on, P_obj-2 of robot 0 is NaN (P1 and the positions stay finite)."""
-    real = trial._Stepper.leave
+    real = phases.step
 
-    def leave(self, st, step, *a):
-        real(self, st, step, *a)
-        if step >= 3:
-            st.pobj = st.pobj.copy()
+    def step(par, st, world, t, u):
+        real(par, st, world, t, u)
+        if t >= 3:
             st.pobj[0, 1] = np.nan
 
-    monkeypatch.setattr(trial._Stepper, "leave", leave)
+    monkeypatch.setattr(phases, "step", step)
 
 
 @pytest.mark.parametrize("quantity,poison", [("P1", _poison_p1), ("position", _poison_position),

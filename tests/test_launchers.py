@@ -103,7 +103,7 @@ def test_progress_is_silent_when_stderr_is_not_a_terminal(monkeypatch):
     with progress.trial(100, stream=out) as tick:
         tick(100)
     assert out.getvalue() == ""
-    assert not progress.enabled(out)
+    assert not progress.Sweep(1, stream=out).draw
 
 
 def test_progress_draws_bars_on_a_terminal(monkeypatch):
@@ -122,7 +122,9 @@ def test_progress_environment_switch_overrides_the_terminal(monkeypatch):
     drive(term)
     assert term.getvalue() == ""
     monkeypatch.setenv(progress.ENV, "1")
-    assert progress.enabled(io.StringIO())
+    out = io.StringIO()
+    drive(out)
+    assert progress.Sweep(1, stream=out).draw and "3/3" in out.getvalue()
 
 
 def test_a_sweep_that_is_off_never_draws_not_even_on_a_terminal(monkeypatch):

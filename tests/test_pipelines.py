@@ -286,10 +286,13 @@ def test_incomplete_and_mixed_stores_are_refused(tmp_path):
 
 
 def test_pipelines_do_not_import_the_simulator():
+    # The pipelines may use the learning rules (forage.rules, numpy only), never the simulator.
     code = ("import sys, pipelines, pipelines.__main__\n"
             "import pipelines.allocation, pipelines.foragers, pipelines.preference, pipelines.environment\n"
             "import pipelines.dynamics, pipelines.streaks, pipelines.report, pipelines.check\n"
-            "bad = [m for m in ('forage.trial', 'forage.state', 'forage.rules', 'forage.arena', 'forage.neighbours',\n"
-            "                   'forage.runs', 'hydra') if m in sys.modules]\n"
-            "assert not bad, bad\n")
+            "import pipelines.drift, pipelines.sensitivity, pipelines.stats\n"
+            "bad = [m for m in ('forage.trial', 'forage.state', 'forage.phases', 'forage.arena', 'forage.neighbours',\n"
+            "                   'forage.runs', 'forage.launcher', 'hydra') if m in sys.modules]\n"
+            "assert not bad, bad\n"
+            "assert 'forage.rules' in sys.modules\n")
     subprocess.run([sys.executable, "-c", code], check=True)

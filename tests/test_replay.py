@@ -1,7 +1,8 @@
 """Replaying the stored event log with the rules reproduces the stored P1 and P_obj values.
 
 Only the store is read: the parameters come from the ``config`` JSON of the ``runs`` table, the
-outcomes from the ``events`` table, and the reference rule is the scalar ``rules.vdr_sequence``.
+outcomes from the ``events`` table, and the reference is the run's own rule (``algorithm.leave.rule``,
+``algorithm.pickup.rule``) applied one outcome at a time (``rules.replay``).
 Outcomes (paper Sec. IV, Algorithms 1-2; docs/model.md):
 
 * P1: failure at ``timeout``, success at the ``arrive`` that delivers an object (object_type > 0).
@@ -22,8 +23,10 @@ import pytest
 
 from forage import rules, store
 
-EXPERIMENTS = ["set1", "set2", "set2-trip", "narrow", "narrow-trip"]
-MODES = {"set1": None, "set2": "attempt", "set2-trip": "trip", "narrow": "attempt", "narrow-trip": "trip"}
+EXPERIMENTS = ["set1", "set2", "set2-trip", "narrow", "narrow-trip", "set1-constant", "set1-fixed", "set2-constant",
+               "set2-uniform"]
+MODES = {"set1": None, "set2": "attempt", "set2-trip": "trip", "narrow": "attempt", "narrow-trip": "trip",
+         "set1-constant": None, "set1-fixed": None, "set2-constant": "attempt", "set2-uniform": "trip"}
 CODE = {"leave": "L", "pickup_failure": "F", "pickup_success": "S", "timeout": "T", "arrive": "A"}
 # A robot's life: trips "leave, failed attempts, then a success or a timeout, then arrive"; the
 # trial may end during the last trip.
@@ -51,7 +54,8 @@ def tables(shared_store):
 
 def _after_each(n: int, at: np.ndarray, ok: list, rule: dict) -> np.ndarray:
     """Value after each of n events, given outcomes ``ok`` at event indices ``at`` (increasing)."""
-    values = [rule["p_initial"]] + rules.vdr_sequence(ok, rule["p_initial"], rule["p_min"], rule["p_max"], rule["delta"])
+    values = [rule["p_initial"]] + rules.replay(ok, rule["p_initial"], rule["p_min"], rule["p_max"], rule["delta"],
+                                                rule.get("rule", "vdr"))
     count = np.zeros(n, int)
     np.add.at(count, at, 1)
     return np.asarray(values)[np.cumsum(count)]
@@ -60,7 +64,7 @@ def _after_each(n: int, at: np.ndarray, ok: list, rule: dict) -> np.ndarray:
 def _pickup_rule(cfg: dict, k: int) -> dict:
     pk = cfg["algorithm"]["pickup"]
     pick = lambda v: v[k - 1] if isinstance(v, list) else v
-    return {name: pick(pk[name]) for name in ("p_initial", "p_min", "p_max", "delta")}
+    return {name: pick(pk[name]) for name in ("p_initial", "p_min", "p_max", "delta", "rule")}
 
 
 def replay(ev, cfg: dict, mode: str | None):
@@ -163,6 +167,52 @@ def test_replay_covers_the_bounds(tables, exp):
         rule = _pickup_rule(cfg, k)
         col = events[f"pobj{k}"]
         assert (col == rule["p_min"]).any() and (col == rule["p_max"]).any()
+
+
+@pytest.mark.parametrize("exp, values", [("set1-fixed", "p1"), ("set2-uniform", "pobj")])
+def test_fixed_rule_keeps_the_initial_value(tables, exp, values):
+    runs, events, robots = tables[exp]
+    cfg = json.loads(runs["config"].iloc[0])
+    cols = ["p1"] if values == "p1" else ["pobj1", "pobj2"]
+    start = cfg["algorithm"]["leave"]["p_initial"] if values == "p1" else cfg["algorithm"]["pickup"]["p_initial"]
+    assert ((events.kind == "timeout") | (events.kind == "arrive")).any()
+    for c in cols:
+        assert (events[c] == start).all() and (robots[f"{c}_final"] == start).all()
+
+
+def test_constant_rule_steps_by_delta(tables):
+    """Every P1 update of the constant rule moves P1 by exactly delta, or onto a bound."""
+    runs, events, _ = tables["set2-constant"]
+    lv = json.loads(runs["config"].iloc[0])["algorithm"]["leave"]
+    exact = onto_bound = 0
+    outcome = (events.kind == "timeout") | ((events.kind == "arrive") & (events.object_type > 0))
+    for _, ev in events[outcome].groupby(["run_id", "robot"]):
+        p = np.concatenate([[lv["p_initial"]], ev.p1.to_numpy()])
+        d = np.abs(np.diff(p))
+        step = np.isclose(d, lv["delta"], rtol=0, atol=1e-12)
+        bound = np.isin(p[1:], [lv["p_min"], lv["p_max"]])
+        assert (step | bound).all()
+        exact += int(step.sum())
+        onto_bound += int((bound & ~step).sum())
+    assert exact > 20 and onto_bound > 0
+
+
+def test_uniform_assignment_ignores_pobj(tables):
+    """``algorithm.assign=uniform``: the type assigned on leaving is a fair coin."""
+    _, events, _ = tables["set2-uniform"]
+    types = events.object_type[events.kind == "leave"]
+    n, k1 = len(types), int((types == 1).sum())
+    assert n > 200 and abs(k1 / n - 0.5) < 4 * (0.25 / n) ** 0.5
+
+
+def test_replay_with_the_wrong_rule_fails(tables):
+    """The replay is sensitive to the rule: replaying the constant-delta runs with the VDR fails."""
+    runs, events, robots = tables["set2-constant"]
+    run = runs.iloc[0]
+    cfg = json.loads(run["config"])
+    cfg["algorithm"]["leave"]["rule"] = "vdr"
+    with pytest.raises(AssertionError):
+        _check_run(run.copy().set_axis(run.index).where(run.index != "config", json.dumps(cfg)), events, robots, "attempt")
 
 
 def test_replay_tells_the_update_modes_apart(tables):

@@ -1,9 +1,13 @@
 """The learning rules (paper Sec. IV, Algorithms 1 and 2) on hand-made sequences with known answers.
 
+A rule is ``rule(p, n_succ, n_fail, success, p_min, p_max, delta) -> (p, n_succ, n_fail)`` and
+every entry passed to it has an outcome; an entry without an event is not passed at all.
 Values are dyadic fractions where exact answers are asserted, so float rounding cannot hide or
 fake a difference.
 """
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 import pytest
@@ -27,93 +31,142 @@ TABLE = [
     (True, 0.1875, (1, 0)),    # success resets n_fail; 1/8 + 1/16
     (False, 0.125, (0, 1)),    # max(1/8, 3/16 - 1/16)
 ]
+# The constant-delta rule on the same outcomes plus two: the step is delta whatever the streak.
+CONSTANT_TABLE = [
+    (True, 0.5625, (1, 0)), (True, 0.625, (2, 0)), (True, 0.6875, (3, 0)),
+    (True, 0.75, (4, 0)),      # 0.6875 + 1/16 = 3/4 exactly p_max
+    (True, 0.75, (5, 0)),      # clamped at p_max; the streak still counts
+    (False, 0.6875, (0, 1)), (False, 0.625, (0, 2)), (False, 0.5625, (0, 3)), (False, 0.5, (0, 4)),
+    (True, 0.5625, (1, 0)),
+    (False, 0.5, (0, 1)),
+]
+ALL_RULES = [rules.vdr, rules.constant, rules.fixed]
 
 
-def _step_array(p, ns, nf, ok):
-    return rules.vdr(p, ns, nf, np.array(ok), np.array(not ok), P_MIN, P_MAX, DELTA)
+def _step(rule, p, ns, nf, ok):
+    return rule(p, ns, nf, np.array(ok), P_MIN, P_MAX, DELTA)
 
 
-def test_vdr_hand_made_sequence():
+@pytest.mark.parametrize("rule, table", [(rules.vdr, TABLE), (rules.constant, CONSTANT_TABLE)])
+def test_rule_hand_made_sequence(rule, table):
     p, ns, nf = np.array(P0), np.array(0), np.array(0)
-    for ok, want_p, want_counts in TABLE:
-        p, ns, nf = _step_array(p, ns, nf, ok)
+    for ok, want_p, want_counts in table:
+        p, ns, nf = _step(rule, p, ns, nf, ok)
         assert float(p) == want_p
         assert (int(ns), int(nf)) == want_counts
 
 
-def test_vdr_sequence_hand_made():
-    assert rules.vdr_sequence([ok for ok, _, _ in TABLE], P0, P_MIN, P_MAX, DELTA) == [p for _, p, _ in TABLE]
-    assert rules.vdr_sequence([], P0, P_MIN, P_MAX, DELTA) == []
+def test_fixed_keeps_p_and_counts_the_streaks():
+    p, ns, nf = np.array(P0), np.array(0), np.array(0)
+    for ok, _, want_counts in TABLE:
+        p, ns, nf = _step(rules.fixed, p, ns, nf, ok)
+        assert float(p) == P0
+        assert (int(ns), int(nf)) == want_counts
+    assert rules.replay([True] * 30 + [False] * 30, P0, P_MIN, P_MAX, DELTA, "fixed") == [P0] * 60
 
 
-def test_vdr_no_event_leaves_state_unchanged():
-    p, ns, nf = rules.vdr(np.array([0.3, 0.4]), np.array([2, 0]), np.array([0, 3]),
-                          np.array([False, False]), np.array([False, False]), P_MIN, P_MAX, DELTA)
-    np.testing.assert_array_equal(p, [0.3, 0.4])
-    np.testing.assert_array_equal(ns, [2, 0])
-    np.testing.assert_array_equal(nf, [0, 3])
+def test_replay_hand_made():
+    outcomes = [ok for ok, _, _ in TABLE]
+    assert rules.replay(outcomes, P0, P_MIN, P_MAX, DELTA) == [p for _, p, _ in TABLE]
+    assert rules.vdr_sequence(outcomes, P0, P_MIN, P_MAX, DELTA) == [p for _, p, _ in TABLE]
+    assert rules.replay([ok for ok, _, _ in CONSTANT_TABLE], P0, P_MIN, P_MAX, DELTA, "constant") == \
+        [p for _, p, _ in CONSTANT_TABLE]
+    assert rules.replay([], P0, P_MIN, P_MAX, DELTA) == []
 
 
-def test_vdr_does_not_modify_its_arguments():
-    p, ns, nf = np.array([0.5, 0.5]), np.array([1, 0]), np.array([0, 1])
-    succ, fail = np.array([True, False]), np.array([False, True])
-    before = [a.copy() for a in (p, ns, nf, succ, fail)]
-    out = rules.vdr(p, ns, nf, succ, fail, P_MIN, P_MAX, DELTA)
-    for a, b in zip((p, ns, nf, succ, fail), before):
+@pytest.mark.parametrize("rule", ALL_RULES)
+def test_rule_does_not_modify_its_arguments(rule):
+    p, ns, nf = np.array([0.5, 0.5, 0.25]), np.array([1, 0, 2]), np.array([0, 1, 0])
+    succ = np.array([True, False, True])
+    lo, hi, d = np.full(3, P_MIN), np.full(3, P_MAX), np.full(3, DELTA)
+    before = [a.copy() for a in (p, ns, nf, succ, lo, hi, d)]
+    out = rule(p, ns, nf, succ, lo, hi, d)
+    for a, b in zip((p, ns, nf, succ, lo, hi, d), before):
         np.testing.assert_array_equal(a, b)
-    assert all(o is not a for o in out for a in (p, ns, nf))
+    assert all(o is not a for o in out for a in (p, ns, nf, succ))
+    assert [o.shape for o in out] == [(3,)] * 3
 
 
 def test_vdr_counters_persist_across_bound():
     # At the bound the success streak keeps counting: the next step size is still n * delta.
     p, ns, nf = np.array(P_MAX), np.array(0), np.array(0)
     for _ in range(4):
-        p, ns, nf = _step_array(p, ns, nf, True)
+        p, ns, nf = _step(rules.vdr, p, ns, nf, True)
     assert (float(p), int(ns), int(nf)) == (P_MAX, 4, 0)
-    p, ns, nf = _step_array(p, ns, nf, False)
+    p, ns, nf = _step(rules.vdr, p, ns, nf, False)
     assert (float(p), int(ns), int(nf)) == (P_MAX - DELTA, 0, 1)
+    # Three failures from p_max take 1 + 2 + 3 deltas; then the streak of 4 at p_min.
+    for _ in range(3):
+        p, ns, nf = _step(rules.vdr, p, ns, nf, False)
+    assert (float(p), int(ns), int(nf)) == (P_MIN, 0, 4)
 
 
-def _replay_masked(outcomes: np.ndarray, present: np.ndarray):
-    """Array rule over a (T, R) grid where row r has an event at t only if present[t, r]."""
+def _replay_rows(rule, outcomes: np.ndarray, present: np.ndarray):
+    """The rule over a (T, R) grid, as the simulator applies it: at step t only the rows with an
+    event (present[t, r]) are passed to the rule, the others keep their state."""
     T, R = outcomes.shape
     p, ns, nf = np.full(R, P0), np.zeros(R, np.int64), np.zeros(R, np.int64)
     trace = np.empty((T, R))
     for t in range(T):
-        p, ns, nf = rules.vdr(p, ns, nf, present[t] & outcomes[t], present[t] & ~outcomes[t], P_MIN, P_MAX, DELTA)
+        rows = np.flatnonzero(present[t])
+        p[rows], ns[rows], nf[rows] = rule(p[rows], ns[rows], nf[rows], outcomes[t, rows], P_MIN, P_MAX, DELTA)
         trace[t] = p
     return trace
 
 
-@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@pytest.mark.parametrize("rule", ALL_RULES)
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
 @given(st.lists(st.lists(st.tuples(st.booleans(), st.booleans()), min_size=12, max_size=12), min_size=1, max_size=40))
-def test_array_rule_equals_scalar_replay(grid):
+def test_array_rule_equals_scalar_replay(rule, grid):
     # grid[t][r] = (event present, success): several independent robots, events at different steps.
     g = np.array(grid, dtype=bool)
     present, outcomes = g[..., 0], g[..., 1]
-    trace = _replay_masked(outcomes, present)
+    trace = _replay_rows(rule, outcomes, present)
     for r in range(present.shape[1]):
-        seq = rules.vdr_sequence(list(outcomes[present[:, r], r]), P0, P_MIN, P_MAX, DELTA)
+        seq = rules.replay(list(outcomes[present[:, r], r]), P0, P_MIN, P_MAX, DELTA, rule)
         np.testing.assert_array_equal(trace[present[:, r], r], seq)  # exact, not approximate
         assert all(P_MIN <= v <= P_MAX for v in seq)
 
 
-def test_vdr_bounds_broadcast_per_type():
+def test_bounds_broadcast_per_type():
     # Trailing type axis: different bounds per type broadcast against (..., 2).
     p = np.array([[0.1, 0.1]])
-    p_new, _, _ = rules.vdr(p, np.zeros((1, 2), int), np.array([[5, 5]]), np.zeros((1, 2), bool),
-                            np.ones((1, 2), bool), np.array([0.05, 0.0]), np.array([1.0, 1.0]), np.array([0.01, 0.01]))
+    p_new, ns, nf = rules.vdr(p, np.zeros((1, 2), int), np.array([[5, 5]]), np.zeros((1, 2), bool),
+                              np.array([0.05, 0.0]), np.array([1.0, 1.0]), np.array([0.01, 0.01]))
     np.testing.assert_allclose(p_new, [[0.05, 0.04]])  # 0.1 - 6 * 0.01, bounded below by 0.05 for type 1 only
+    np.testing.assert_array_equal(nf, [[6, 6]])
+    p_new, _, _ = rules.constant(p, np.zeros((1, 2), int), np.zeros((1, 2), int), np.array([[True, False]]),
+                                 np.array([0.0, 0.095]), np.array([0.105, 1.0]), np.array([0.01, 0.01]))
+    np.testing.assert_allclose(p_new, [[0.105, 0.095]])  # each clamped by its own type's bound
+
+
+@pytest.mark.parametrize("rule", ALL_RULES)
+def test_parameters_per_row_equal_one_replay_per_row(rule):
+    # A mixed-parameter batch: one delta and one pair of bounds per row.
+    rng = np.random.default_rng(3)
+    outcomes = rng.random((60, 4)) < np.array([0.2, 0.5, 0.7, 0.9])
+    lo, hi, d = np.array([0.125, 0.0, 0.25, 0.125]), np.array([0.75, 1.0, 0.5, 0.875]), np.array([1, 2, 4, 8]) / 64
+    p, ns, nf = np.full(4, P0), np.zeros(4, np.int64), np.zeros(4, np.int64)
+    trace = []
+    for t in range(60):
+        p, ns, nf = rule(p, ns, nf, outcomes[t], lo, hi, d)
+        trace.append(p)
+    trace = np.array(trace)
+    for r in range(4):
+        np.testing.assert_array_equal(trace[:, r], rules.replay(outcomes[:, r], P0, lo[r], hi[r], d[r], rule))
 
 
 # ---------------------------------------------------------------------------------------------
-# The per-type rule (Algorithm 2): rules.vdr with a trailing type axis and one-hot masks.
+# The per-type rule (Algorithm 2): the rule applied to the slot of the event's type only.
 
 
 def _typed(p, ns, nf, kind: int, ok: bool, p_min=P_MIN, p_max=P_MAX, delta=DELTA):
-    """One event of object type ``kind`` (1 or 2) for a single robot, as trial.run applies it."""
-    onehot = np.array([kind == 1, kind == 2])
-    return rules.vdr(p, ns, nf, onehot & ok, onehot & (not ok), p_min, p_max, delta)
+    """One event of object type ``kind`` (1 or 2) for a single robot: only that type's slot is
+    passed to the rule, the other type keeps its P and counters."""
+    p, ns, nf = p.copy(), ns.copy(), nf.copy()
+    k = [kind - 1]
+    p[k], ns[k], nf[k] = rules.vdr(p[k], ns[k], nf[k], np.array([ok]), p_min, p_max, delta)
+    return p, ns, nf
 
 
 def test_per_type_rule_hand_made():
@@ -149,7 +202,43 @@ def test_per_type_rule_equals_scalar_replay_per_type():
     trace = np.array(trace)
     for k in (1, 2):
         sel = kinds == k
-        np.testing.assert_array_equal(trace[sel, k - 1], rules.vdr_sequence(list(oks[sel]), P0, P_MIN, P_MAX, DELTA))
+        np.testing.assert_array_equal(trace[sel, k - 1], rules.replay(list(oks[sel]), P0, P_MIN, P_MAX, DELTA))
+
+
+# ---------------------------------------------------------------------------------------------
+# Looking rules up by name or import path.
+
+
+def test_get_shipped_rules_and_import_paths(tmp_path, monkeypatch):
+    assert rules.get("vdr") is rules.vdr and rules.get("constant") is rules.constant and rules.get("fixed") is rules.fixed
+    assert rules.get("forage.rules:constant") is rules.constant
+    assert rules.get("forage.rules.fixed") is rules.fixed
+    # A user's rule from its own module: P halves its distance to the bound of the outcome.
+    (tmp_path / "my_forage_rule.py").write_text(
+        "import numpy as np\n"
+        "def halve(p, n_succ, n_fail, success, p_min, p_max, delta):\n"
+        "    n_succ = np.where(success, n_succ + 1, 0)\n"
+        "    n_fail = np.where(success, 0, n_fail + 1)\n"
+        "    return np.where(success, (p + p_max) / 2, (p + p_min) / 2), n_succ, n_fail\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "my_forage_rule", raising=False)
+    halve = rules.get("my_forage_rule:halve")
+    assert rules.replay([True, True, False], P0, P_MIN, P_MAX, DELTA, halve) == [0.625, 0.6875, 0.40625]
+    assert rules.replay([True, True, False], P0, P_MIN, P_MAX, DELTA, "my_forage_rule:halve") == [0.625, 0.6875, 0.40625]
+
+
+@pytest.mark.parametrize("name, match", [
+    ("vdr2", "unknown learning rule"),                         # neither shipped nor a path
+    ("", "learning rule"),
+    ("forage.rules:nope", "cannot import"),                    # module exists, function does not
+    ("no_such_module_xyz:vdr", "cannot import"),
+    ("forage.rules:RULES", "not a function"),                  # exists but is a dict
+])
+def test_get_rejects_bad_names(name, match):
+    with pytest.raises(LookupError, match=match) as e:
+        rules.get(name)
+    if "unknown" in match:
+        assert "vdr, constant, fixed" in str(e.value)          # the message names what is valid
 
 
 # ---------------------------------------------------------------------------------------------
@@ -180,12 +269,13 @@ def test_streak_to_bound_is_the_smallest_streak():
     (0.04, 0.002, 0.08, 0.0003),   # Table IV (Set I, P1)
     (0.04, 0.002, 0.08, 0.0015),   # Table VIII (Set II, P1)
     (0.075, 0.002, 0.15, 0.0025),  # Table IX (Set II, P_obj-k)
+    (P0, P_MIN, P_MAX, DELTA),     # exact: 1 + 2 + 3 deltas reach p_min exactly
 ])
 def test_streak_to_bound_matches_vdr_on_paper_tables(p_initial, p_min, p_max, delta):
     up = rules.streak_to_bound(p_max - p_initial, delta)
     down = rules.streak_to_bound(p_initial - p_min, delta)
-    ups = rules.vdr_sequence([True] * (up + 1), p_initial, p_min, p_max, delta)
-    downs = rules.vdr_sequence([False] * (down + 1), p_initial, p_min, p_max, delta)
+    ups = rules.replay([True] * (up + 1), p_initial, p_min, p_max, delta)
+    downs = rules.replay([False] * (down + 1), p_initial, p_min, p_max, delta)
     assert ups[up - 1] == p_max and ups[up - 2] < p_max
     assert downs[down - 1] == p_min and downs[down - 2] > p_min
 

@@ -3,8 +3,11 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats as sps
 
+from forage import rules
 from pipelines import stats
 
 
@@ -197,14 +200,64 @@ def test_spearman():
     assert math.isnan(stats.spearman([1, 2, 3], [5, 5, 5])["rho"])
 
 
-# --- streaks ----------------------------------------------------------------------------------
+# --- streaks and the learning rules (forage.rules) -------------------------------------------
 
-@pytest.mark.parametrize("distance, delta, k", [(0.04, 0.0003, 16), (0.038, 0.0003, 16), (0.04, 0.0015, 7),
-                                                (0.075, 0.0025, 8), (0.0018, 0.0003, 3), (0.0, 0.001, 0), (0.01, 0.0, -1)])
-def test_streak_to_bound(distance, delta, k):
-    assert stats.streak_to_bound(distance, delta) == k
-    if k > 0:
-        assert delta * k * (k + 1) / 2 >= distance - 1e-12 > delta * (k - 1) * k / 2
+@pytest.mark.parametrize("p_initial, p_min, p_max, delta, up, down", [
+    (0.04, 0.002, 0.08, 0.0003, 16, 16),    # Table IV (Set I, P1): 0.04 needs 136 deltas, 0.038 needs 120
+    (0.04, 0.002, 0.08, 0.0015, 7, 7),      # Table VIII
+    (0.075, 0.002, 0.15, 0.0025, 8, 8),     # Table IX
+    (0.5, 0.125, 0.75, 0.0625, 3, 3),       # exact: 4 deltas up (1 + 2 + 3 > 4), 6 down (1 + 2 + 3)
+    (0.75, 0.125, 0.75, 0.0625, 0, 4),      # already at p_max
+])
+def test_needed_streak_of_the_vdr_is_the_closed_form(p_initial, p_min, p_max, delta, up, down):
+    got = [stats.needed_streak("vdr", p_initial, p_min, p_max, delta, s) for s in (True, False)]
+    assert got == [up, down]
+    assert got == [rules.streak_to_bound(p_max - p_initial, delta), rules.streak_to_bound(p_initial - p_min, delta)]
+
+
+def test_needed_streak_of_other_rules_by_replay():
+    # constant delta: ceil(distance / delta) steps; dyadic values, so exact.
+    assert stats.needed_streak("constant", 0.5, 0.125, 0.75, 0.0625, True) == 4
+    assert stats.needed_streak(rules.constant, 0.5, 0.125, 0.75, 0.0625, False) == 6
+    assert stats.needed_streak("constant", 0.5, 0.125, 0.7, 0.0625, True) == 4     # 3.2 deltas
+    assert stats.needed_streak("constant", 0.04, 0.002, 0.08, 0.0015, True) == 27  # 26.7 deltas
+    assert stats.needed_streak("fixed", 0.5, 0.125, 0.75, 0.0625, True) == -1      # never
+    assert stats.needed_streak("fixed", 0.75, 0.125, 0.75, 0.0625, True) == 0      # already there
+
+
+def test_replay_final_by_hand():
+    seqs = [[True], [True] * 2, [True] * 3, [True] * 3 + [False], [True] * 3 + [False] * 2, []]
+    lengths = [len(s) for s in seqs]
+    padded = np.zeros((len(seqs), 5), bool)
+    for i, s in enumerate(seqs):
+        padded[i, :len(s)] = s
+    out = stats.replay_final(padded, lengths, 0.04, 0.0, 0.08, 0.01)
+    assert out == pytest.approx([0.05, 0.07, 0.08, 0.07, 0.05, 0.04])
+    # Outcomes past a sequence's length are not replayed; lengths broadcast over leading axes.
+    ones = np.ones((2, 3, 4), bool)
+    np.testing.assert_array_equal(stats.replay_final(ones, np.array([0, 1, 4]), 0.5, 0.0, 1.0, 0.0625, "constant"),
+                                  [[0.5, 0.5625, 0.75]] * 2)
+    assert stats.replay_final(np.zeros((3, 0), bool), 0, 0.5, 0.0, 1.0, 0.1).tolist() == [0.5] * 3
+
+
+@pytest.mark.parametrize("rule", ["vdr", "constant", "fixed"])
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
+@given(st.lists(st.lists(st.booleans(), max_size=30), min_size=1, max_size=12))
+def test_replay_final_is_the_simulators_value_bit_for_bit(rule, seqs):
+    lengths = np.array([len(s) for s in seqs])
+    padded = np.ones((len(seqs), 30), bool)     # outcomes past a sequence's end must not count
+    for i, s in enumerate(seqs):
+        padded[i, :len(s)] = s
+    params = (0.04, 0.002, 0.08, 0.0015)        # Table VIII: values that do round
+    got = stats.replay_final(padded, lengths, *params, rule)
+    for g, s in zip(got, seqs):
+        assert g == (rules.replay(s, *params, rule)[-1] if s else params[0])
+
+
+def test_at_bounds():
+    lo, hi = stats.at_bounds([0.002, 0.002 + 1e-13, 0.0021, 0.08 - 1e-13, 0.0799, 0.08], 0.002, 0.08)
+    assert lo.tolist() == [True, True, False, False, False, False]
+    assert hi.tolist() == [False, False, False, True, False, True]
 
 
 def test_longest_streaks():
@@ -213,7 +266,69 @@ def test_longest_streaks():
     assert stats.longest_streaks([False]) == (0, 1)
 
 
-def test_vdr_replay_by_hand():
-    out = [stats.vdr_replay(s, 0.04, 0.0, 0.08, 0.01) for s in ([True], [True] * 2, [True] * 3, [True] * 3 + [False],
-                                                               [True] * 3 + [False] * 2)]
-    assert out == pytest.approx([0.05, 0.07, 0.08, 0.07, 0.05])
+# --- sturdier statistics (issue 11) -------------------------------------------------------------
+
+
+def test_relative_span_and_range_guard():
+    x = np.array([0.0, 0.5, 0.2, 0.3, 1.0, 1.0])
+    runs = np.array(["a", "a", "b", "b", "c", "c"])
+    # spans 0.5, 0.1, 0.0 over a range of 2: mean 0.2 / 2 = 0.1
+    assert stats.relative_span(x, runs, -1.0, 1.0) == pytest.approx(0.1)
+    assert stats.wide_enough(0.5) and not stats.wide_enough(0.49)
+    assert stats.wide_enough([0.2, 0.7]).tolist() == [False, True]
+
+
+def test_range_guard_rejects_a_narrow_bell_and_passes_a_wide_bimodal_sample():
+    rng = np.random.default_rng(0)
+    lo, hi, runs = 0.002, 0.15, np.repeat(np.arange(20), 15)
+    bell = np.round(rng.normal(0.075, 0.006, 300) / 0.0025) * 0.0025   # ~30 lattice values around p_initial
+    wide = np.where(rng.random(300) < 0.5, lo, hi) + rng.normal(0, 0.003, 300)
+    assert not stats.wide_enough(stats.relative_span(bell, runs, lo, hi))
+    assert stats.wide_enough(stats.relative_span(wide, runs, lo, hi))
+
+
+def test_holm_on_a_known_vector():
+    p = [0.01, 0.04, 0.03, 0.005]
+    # sorted 0.005, 0.01, 0.03, 0.04 -> 4*0.005, 3*0.01, 2*0.03, 1*0.04 = 0.02, 0.03, 0.06, 0.06 (monotone)
+    assert stats.holm(p) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert stats.holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+    out = stats.holm([0.01, np.nan, 0.02])   # NaN stays NaN and is not counted: m = 2
+    assert np.isnan(out[1]) and out[[0, 2]] == pytest.approx([0.02, 0.02])
+
+
+def test_run_bootstrap_ci_covers_the_truth_and_is_seeded():
+    truth, R, n = 0.3, 40, 15
+    cover = 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        k = rng.binomial(n, truth, R)
+        ci = stats.run_bootstrap_ci(np.stack([k, np.full(R, n)], axis=1), lambda s: s[..., 0] / s[..., 1], rng, 500)
+        assert ci["low"] <= ci["estimate"] <= ci["high"]
+        cover += ci["low"] <= truth <= ci["high"]
+    assert cover >= 34   # nominal 95 %: 38 of 40 expected
+    per_run = np.stack([np.arange(10), np.full(10, 10)], axis=1)
+    a = stats.run_bootstrap_ci(per_run, lambda s: s[..., 0] / s[..., 1], np.random.default_rng(1), 200)
+    b = stats.run_bootstrap_ci(per_run, lambda s: s[..., 0] / s[..., 1], np.random.default_rng(1), 200)
+    assert a == b and a["estimate"] == pytest.approx(0.45)
+
+
+def test_kappa_of_tables_matches_cohen_kappa():
+    t = np.array([[[5, 1, 0], [2, 6, 1], [0, 1, 4]], [[3, 0, 0], [0, 3, 0], [0, 0, 3]]])
+    assert stats.kappa_of_tables(t) == pytest.approx([stats.cohen_kappa(t[0]), 1.0])
+    assert np.isnan(stats.kappa_of_tables(np.zeros((3, 3))))
+
+
+def test_independent_finals_are_the_replayed_rule():
+    rng = np.random.default_rng(0)
+    finals = stats.independent_finals([1.0, 0.0, 0.5], [3, 2, 0], {"p_initial": 0.5, "p_min": 0.0, "p_max": 1.0, "delta": 0.1},
+                                      rng, 4, "vdr")
+    # 3 successes under the VDR: +0.1 +0.2 +0.3, clipped at p_max 1; 2 failures: -0.1 -0.2; no outcome: p_initial
+    assert finals.shape == (4, 3)
+    assert finals[:, 0] == pytest.approx(1.0)
+    assert finals[:, 1] == pytest.approx(0.2) and finals[:, 2] == pytest.approx(0.5)
+
+
+def test_empirical_pvalue():
+    assert stats.empirical_pvalue(5.0, [1, 2, 3, 6]) == pytest.approx(2 / 5)
+    assert stats.empirical_pvalue(0.0, [1, 2, 3]) == pytest.approx(1.0)
+    assert math.isnan(stats.empirical_pvalue(math.nan, [1, 2]))

@@ -27,7 +27,6 @@ REQUIRED = {
 }
 # Columns that legitimately differ between two executions of the same config.
 VOLATILE = {"created_at", "wall_s", "git_revision", "git_dirty", "versions", "command", "forage_version"}
-ORIGINAL = ["set1"]
 # Row order of each table for comparisons.
 KEYS = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
         "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
@@ -79,6 +78,39 @@ def test_filter_on_experiment(root, reader):
     assert set(df.algorithm) == {"original"}
 
 
+FILTER_FORMS = {
+    "in, one value": ([("kind", "in", "arrive")], lambda d: d.kind == "arrive"),
+    "not in": ([("kind", "not in", ["leave", "arrive"])], lambda d: ~d.kind.isin(["leave", "arrive"])),
+    "= and <": ([("seed", "=", 1), ("robot", "<", 3)], lambda d: (d.seed == 1) & (d.robot < 3)),
+    "or (DNF)": ([[("robot", "==", 0)], [("robot", ">=", 14), ("kind", "!=", "leave")]],
+                 lambda d: (d.robot == 0) | ((d.robot >= 14) & (d.kind != "leave"))),
+    "experiment in a tuple": ([("experiment", "in", ("set1", "narrow")), ("t", ">", 100.0)],
+                              lambda d: d.experiment.isin(["set1", "narrow"]) & (d.t > 100)),
+    "run_id !=": ([("run_id", "!=", "?"), ("object_type", "<=", 1)], lambda d: d.object_type <= 1),
+}
+
+
+@pytest.mark.parametrize("form", list(FILTER_FORMS))
+def test_read_filter_forms_match_pandas(root, form):
+    filters, mask = FILTER_FORMS[form]
+    everything = store.read(root, "events")
+    got = store.read(root, "events", filters=filters).sort_values(["run_id", "seq"], ignore_index=True)
+    want = everything[mask(everything)].sort_values(["run_id", "seq"], ignore_index=True)
+    assert 0 < len(got) < len(everything)
+    pd.testing.assert_frame_equal(got.astype({"experiment": str}), want.astype({"experiment": str}))
+
+
+@pytest.mark.parametrize("filters,message", [
+    ([("kind", "~=", "arrive")], "unknown operator; valid: ==, =, !=, <, <=, >, >=, in, not in"),
+    ([("kynd", "==", "arrive")], "unknown column"),
+    ([("kind", "==")], r"expected \(column, op, value\)"),
+])
+def test_bad_filters_are_one_line_errors(root, filters, message):
+    with pytest.raises(store.StoreError, match=message) as err:
+        store.read(root, "events", filters=filters)
+    assert "\n" not in str(err.value)
+
+
 def test_store_read_matches_pandas(root):
     for table in REQUIRED:
         a = store.read(root, table).sort_values(KEYS[table], ignore_index=True)
@@ -91,10 +123,13 @@ def test_store_read_matches_pandas(root):
 
 
 def test_pobj_columns_null_for_original_filled_for_modified(root):
+    runs_df = pd.read_parquet(f"{root}/runs")
+    original = set(runs_df.run_id[runs_df.algorithm == "original"])
+    assert original and len(original) < len(runs_df)
     for table, cols in (("robots", ["pobj1_initial", "pobj1_final", "pobj2_initial", "pobj2_final"]),
                         ("events", ["pobj1", "pobj2"]), ("trajectories", ["pobj1", "pobj2"])):
         df = pd.read_parquet(f"{root}/{table}")
-        orig = df.experiment.astype(str).isin(ORIGINAL)
+        orig = df.run_id.isin(original)
         assert df.loc[orig, cols].isna().all().all(), table
         assert df.loc[~orig, cols].notna().all().all(), table
 

@@ -159,7 +159,7 @@ def test_assignment_frequency_per_robot(compose, monkeypatch):
 
     def init(model, streams, arena):
         swarm, objs = real_init(model, streams, arena)
-        swarm.pobj[:] = pobj
+        swarm.pobj[:] = np.tile(pobj, (swarm.n_trials, 1))   # rows b*N + n
         return swarm, objs
 
     monkeypatch.setattr(trial, "init", init)

@@ -2,7 +2,10 @@
 
 A small store is written once through runs.execute (the CLI's code path); each test that damages
 it works on a copy. Damage is done by hand, the way a crash, a full disk or an older forage
-would leave a file: truncated, missing, with a wrong row count, a wrong hash, a narrower schema.
+would leave a file: truncated, missing, edited; runs whose parts disagree (a wrong row count or
+hash) are written consistently through ``store.write_run``, so that the completeness rules, not
+the file hashes, are what catches them. Bit flips and the other damage of issue 12 are in
+test_integrity.py.
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ import pytest
 
 from forage import provenance, runs, store
 from forage.config import config_hash, from_dict
+from test_integrity import as_legacy
 
 SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
 SEEDS = (0, 1, 2)
@@ -49,18 +53,34 @@ def _file(root, table, rid) -> Path:
 
 
 def _rewrite(path: Path, change) -> None:
-    """Rewrite a Parquet file in place with ``change(table) -> table`` (metadata kept unless changed)."""
+    """Rewrite a Parquet file in place with ``change(table) -> table`` (metadata kept unless
+    changed): a hand edit, which the run's hashes catch."""
     tbl = pq.read_table(path)
     pq.write_table(change(tbl), path)
+
+
+def _write_again(root, rid, change) -> None:
+    """Write run ``rid`` again through ``store.write_run`` after ``change(tables, provenance)``:
+    hashes and metadata consistent, whatever ``change`` did to the values."""
+    tables = {}
+    for t in store.TABLES:
+        df = store.read(root, t, filters=[("run_id", "==", rid)])
+        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names}
+    prov = json.loads(pq.read_metadata(_file(root, "runs", rid)).metadata[b"forage"])
+    for k in ("run_id", "experiment", "table", "schema_version"):
+        prov.pop(k)
+    change(tables, prov)
+    store.write_run(root, "set2", rid, tables, prov)
 
 
 def test_clean_store_verifies(built, capsys):
     root, ids = built
     rep = store.verify(root)
     assert sorted(rep["complete"]) == sorted(f"set2/{r}" for r in ids)
-    assert rep["incomplete"] == rep["missing"] == rep["corrupt"] == rep["orphaned"] == []
+    assert rep["incomplete"] == rep["missing"] == rep["corrupt"] == rep["orphaned"] == rep["unchecked"] == []
     assert store.main(["verify", str(root)]) == 0
-    assert capsys.readouterr().out.startswith("3 complete, 0 incomplete, 0 missing, 0 corrupt, 0 orphaned")
+    assert capsys.readouterr().out.startswith(
+        "3 complete, 0 incomplete, 0 missing, 0 corrupt, 0 orphaned temporary files, 0 unchecked")
     assert all(store.run_status(root, "set2", r, r) == "complete" for r in ids)
 
 
@@ -70,7 +90,8 @@ def test_truncated_file_is_corrupt_and_read_skips_its_run(damaged, caplog):
     f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
     res = subprocess.run([sys.executable, "-m", "forage.store", "verify", str(root)], capture_output=True, text=True)
     assert res.returncode == 1
-    assert f"corrupt: set2/{ids[1]} (unreadable: events)" in res.stdout
+    [line] = [ln for ln in res.stdout.splitlines() if ln.startswith("corrupt: ")]
+    assert line.startswith(f"corrupt: set2/{ids[1]} (events file {f}: SHA-256 ") and "footer unreadable" in line
     with caplog.at_level(logging.WARNING, logger="forage.store"):
         events = store.read(root, "events")
         robots = store.read(root, "robots")
@@ -79,28 +100,43 @@ def test_truncated_file_is_corrupt_and_read_skips_its_run(damaged, caplog):
     assert str(f) in caplog.text
     assert len(store.read(root, "robots", complete_only=False).run_id.unique()) == 3
     assert set(store.read(root, "events", complete_only=False).run_id) == {ids[0], ids[2]}
-    assert store.run_status(root, "set2", ids[1]) == "incomplete"
+    assert store.run_status(root, "set2", ids[1]) == "corrupt"
 
 
-def test_corrupt_data_page_error_names_the_file(damaged):
+def test_damaged_data_pages_are_left_out_naming_the_file(damaged, caplog):
     root, ids = damaged
     f = _file(root, "events", ids[0])
     b = bytearray(f.read_bytes())
     for i in range(8, 300):  # page headers and data; the footer stays intact
         b[i] ^= 0xFF
     f.write_bytes(bytes(b))
-    with pytest.raises(store.StoreError, match=str(f)):
-        store.read(root, "events")
-    assert store.verify(root)["corrupt"] == [f"set2/{ids[0]} (unreadable: events)"]
+    with caplog.at_level(logging.WARNING, logger="forage.store"):
+        events = store.read(root, "events")
+    assert set(events.run_id) == {ids[1], ids[2]} and str(f) in caplog.text
+    with pytest.raises(store.StoreError, match=f"strict read.*{f}"):
+        store.read(root, "events", strict=True)
+    [entry] = store.verify(root)["corrupt"]
+    assert entry.startswith(f"set2/{ids[0]} (events file {f}: SHA-256 ") and "pages fail to decode" in entry
+
+
+def _short(tables, prov):
+    tables["robots"] = {k: v[:4] for k, v in tables["robots"].items()}
+
+
+def _runs_value(col, val):
+    def change(tables, prov):
+        tables["runs"][col] = [val]
+    return change
 
 
 @pytest.mark.parametrize("damage,reason,category", [
     ("missing", "trajectories missing", "missing"),
     ("no-runs", "no runs file", "incomplete"),
     ("short", "robots has 4 rows, runs says 5", "incomplete"),
-    ("hash", "config hash", "incomplete"),
-    ("meta-hash", "objects metadata config hash", "incomplete"),
+    ("hash", "config hash 000000000000 !=", "incomplete"),
     ("newer", "schema_version 99 is newer", "incomplete"),
+    ("meta-hash", "its metadata has config hash ffffffffffff", "corrupt"),
+    ("edited", "robots file", "corrupt"),
 ])
 def test_incomplete_runs(damaged, damage, reason, category, caplog):
     root, ids = damaged
@@ -110,20 +146,22 @@ def test_incomplete_runs(damaged, damage, reason, category, caplog):
     elif damage == "no-runs":
         _file(root, "runs", rid).unlink()
     elif damage == "short":
-        _rewrite(_file(root, "robots", rid), lambda t: t.slice(0, 4))
-    elif damage in ("hash", "newer"):
-        col, val = ("config_hash", "0" * 12) if damage == "hash" else ("schema_version", 99)
-        _rewrite(_file(root, "runs", rid),
-                 lambda t: t.set_column(t.schema.get_field_index(col), col, pa.array([val], t.schema.field(col).type)))
+        _write_again(root, rid, _short)
+    elif damage == "hash":
+        _write_again(root, rid, _runs_value("config_hash", "0" * 12))
+    elif damage == "newer":
+        _write_again(root, rid, _runs_value("schema_version", 99))
     elif damage == "meta-hash":
-        meta = json.loads(pq.read_metadata(_file(root, "objects", rid)).metadata[b"forage"])
-        meta["config_hash"] = "f" * 12
-        _rewrite(_file(root, "objects", rid), lambda t: t.replace_schema_metadata({b"forage": json.dumps(meta).encode()}))
+        _write_again(root, rid, lambda tables, prov: prov.update(config_hash="f" * 12))
+    elif damage == "edited":  # by hand: the row count problem is found, and the hash mismatch
+        _rewrite(_file(root, "robots", rid), lambda t: t.slice(0, 4))
     problems = store.run_problems(root, "set2", rid)
     assert any(reason in p for p in problems), problems
-    assert store.run_status(root, "set2", rid) == "incomplete"
+    assert store.run_status(root, "set2", rid) == ("corrupt" if category == "corrupt" else "incomplete")
     rep = store.verify(root)
     assert len(rep[category]) == 1 and rep[category][0].startswith(f"set2/{rid} (") and reason in rep[category][0]
+    if damage == "edited":
+        assert "SHA-256" in rep["corrupt"][0] and "robots has 4 rows, runs says 5" in rep["corrupt"][0]
     assert len(rep["complete"]) == 2
     assert store.main(["verify", str(root)]) == 1
     with caplog.at_level(logging.WARNING, logger="forage.store"):
@@ -135,16 +173,20 @@ def test_incomplete_runs(damaged, damage, reason, category, caplog):
 
 def test_stored_config_must_hash_to_the_run_id(damaged):
     root, ids = damaged
-    path = _file(root, "runs", ids[0])
 
-    def tamper(t):
-        cfg = json.loads(t.column("config")[0].as_py())
+    def tamper(tables, prov):
+        cfg = json.loads(tables["runs"]["config"][0])
         cfg["swarm"]["robots"] = 6
-        i = t.schema.get_field_index("config")
-        return t.set_column(i, "config", pa.array([json.dumps(cfg, sort_keys=True)]))
+        tables["runs"]["config"] = [json.dumps(cfg, sort_keys=True)]
 
-    _rewrite(path, tamper)
+    _write_again(root, ids[0], tamper)
     assert f"set2/{ids[0]} (stored config does not hash to the run id)" in store.verify(root)["incomplete"]
+    # The same edit by hand breaks the runs file's own SHA-256.
+    i = store.STORED["runs"].get_field_index("seed")
+    _rewrite(_file(root, "runs", ids[1]), lambda t: t.set_column(i, "seed", pa.array([7], pa.int64())))
+    [entry] = store.verify(root)["corrupt"]
+    assert entry.startswith(f"set2/{ids[1]} (runs file {_file(root, 'runs', ids[1])}: SHA-256 ")
+    assert "differs from the one in its footer" in entry
 
 
 def test_orphans_are_only_temporaries_of_gone_writers(damaged):
@@ -175,6 +217,7 @@ def test_orphans_are_only_temporaries_of_gone_writers(damaged):
 
 def test_file_of_an_older_schema_reads_missing_columns_as_nulls(damaged):
     root, ids = damaged
+    as_legacy(root, "set2", ids[0])  # forage wrote narrower files before it recorded hashes
     _rewrite(_file(root, "robots", ids[0]), lambda t: t.drop_columns(["pobj2_final", "failures"]))
     df = store.read(root, "robots")
     assert {"pobj2_final", "failures"} <= set(df.columns)
@@ -183,11 +226,14 @@ def test_file_of_an_older_schema_reads_missing_columns_as_nulls(damaged):
     assert old.pobj2_final.isna().all() and old.failures.isna().all()
     assert new.pobj2_final.notna().all() and new.failures.notna().all()
     assert len(old) == 5 and len(new) == 10
+    runs_df = store.read(root, "runs")
+    assert runs_df.set_index("run_id").loc[ids[0], list(store.HASH_COLUMNS.values())].isna().all()
 
 
 def test_all_files_lacking_a_column_still_give_the_column(damaged):
     root, ids = damaged
     for rid in ids:
+        as_legacy(root, "set2", rid)
         _rewrite(_file(root, "events", rid), lambda t: t.drop_columns(["pobj2"]))
     df = store.read(root, "events")
     assert "pobj2" in df.columns and df.pobj2.isna().all() and len(df) > 0
@@ -222,7 +268,9 @@ def test_provenance_in_every_file_and_in_runs(built):
             assert set(meta["versions"]) >= {"numpy", "pandas", "pyarrow", "hydra-core", "python"}
             assert meta["versions"] == json.loads(row.versions)
             assert meta["forage_version"] == row.forage_version != "unknown"
-            assert meta["command"] == row.command
+            assert (meta["run_id"], meta["experiment"], meta["table"]) == (rid, "set2", table)
+            # The command only in runs: the other files are the same whichever sweep writes them.
+            assert meta.get("command") == (row.command if table == "runs" else None)
         assert json.loads(row.config) == meta["config"]
         assert row.schema_version == store.SCHEMA_VERSION
 
