@@ -392,7 +392,14 @@ def validate(cfg: ForageConfig) -> None:
                           "(it names a folder of the store)")
     if not isinstance(cfg.store.root, str) or not cfg.store.root.strip():
         raise ConfigError("store.root", cfg.store.root, "must be a non-empty path")
+    _validate_algorithm(cfg)
+    _validate_swarm(cfg)
+    _validate_timing(cfg)
+    _validate_geometry(cfg)
 
+
+def _validate_algorithm(cfg: ForageConfig) -> None:
+    """Algorithm 1 and 2's parameters, the rules and the type assignment (Sec. IV)."""
     alg = cfg.algorithm
     if alg.name not in ALGORITHMS:
         raise ConfigError("algorithm.name", alg.name, f"unknown algorithm; valid: {', '.join(ALGORITHMS)}")
@@ -421,6 +428,9 @@ def validate(cfg: ForageConfig) -> None:
         raise ConfigError("algorithm.assign", alg.assign, "the type assignment applies only to the modified algorithm "
                           "(select it with algorithm=modified or +experiment=set2)")
 
+
+def _validate_swarm(cfg: ForageConfig) -> None:
+    """Robots, objects and capabilities (Tables I, II, V, VI)."""
     sw = cfg.swarm
     _positive_int("swarm.robots", sw.robots)
     if not isinstance(sw.objects, (list, tuple)) or len(sw.objects) != 2:
@@ -439,6 +449,9 @@ def validate(cfg: ForageConfig) -> None:
     if _number("swarm.object_radius", sw.object_radius) <= 0:
         raise ConfigError("swarm.object_radius", sw.object_radius, "must be > 0")
 
+
+def _validate_timing(cfg: ForageConfig) -> None:
+    """Durations, the control step and the recording interval (Tables III, VII)."""
     tm = cfg.timing
     dt = _number("timing.dt", tm.dt)
     if dt <= 0:
@@ -458,6 +471,10 @@ def validate(cfg: ForageConfig) -> None:
         raise ConfigError("record.every", cfg.record.every, "must be > 0")
     _multiple_of_dt("record.every", every, dt)
 
+
+def _validate_geometry(cfg: ForageConfig) -> None:
+    """Robot body and kinematics, arena and nest, and room for the objects (docs/model.md sec. 1)."""
+    sw, dt = cfg.swarm, cfg.timing.dt
     rb = cfg.robot
     for key in ("radius", "speed"):
         if _number(f"robot.{key}", getattr(rb, key)) <= 0:

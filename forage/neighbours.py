@@ -56,6 +56,14 @@ GRID_REBUILD = 1024
 # Not a speed knob: memory cap of a grid's table of cell starts (int64 entries, 64 MB); a
 # larger grid finds its cell ranges by binary search instead.
 GRID_TABLE_MAX = 1 << 23
+# The object index's cell side, in step lengths beyond the reach: a larger cell bounds the
+# object clearance further out (fewer queries) at the cost of more candidates; 8 or 32 instead
+# of 16 were within the noise at N=10000 (docs/performance.md, "What was done").
+OBJECT_CELL_STEPS = 16
+# A respawn tests the first FIRST_CANDIDATES of a placement pool, the whole pool (64) only if
+# those are all taken (respawn 170 -> 80 us with the round changes; alone B=20 +2 %, B=1000
+# +4 %: docs/performance.md, "What was done").
+FIRST_CANDIDATES = 4
 
 # Far-away parking coordinate for robots and objects that take no part in a dense query:
 # distinct per row and at least 16 m apart, so a parked row is never within reach of anything.

@@ -36,8 +36,6 @@ LEAVE, PICKUP_SUCCESS, PICKUP_FAILURE, TIMEOUT, ARRIVE = range(5)
 EVENT_KINDS = ("leave", "pickup_success", "pickup_failure", "timeout", "arrive")
 PLACED, PICKED = 0, 1
 OBJECT_EVENTS = ("placed", "picked")
-# Candidates of a placement pool tested first at a respawn (the rest only if all are taken).
-FIRST_CANDIDATES = 4
 
 
 class RuleParams(NamedTuple):
@@ -480,10 +478,10 @@ def arrive(par: Params, st: Swarm):
 def _first_free(par: Params, world: World, pools, b):
     """(found, k): whether pool r of trial b[r] has a free candidate, and the first one.
 
-    The first candidates are nearly always free: test FIRST_CANDIDATES of them, and the whole
-    pool only for the rows where none of those is (the same first free candidate).
+    The first candidates are nearly always free: test ``neighbours.FIRST_CANDIDATES`` of them,
+    and the whole pool only for the rows where none of those is (the same first free candidate).
     """
-    K = min(FIRST_CANDIDATES, pools.shape[1])
+    K = min(neighbours.FIRST_CANDIDATES, pools.shape[1])
     free = ~world.index.occupied(pools[:, :K, 0], pools[:, :K, 1], b, par.place_dist)
     found = free.any(axis=1)
     k = free.argmax(axis=1)

@@ -27,7 +27,7 @@ import numpy as np
 from . import neighbours, phases, rules
 from .arena import Arena
 from .config import Model
-from .phases import (ARRIVE, EVENT_KINDS, FIRST_CANDIDATES, LEAVE, OBJECT_EVENTS, PICKED, PICKUP_FAILURE,  # noqa: F401
+from .phases import (ARRIVE, EVENT_KINDS, LEAVE, OBJECT_EVENTS, PICKED, PICKUP_FAILURE,  # noqa: F401
                      PICKUP_SUCCESS, PLACED, TIMEOUT, Params, RuleParams, World)
 from .state import RESTING, Objects, Swarm
 
@@ -35,11 +35,11 @@ from .state import RESTING, Objects, Swarm
 U_LEAVE, U_TYPE, U_NOISE, U_BOUNCE, U_PICK = range(5)
 N_DRAWS = 5
 # Candidate positions drawn at once when placing objects (one ``Arena.sample_floor`` call).
+# Part of the model's random streams, not a tuning knob: another value gives other layouts.
 POOL = 64
-# Memory cap of one block of step draws and the values derived from it (float64 elements).
+# Memory cap of one block of step draws and the values derived from it (float64 elements);
+# any block gives the same numbers. Tuning constants of the contact search: neighbours.py.
 _BLOCK_ELEMENTS = 1 << 22
-# Object index: cell side in steps of clearance beyond the reach (docs/performance.md).
-OBJECT_CELL_STEPS = 16
 
 
 class SimulationError(RuntimeError):
@@ -386,7 +386,7 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
     margin = m0.cfg.swarm.object_radius + m0.cfg.robot.clearance
     # The index's cell is a little larger than the reach, so that a query also bounds how long
     # the robot stays clear of objects.
-    cell = par.r_object + OBJECT_CELL_STEPS * float(par.step_len.max())
+    cell = par.r_object + neighbours.OBJECT_CELL_STEPS * float(par.step_len.max())
     log = Log(N, M)
     log.objects(np.arange(B * M), 0, objs.pos.reshape(-1, 2).copy(), PLACED)
     return World(

@@ -162,7 +162,7 @@ def test_testing_every_candidate_of_a_pool_gives_the_same_respawns(compose, monk
 
     def first_free(par, world, pools, b):
         found, k = real(par, world, pools, b)
-        fallbacks.append(int((k >= phases.FIRST_CANDIDATES).sum()))
+        fallbacks.append(int((k >= neighbours.FIRST_CANDIDATES).sum()))
         return found, k
 
     monkeypatch.setattr(phases, "_first_free", first_free)

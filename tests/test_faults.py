@@ -68,8 +68,9 @@ elif mode == "kill-in-write":
 elif mode == "fail-delta":
     real, bad = trial.run, {float(d) for d in arg.split(",")}
     def run(model, seeds, **k):
-        if model.cfg.algorithm.leave.delta in bad:
-            raise trial.SimulationError(f"planted failure for delta={model.cfg.algorithm.leave.delta}")
+        for m in (model if isinstance(model, (list, tuple)) else [model]):   # a mixed batch: a list
+            if m.cfg.algorithm.leave.delta in bad:
+                raise trial.SimulationError(f"planted failure for delta={m.cfg.algorithm.leave.delta}")
         return real(model, seeds, **k)
     trial.run = run
 sys.argv = ["forage", *sys.argv[1:]]
