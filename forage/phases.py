@@ -179,8 +179,8 @@ def pick_up(par: Params, st: Swarm, world: World, step: int, seen: Contacts, u_p
     the other attempt has no effect and no event (docs/model.md).
 
     Returns:
-        (Bumps of the robots that bounce off an object, the update of P_obj-k if per attempt
-        (rows, type, success) or None, the events (kind (E,), rows, type, object)).
+        (Bumps of the robots that bounce off an object, the attempts' events as (kind (E,),
+        rows, object type, local object) or None when there was no attempt).
     """
     sel = (seen.hit_q >= 0) & (st.phase[seen.q] == SEARCHING)
     t = seen.q[sel]
@@ -259,6 +259,7 @@ class Where(NamedTuple):
 
 
 def where(world: World, st: Swarm) -> Where:
+    """``Where`` of every robot at the current positions."""
     r2 = st.x * st.x
     r2 += st.y * st.y
     n = np.sqrt(r2)
