@@ -9,7 +9,7 @@ OUT ?= outputs
 SEEDS ?= 20
 PYTEST_ARGS ?=
 
-.PHONY: help install test reproduce sweeps figures check-outputs verify beyond bench clean
+.PHONY: help install test reproduce sweeps figures check-outputs verify beyond baselines bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -46,6 +46,10 @@ beyond: sweeps ## beyond the paper: sensitivity map (~2 min), drift overlay, GIF
 	$(BIN)/python -m pipelines.sensitivity --store $(STORE) --out $(OUT)/figures
 	$(BIN)/python -m pipelines.drift --store $(STORE) --experiment set2 --out $(OUT)/figures
 	$(BIN)/python -m pipelines.animate --store $(STORE) --experiment set2 --seed 0 --out $(OUT)/animation/set2_seed0.gif
+
+baselines: install ## learning rules vs baselines over N = 5..40, $(SEEDS) seeds: efficiency, verdicts, figure in $(OUT)/baselines
+	$(BIN)/python -m pipelines.baselines run --store $(STORE) --seeds $(SEEDS)
+	$(BIN)/python -m pipelines.baselines analyse --store $(STORE) --out $(OUT)/baselines
 
 bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
 	$(BIN)/python bench/bench.py

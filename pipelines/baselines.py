@@ -1,0 +1,313 @@
+"""Does adaptation pay? Efficiency of the learning rules against non-adaptive baselines (beyond the paper).
+
+    python -m pipelines.baselines run --store outputs/store [--seeds 20] [--n-robots 5 10 15 25 40]
+    python -m pipelines.baselines analyse --store outputs/store [--out outputs/baselines] [--energy-per-item 100]
+
+``run`` builds the design from ``conf/experiment/baselines_set1.yaml`` and ``baselines_set2.yaml``
+(composed by Hydra, so they are Set I and Set II exactly) and simulates it with
+``forage.runs.execute`` (the code path of the CLI: validation, batches by shape, every core,
+complete runs skipped):
+
+- Set I (``baselines_set1``): ``algorithm.leave.rule`` = ``vdr``, ``constant``, ``fixed``;
+- Set II (``baselines_set2``): ``algorithm.assign`` = ``proportional``, ``uniform`` (P1 by the VDR);
+- each at two *cells*: ``default`` (``robot.speed`` = 0.1, the model default) and ``fast``
+  (``robot.speed`` = 0.3, where Set I shows task allocation on the sensitivity map);
+- each at N = 5, 10, 15, 25, 40 robots at the paper's density (N = 15: 30 + 35 objects, a 3 m
+  square, a 0.3 m nest): objects round(30 N/15), round(35 N/15); arena side and nest radius
+  times sqrt(N/15), so objects, robots and nest area per arena area are those of the paper.
+
+Only this subcommand imports the simulator; ``analyse`` reads the store only.
+
+``analyse`` writes, in ``--out``:
+
+- ``efficiency.parquet`` (and ``.csv``): one row per run: run_id, experiment, cell, rule
+  (``algorithm.leave.rule``), assign (``algorithm.assign``; null for Set I, which has no types),
+  variant (rule for Set I, ``vdr/<assign>`` for Set II), n_robots, seed, delivered
+  (delivered_1 + delivered_2), robot_seconds_out, efficiency, net_energy, energy_per_item.
+  robot_seconds_out is the time the robots spent outside the nest: per robot, from each
+  ``leave`` event to the next ``arrive`` (or to the run's end, step ``n_steps``), in steps times
+  dt. efficiency = delivered / robot_seconds_out (items per robot-second outside: already a
+  per-robot rate). net_energy = E delivered - robot_seconds_out (robot-seconds).
+- ``summary.csv``: per (experiment, variant, cell, n_robots): runs, mean efficiency and its
+  95 % run-bootstrap interval (``BOOTSTRAP`` resamples of the runs, seeded).
+- ``verdicts.md`` / ``.parquet`` / ``.csv``: per comparison and (cell, N), a one-sided
+  Mann-Whitney U test over runs that the first variant's efficiency is higher; ``reproduced``
+  when p < ``ALPHA`` (the claim "adaptation increases efficiency over a fixed P1" is the row
+  ``vdr > fixed``; ``constant > fixed`` and ``vdr/uniform > vdr/proportional`` beside it).
+- ``efficiency.png``: mean efficiency against N per variant, one panel per (experiment, cell),
+  seaborn's 95 % bootstrap interval over runs.
+
+E (``ENERGY_PER_ITEM``, ``--energy-per-item``) follows the energy convention of the ARGoS
+foraging example (argos3-examples, ``experiments/foraging.argos``): a gain of 1000 per item and a
+cost of 1 per walking robot per control step at 10 steps per second, i.e. 100 robot-seconds
+outside per item; forage's control step is the same 0.1 s. net_energy > 0: the items repaid the
+time spent searching.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from forage import store
+
+from .load import MissingData
+
+log = logging.getLogger(__name__)
+
+EXPERIMENTS = ("baselines_set1", "baselines_set2")
+N_ROBOTS = (5, 10, 15, 25, 40)
+CELLS = {"default": 0.1, "fast": 0.3}          # robot.speed (m/s); the model default is 0.1
+VARIANTS = {"baselines_set1": ("algorithm.leave.rule", ("vdr", "constant", "fixed")),
+            "baselines_set2": ("algorithm.assign", ("proportional", "uniform"))}
+# The paper's density at N = 15 (Tables I, V; arena/square.yaml).
+PAPER_N, PAPER_OBJECTS, PAPER_SIDE, PAPER_NEST = 15, (30, 35), 3.0, 0.3
+ENERGY_PER_ITEM = 100.0                         # robot-seconds per item (ARGoS foraging example)
+ALPHA = 0.05
+BOOTSTRAP = 2000
+COMPARISONS = (("baselines_set1", "vdr", "fixed"), ("baselines_set1", "constant", "fixed"),
+               ("baselines_set2", "vdr/uniform", "vdr/proportional"))
+COLUMNS = ["run_id", "experiment", "cell", "rule", "assign", "variant", "n_robots", "seed", "delivered",
+           "robot_seconds_out", "efficiency", "net_energy", "energy_per_item"]
+
+
+def scaled(n: int) -> dict:
+    """Swarm and arena values of N robots at the paper's density (objects and areas scale with N)."""
+    f = n / PAPER_N
+    return {"swarm": {"robots": n, "objects": [round(k * f) for k in PAPER_OBJECTS]},
+            "arena": {"side": PAPER_SIDE * math.sqrt(f), "nest_radius": PAPER_NEST * math.sqrt(f)}}
+
+
+def _set(d: dict, dotted: str, value) -> None:
+    *path, last = dotted.split(".")
+    for k in path:
+        d = d[k]
+    d[last] = value
+
+
+def design(root: str, seeds: int, n_robots: Sequence[int] = N_ROBOTS, duration: Optional[float] = None) -> list[dict]:
+    """Plain config dicts of every run of the design (composed from the experiment files)."""
+    import forage.__main__  # noqa: F401  (registers the schema forage_schema with Hydra)
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    out = []
+    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+        for name in EXPERIMENTS:
+            base = OmegaConf.to_container(compose("config", overrides=[f"+experiment={name}"]), resolve=True)
+            key, values = VARIANTS[name]
+            for value in values:
+                for speed in CELLS.values():
+                    for n in n_robots:
+                        for seed in range(seeds):
+                            d = json.loads(json.dumps(base))
+                            for group, vals in scaled(n).items():
+                                d[group].update(vals)
+                            _set(d, key, value)
+                            d["robot"]["speed"] = speed
+                            d["seed"] = seed
+                            d["store"]["root"] = str(root)
+                            if duration is not None:
+                                d["timing"]["duration"] = float(duration)
+                            out.append(d)
+    return out
+
+
+def run(root: str, seeds: int, n_robots: Sequence[int] = N_ROBOTS, duration: Optional[float] = None,
+        n_jobs: Optional[int] = None) -> dict:
+    """Simulate and store the design (complete runs skipped). Returns counts per status."""
+    from forage import runs
+    from forage.config import from_dict
+
+    cfgs = [from_dict(d) for d in design(root, seeds, n_robots, duration)]
+    outcomes = runs.execute(cfgs, n_jobs=n_jobs or os.cpu_count() or 1)
+    counts = pd.Series([o.status for o in outcomes]).value_counts().to_dict()
+    log.info("baselines: %s runs in %s", counts, root)
+    return counts
+
+
+def seconds_out(events: pd.DataFrame, n_steps: pd.Series, dt: pd.Series) -> pd.Series:
+    """Robot-seconds outside the nest per run: sum over trips of (next arrive or n_steps) - leave.
+
+    A robot's trips alternate ``leave``, ``arrive``; the last may still be open at the end, so per
+    robot the steps outside are sum(arrive steps) - sum(leave steps) + n_steps (#leave - #arrive).
+
+    Args:
+        events: run_id, robot, seq, step, kind (other kinds are ignored).
+        n_steps, dt: per run, indexed by run_id.
+    Raises:
+        ValueError: a robot's leave and arrive events do not alternate.
+    """
+    ev = events[events["kind"].isin(["leave", "arrive"])].sort_values(["run_id", "robot", "seq"])
+    is_leave = (ev["kind"] == "leave").to_numpy()
+    prev_same = (ev["run_id"].shift() == ev["run_id"]) & (ev["robot"].shift() == ev["robot"])
+    prev_leave = pd.Series(is_leave, index=ev.index).shift(fill_value=False)
+    broken = np.where(prev_same, prev_leave == is_leave, ~is_leave)   # a robot starts in the nest
+    if broken.any():
+        row = ev[broken].iloc[0]
+        raise ValueError(f"run {row.run_id} robot {row.robot}: {row.kind} at seq {row.seq} breaks leave/arrive alternation")
+    signed = np.where(is_leave, -ev["step"].to_numpy(np.int64), ev["step"].to_numpy(np.int64))
+    open_trips = np.where(is_leave, 1, -1)
+    g = pd.DataFrame({"run_id": ev["run_id"].to_numpy(), "s": signed, "o": open_trips}).groupby("run_id")[["s", "o"]].sum()
+    g = g.reindex(n_steps.index, fill_value=0)
+    return ((g["s"] + g["o"] * n_steps) * dt).rename("robot_seconds_out")
+
+
+def efficiency(root, energy_per_item: float = ENERGY_PER_ITEM) -> pd.DataFrame:
+    """One row per complete run of the baselines experiments (``COLUMNS``).
+
+    Raises:
+        MissingData: no run of either experiment in the store, or a corrupt or incomplete run.
+    """
+    frames = []
+    for name in EXPERIMENTS:
+        only = [("experiment", "==", name)]
+        try:
+            runs = store.read(root, "runs", filters=only, strict=True,
+                              columns=["run_id", "seed", "config", "n_steps", "dt", "delivered_1", "delivered_2", "n_robots"])
+        except store.StoreError as e:
+            raise MissingData(f"experiment '{name}' in {root}: {e}") from e
+        if runs.empty:
+            raise MissingData(f"store {root} has no runs of experiment '{name}'; make them with: "
+                              f"python -m pipelines.baselines run --store {root}")
+        events = store.read(root, "events", filters=only + [("run_id", "in", list(runs["run_id"]))], strict=True,
+                            columns=["run_id", "robot", "seq", "step", "kind"])
+        runs = runs.set_index("run_id")
+        cfg = [json.loads(c) for c in runs["config"]]
+        modified = [c["algorithm"]["name"] == "modified" for c in cfg]
+        df = pd.DataFrame({
+            "run_id": runs.index, "experiment": name,
+            "cell": [next((k for k, v in CELLS.items() if math.isclose(v, c["robot"]["speed"])), f"speed={c['robot']['speed']}")
+                     for c in cfg],
+            "rule": [c["algorithm"]["leave"]["rule"] for c in cfg],
+            "assign": [c["algorithm"]["assign"] if m else None for c, m in zip(cfg, modified)],
+            "n_robots": runs["n_robots"].to_numpy(np.int64), "seed": runs["seed"].to_numpy(np.int64),
+            "delivered": (runs["delivered_1"] + runs["delivered_2"]).to_numpy(np.int64),
+            "robot_seconds_out": seconds_out(events, runs["n_steps"], runs["dt"]).to_numpy(float),
+        })
+        df["variant"] = np.where(df["assign"].isna(), df["rule"], df["rule"] + "/" + df["assign"].fillna(""))
+        frames.append(df)
+    df = pd.concat(frames, ignore_index=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        df["efficiency"] = np.where(df["robot_seconds_out"] > 0, df["delivered"] / df["robot_seconds_out"], np.nan)
+    df["net_energy"] = energy_per_item * df["delivered"] - df["robot_seconds_out"]
+    df["energy_per_item"] = float(energy_per_item)
+    return df[COLUMNS].sort_values(["experiment", "variant", "cell", "n_robots", "seed"]).reset_index(drop=True)
+
+
+def summarise(eff: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:
+    """Mean efficiency with a 95 % percentile bootstrap interval over runs, per variant, cell and N."""
+    rows = []
+    for (exp, var, cell, n), g in eff.groupby(["experiment", "variant", "cell", "n_robots"]):
+        x = g["efficiency"].dropna().to_numpy()
+        boot = rng.choice(x, size=(BOOTSTRAP, len(x))).mean(axis=1) if len(x) else np.array([np.nan])
+        rows.append({"experiment": exp, "variant": var, "cell": cell, "n_robots": n, "runs": len(x),
+                     "efficiency": x.mean() if len(x) else np.nan, "ci_low": np.quantile(boot, 0.025),
+                     "ci_high": np.quantile(boot, 0.975), "net_energy": g["net_energy"].mean()})
+    return pd.DataFrame(rows)
+
+
+def verdicts(eff: pd.DataFrame, alpha: float = ALPHA) -> pd.DataFrame:
+    """Per comparison (a > b) and (cell, N): one-sided Mann-Whitney U over runs of the efficiency."""
+    rows = []
+    for exp, a, b in COMPARISONS:
+        e = eff[eff["experiment"] == exp]
+        for (cell, n), g in e.groupby(["cell", "n_robots"]):
+            x = g.loc[g["variant"] == a, "efficiency"].dropna().to_numpy()
+            y = g.loc[g["variant"] == b, "efficiency"].dropna().to_numpy()
+            p = float(sps.mannwhitneyu(x, y, alternative="greater").pvalue) if len(x) and len(y) else np.nan
+            rows.append({"experiment": exp, "comparison": f"{a} > {b}", "cell": cell, "n_robots": int(n),
+                         "runs_a": len(x), "runs_b": len(y), "mean_a": x.mean() if len(x) else np.nan,
+                         "mean_b": y.mean() if len(y) else np.nan,
+                         "ratio": x.mean() / y.mean() if len(x) and len(y) else np.nan, "p_value": p,
+                         "verdict": "reproduced" if p < alpha else "not reproduced"})
+    return pd.DataFrame(rows)
+
+
+def plot(eff: pd.DataFrame):
+    """Efficiency against N per variant; one panel per (experiment, cell); 95 % CI over runs."""
+    import seaborn as sns
+
+    grid = sns.relplot(data=eff.dropna(subset=["efficiency"]), x="n_robots", y="efficiency", hue="variant",
+                       style="variant", row="experiment", col="cell", kind="line", markers=True,
+                       errorbar=("ci", 95), n_boot=BOOTSTRAP, seed=0, height=3.2, aspect=1.3,
+                       facet_kws={"sharey": False})
+    grid.set_axis_labels("robots N (paper's density)", "items per robot-second outside")
+    grid.figure.suptitle("Efficiency of the learning rules and their baselines (mean, 95 % CI over runs)", y=1.02)
+    return grid.figure
+
+
+def _markdown(v: pd.DataFrame, energy_per_item: float) -> str:
+    lines = ["# Baselines: does adaptation increase efficiency?", "",
+             f"One-sided Mann-Whitney U over runs, efficiency = delivered / robot-seconds outside; "
+             f"reproduced when p < {ALPHA}. net energy with E = {energy_per_item:g} robot-seconds per item "
+             f"is in efficiency.parquet.", "",
+             "| comparison | cell | N | runs | mean a | mean b | a / b | p | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in v.itertuples():
+        lines.append(f"| {r.comparison} | {r.cell} | {r.n_robots} | {r.runs_a}+{r.runs_b} | {r.mean_a:.5f} | "
+                     f"{r.mean_b:.5f} | {r.ratio:.3f} | {r.p_value:.3g} | {r.verdict} |")
+    return "\n".join(lines) + "\n"
+
+
+def analyse(root, out, energy_per_item: float = ENERGY_PER_ITEM, seed: int = 0) -> dict:
+    """Write efficiency, summary, verdicts and the figure to ``out``; return the output paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    eff = efficiency(root, energy_per_item)
+    v = verdicts(eff)
+    paths = {"efficiency": out / "efficiency.parquet", "summary": out / "summary.csv",
+             "verdicts": out / "verdicts.md", "figure": out / "efficiency.png"}
+    eff.to_parquet(paths["efficiency"], index=False)
+    eff.to_csv(out / "efficiency.csv", index=False)
+    summarise(eff, np.random.default_rng(np.random.SeedSequence([seed, 0]))).to_csv(paths["summary"], index=False)
+    v.to_parquet(out / "verdicts.parquet", index=False)
+    v.to_csv(out / "verdicts.csv", index=False)
+    paths["verdicts"].write_text(_markdown(v, energy_per_item))
+    fig = plot(eff)
+    fig.savefig(paths["figure"], dpi=120, bbox_inches="tight")
+    log.info("baselines: %d runs analysed into %s", len(eff), out)
+    return paths
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipelines.baselines", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="simulate and store the design (complete runs skipped)")
+    r.add_argument("--store", default="outputs/store")
+    r.add_argument("--seeds", type=int, default=20)
+    r.add_argument("--n-robots", type=int, nargs="+", default=list(N_ROBOTS))
+    r.add_argument("--duration", type=float, default=None, help="timing.duration (s); default: the paper's")
+    r.add_argument("--n-jobs", type=int, default=None, help="worker processes (default: every core)")
+    a = sub.add_parser("analyse", help="efficiency table, verdicts and figure from the store")
+    a.add_argument("--store", default="outputs/store")
+    a.add_argument("--out", default="outputs/baselines")
+    a.add_argument("--energy-per-item", type=float, default=ENERGY_PER_ITEM,
+                   help="E, robot-seconds outside repaid by one item (default: %(default)s, ARGoS foraging example)")
+    a.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.command == "run":
+        counts = run(args.store, args.seeds, args.n_robots, args.duration, args.n_jobs)
+        print(f"baselines: {counts} in {args.store}")
+        return 1 if counts.get("failed") else 0
+    try:
+        paths = analyse(args.store, args.out, args.energy_per_item, args.seed)
+    except MissingData as e:
+        print(f"baselines: {e}", file=sys.stderr)
+        return 2
+    print(f"baselines: wrote {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
