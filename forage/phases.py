@@ -21,7 +21,6 @@ the robots near the new object. Skipping a query therefore never changes a resul
 """
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
@@ -71,21 +70,8 @@ class Params:
     r_object: float              # reach of an object contact: radius + object radius + clearance
     wall_margin: float           # reach of the wall: radius + clearance
     place_dist: float            # respawn: minimum distance between object centres
-
-    @property
-    def clear_rate(self):
-        """(K,) steps per metre of approach, shrunk by 1e-9 so rounding never overstates it."""
-        return self._clear[0]
-
-    @property
-    def clear_offset(self):
-        """(K,) steps to cover the object reach, plus one for safety (module docstring)."""
-        return self._clear[1]
-
-    @functools.cached_property
-    def _clear(self):
-        rate = (1 - 1e-9) / self.step_len
-        return rate, self.r_object * rate + 1
+    clear_rate: np.ndarray       # (K,) steps per metre of approach, shrunk by 1e-9 so rounding never overstates it
+    clear_offset: np.ndarray     # (K,) steps to cover the object reach, plus one for safety (module docstring)
 
 
 @dataclass

@@ -58,10 +58,14 @@ class Swarm:
     def y(self):
         return self.xy[1]
 
+    def _by_trial(self, rows):
+        """(2, K) coordinate rows as a writable (B, N, 2) view."""
+        return np.moveaxis(rows.reshape(2, self.n_trials, self.n_robots), 0, -1)
+
     @property
     def pos(self):
         """(B, N, 2) positions, a writable view of ``xy``."""
-        return np.moveaxis(self.xy.reshape(2, self.n_trials, self.n_robots), 0, -1)
+        return self._by_trial(self.xy)
 
     @pos.setter
     def pos(self, value):
@@ -70,7 +74,7 @@ class Swarm:
     @property
     def heading(self):
         """(B, N, 2) headings, a writable view of ``h``."""
-        return np.moveaxis(self.h.reshape(2, self.n_trials, self.n_robots), 0, -1)
+        return self._by_trial(self.h)
 
     @heading.setter
     def heading(self, value):

@@ -271,6 +271,9 @@ def params(models: Sequence[Model]) -> Params:
     per_row = lambda f, dt=float: np.repeat(np.array([f(m) for m in models], dt), N, axis=0)
     lv = lambda m: m.cfg.algorithm.leave
     nest = lambda m: m.cfg.arena.nest_radius
+    step_len = per_row(lambda m: m.cfg.robot.speed * m.cfg.timing.dt)
+    r_object = rb.radius + m0.cfg.swarm.object_radius + rb.clearance
+    rate = (1 - 1e-9) / step_len
     return Params(
         modified=m0.modified, per_attempt=m0.pickup_per_attempt,
         leave_rule=rules.get(getattr(m0, "leave_rule", "vdr")), pickup_rule=rules.get(getattr(m0, "pickup_rule", None) or "vdr"),
@@ -278,13 +281,14 @@ def params(models: Sequence[Model]) -> Params:
         leave=RuleParams(per_row(lambda m: lv(m).p_min), per_row(lambda m: lv(m).p_max), per_row(lambda m: lv(m).delta)),
         pickup=RuleParams(per_row(lambda m: m.pobj_min), per_row(lambda m: m.pobj_max), per_row(lambda m: m.pobj_delta)),
         search_steps=per_row(lambda m: m.search_steps, np.int32),
-        step_len=per_row(lambda m: m.cfg.robot.speed * m.cfg.timing.dt),
+        step_len=step_len,
         noise=per_row(lambda m: m.cfg.robot.heading_noise),
         r_nest2=per_row(lambda m: (nest(m) + rb.radius + rb.clearance) ** 2),
         nest2=per_row(lambda m: nest(m) ** 2),
         radius=rb.radius, r_robot=2 * rb.radius + rb.clearance,
-        r_object=rb.radius + m0.cfg.swarm.object_radius + rb.clearance, wall_margin=rb.radius + rb.clearance,
+        r_object=r_object, wall_margin=rb.radius + rb.clearance,
         place_dist=2 * m0.cfg.swarm.object_radius + rb.clearance,
+        clear_rate=rate, clear_offset=r_object * rate + 1,
     )
 
 
