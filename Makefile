@@ -9,7 +9,7 @@ OUT ?= outputs
 SEEDS ?= 20
 PYTEST_ARGS ?=
 
-.PHONY: help install test reproduce sweeps figures check-outputs verify beyond baselines bench clean
+.PHONY: help install test reproduce sweeps convergence figures check-outputs verify beyond baselines regime bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -29,14 +29,18 @@ sweeps: install ## Set I and Set II, $(SEEDS) seeds each, into $(STORE)
 	$(BIN)/python -m forage +experiment=set1 -m 'seed=range($(SEEDS))' store.root=$(STORE)
 	$(BIN)/python -m forage +experiment=set2 -m 'seed=range($(SEEDS))' store.root=$(STORE)
 
-reproduce: sweeps ## the main job: both experiment sets, 20 seeds each, all figures and the report
+reproduce: sweeps convergence ## the main job: both experiment sets, 20 seeds each, all figures and the report
 	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
+
+convergence: install ## the default cell of the regime study (5 x the paper's duration, $(SEEDS) seeds): verdicts at 1x, 2x, 5x
+	$(BIN)/python -m pipelines.regime run --store $(STORE) --cells 0 --seeds $(SEEDS)
+	$(BIN)/python -m pipelines.regime analyse --store $(STORE) --out $(OUT)
 
 figures: install ## figures, summaries and report from $(STORE) (no simulation); fails on corrupt runs unless SKIP_CORRUPT=1
 	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)$(if $(SKIP_CORRUPT), --skip-corrupt)
 
-check-outputs: install ## fail if a figure, a summary key or the report is missing in $(OUT)
-	$(BIN)/python -m pipelines --out $(OUT) --check
+check-outputs: install ## fail if a figure, a summary key, the regime outputs or the report is missing in $(OUT)
+	$(BIN)/python -m pipelines --out $(OUT) --check --regime
 
 verify: install ## check the store: incomplete, missing, corrupt, orphaned runs
 	$(BIN)/python -m forage.store verify $(STORE)
@@ -51,8 +55,14 @@ baselines: install ## learning rules vs baselines over N = 5..40, $(SEEDS) seeds
 	$(BIN)/python -m pipelines.baselines run --store $(STORE) --seeds $(SEEDS)
 	$(BIN)/python -m pipelines.baselines analyse --store $(STORE) --out $(OUT)/baselines
 
+CELLS ?= 64
+regime: sweeps ## where the claims hold: $(CELLS) design cells + the defaults, $(SEEDS) seeds, 5 x the paper's duration (~9 min on 2 cores)
+	$(BIN)/python -m pipelines.regime run --store $(STORE) --cells $(CELLS) --seeds $(SEEDS)
+	$(BIN)/python -m pipelines.regime analyse --store $(STORE) --out $(OUT)
+	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
+
 bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
 	$(BIN)/python bench/bench.py
 
 clean: ## remove generated outputs (keeps .venv)
-	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra outputs/animation
+	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra outputs/animation outputs/regime outputs/baselines

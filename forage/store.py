@@ -667,8 +667,9 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
     if unknown:
         raise StoreError(f"table {table} has no column {', '.join(map(repr, unknown))}; columns: {', '.join(schema.names)}")
     keep, left_out = [], []
+    by_name = _by_name(dnf)
     for f in _run_files(root, table):
-        if not _selected(_key(f), dnf):
+        if not _selected(_key(f), by_name):
             continue
         if complete_only:
             c = _cached(root, *_key(f))
@@ -682,7 +683,10 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
         dataset = ds.dataset([str(f) for f in keep], format=_FORMAT, schema=schema,
                              partitioning=PARTITIONING, partition_base_dir=str(path))
         try:
-            tbl = dataset.to_table(columns=columns, filter=pq.filters_to_expression(dnf) if dnf else None)
+            # A file holds one run of one experiment (its name says which, its checks make sure), so
+            # conditions on experiment and run_id alone were applied in choosing the files.
+            rows = dnf if dnf and any(c not in ("experiment", "run_id") for conj in dnf for c, _, _ in conj) else None
+            tbl = dataset.to_table(columns=columns, filter=pq.filters_to_expression(rows) if rows else None)
             break
         except (pa.ArrowException, OSError) as e:
             bad = {f: why for f in keep if (why := _undecodable(f))}
@@ -745,6 +749,15 @@ def _dnf(filters, names: list[str]) -> Optional[list[list[tuple]]]:
             checked.append((col, op, val))
         out.append(checked)
     return out
+
+
+def _by_name(dnf):
+    """The ``experiment`` and ``run_id`` conditions of ``dnf``, ``in`` lists as sets (a file's name is
+    tested against them once per file: a list of thousands of run ids would be scanned each time)."""
+    if dnf is None:
+        return None
+    return [[(c, o, frozenset(v) if o in ("in", "not in") else v) for c, o, v in conj if c in ("experiment", "run_id")]
+            for conj in dnf]
 
 
 def _selected(key: tuple[str, str], dnf) -> bool:

@@ -54,6 +54,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--experiments", nargs="+", default=list(DEFAULT_EXPERIMENTS), help="experiment names (default: set1 set2)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the analysis' Monte-Carlo tests and jitters")
     ap.add_argument("--check", action="store_true", help="only verify that every output exists; exit 1 if not")
+    ap.add_argument("--regime", action="store_true",
+                    help="with --check: also require the regime study's outputs (regime/, the report section)")
     ap.add_argument("--skip-corrupt", action="store_true",
                     help="leave out runs whose files fail their checksums (warned about) instead of failing")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -62,7 +64,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         stream=sys.stderr)
     log.setLevel(logging.INFO)
     if args.check:
-        found = check.problems(args.out, args.experiments)
+        found = check.problems(args.out, args.experiments, regime=args.regime)
         for p in found:
             log.error("missing: %s", p)
         log.info("check of %s for %s: %s", args.out, ", ".join(args.experiments),

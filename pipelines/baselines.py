@@ -60,6 +60,7 @@ from scipy import stats as sps
 
 from forage import store
 
+from .configs import compose, copy, put
 from .load import MissingData
 
 log = logging.getLogger(__name__)
@@ -87,38 +88,26 @@ def scaled(n: int) -> dict:
             "arena": {"side": PAPER_SIDE * math.sqrt(f), "nest_radius": PAPER_NEST * math.sqrt(f)}}
 
 
-def _set(d: dict, dotted: str, value) -> None:
-    *path, last = dotted.split(".")
-    for k in path:
-        d = d[k]
-    d[last] = value
-
-
 def design(root: str, seeds: int, n_robots: Sequence[int] = N_ROBOTS, duration: Optional[float] = None) -> list[dict]:
     """Plain config dicts of every run of the design (composed from the experiment files)."""
-    import forage.__main__  # noqa: F401  (registers the schema forage_schema with Hydra)
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
-
     out = []
-    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
-        for name in EXPERIMENTS:
-            base = OmegaConf.to_container(compose("config", overrides=[f"+experiment={name}"]), resolve=True)
-            key, values = VARIANTS[name]
-            for value in values:
-                for speed in CELLS.values():
-                    for n in n_robots:
-                        for seed in range(seeds):
-                            d = json.loads(json.dumps(base))
-                            for group, vals in scaled(n).items():
-                                d[group].update(vals)
-                            _set(d, key, value)
-                            d["robot"]["speed"] = speed
-                            d["seed"] = seed
-                            d["store"]["root"] = str(root)
-                            if duration is not None:
-                                d["timing"]["duration"] = float(duration)
-                            out.append(d)
+    for name in EXPERIMENTS:
+        base = compose(name)
+        key, values = VARIANTS[name]
+        for value in values:
+            for speed in CELLS.values():
+                for n in n_robots:
+                    for seed in range(seeds):
+                        d = copy(base)
+                        for group, vals in scaled(n).items():
+                            d[group].update(vals)
+                        put(d, key, value)
+                        d["robot"]["speed"] = speed
+                        d["seed"] = seed
+                        d["store"]["root"] = str(root)
+                        if duration is not None:
+                            d["timing"]["duration"] = float(duration)
+                        out.append(d)
     return out
 
 

@@ -76,9 +76,32 @@ def summary_problems(s: dict, experiment: str) -> list[str]:
     return out
 
 
-def problems(out, experiments: list[str]) -> list[str]:
-    """Everything missing under ``out`` for ``experiments``."""
-    found = []
+REGIME_FILES = ("cells.parquet", "regime.json", "section.md")
+REGIME_HEADING = "## Where the paper's claims hold"
+
+
+def regime_problems(out) -> list[str]:
+    """What the regime study (at least its default cell: the convergence) must have left in ``out``."""
+    d = layout.regime_dir(out)
+    found = [f"missing regime output {d / f}" for f in REGIME_FILES if not (d / f).is_file()]
+    if (d / "regime.json").is_file():
+        s = json.loads((d / "regime.json").read_text())
+        for e in ("regime_set1", "regime_set2"):
+            factors = sorted(c["factor"] for c in s.get("convergence", []) if c.get("experiment") == e)
+            if factors != sorted(s.get("factors", [])) or not factors:
+                found.append(f"regime.json: convergence of {e} at factors {factors}, expected {s.get('factors')}")
+        for name in s.get("figures", {}).values():
+            if p := _png_problem(d / name):
+                found.append(p)
+    report = layout.report_dir(out) / "index.md"
+    if report.is_file() and (d / "section.md").is_file() and (d / "section.md").read_text() not in report.read_text():
+        found.append(f"{report} does not hold the section {d / 'section.md'} (rerun the pipelines after the regime analysis)")
+    return found
+
+
+def problems(out, experiments: list[str], regime: bool = False) -> list[str]:
+    """Everything missing under ``out`` for ``experiments`` (and the regime study's outputs if ``regime``)."""
+    found = regime_problems(out) if regime else []
     for e in experiments:
         path = layout.summary_path(out, e)
         if not path.is_file():

@@ -73,6 +73,11 @@ def delivery_series(exp: Experiment) -> pd.DataFrame:
     return pd.concat(rows, ignore_index=True)
 
 
+def _per_minute(count: float, seconds: float) -> float:
+    """A rate per minute; NaN over an empty interval (a run sampled only at its start and end)."""
+    return float(count / (seconds / 60)) if seconds > 0 else float("nan")
+
+
 def summarise_deliveries(exp: Experiment) -> dict:
     """Deliveries per type per run, their rate in each half, and agreement with the runs table."""
     ser = delivery_series(exp)
@@ -85,8 +90,8 @@ def summarise_deliveries(exp: Experiment) -> dict:
         at_half = s[s["t"] == half].set_index("run_id")["delivered"].reindex(exp.runs["run_id"])
         out[f"type{k}"] = {
             "per_run": [int(v) for v in tot], "mean": float(tot.mean()),
-            "rate_per_min_first_half": float(at_half.mean() / (half / 60)),
-            "rate_per_min_second_half": float((tot - at_half).mean() / ((end - half) / 60)),
+            "rate_per_min_first_half": _per_minute(at_half.mean(), half),
+            "rate_per_min_second_half": _per_minute((tot - at_half).mean(), end - half),
         }
         out[f"type{k}"]["matches_runs_table"] = bool((tot.to_numpy() == exp.runs[f"delivered_{k}"].to_numpy()).all())
     return out

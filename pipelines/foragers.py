@@ -14,6 +14,7 @@ moves it), the fixed one does not; the verdict stays with the paper's rule.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from . import classify, plotting, stats
 from .load import Experiment
@@ -33,12 +34,18 @@ PB_METHOD = (
     "replicates with the logistic model re-fitted in each.")
 
 
+def binomial(exp: Experiment, rng: np.random.Generator) -> tuple[pd.DataFrame, dict]:
+    """Forager counts per run (paper's midpoint rule, ordered by seed) and their Monte-Carlo binomial
+    GoF (``stats.binomial_gof``, ``N_BOOT_BINOMIAL`` replicates): what the binomial verdict needs."""
+    counts = classify.forager_counts(exp.robots)
+    return counts, stats.binomial_gof(counts["foragers"].to_numpy(int), exp.n_robots, rng, N_BOOT_BINOMIAL)
+
+
 def summarise(exp: Experiment, rng: np.random.Generator, alpha: float) -> dict:
     """Forager counts, the binomial and Poisson-binomial fits, and which of them fits."""
     N = exp.n_robots
-    counts = classify.forager_counts(exp.robots)
+    counts, b = binomial(exp, rng)
     k = counts["foragers"].to_numpy(int)
-    b = stats.binomial_gof(k, N, rng, N_BOOT_BINOMIAL)
     status = classify.foragers(exp.robots).to_numpy(float).reshape(exp.n_runs, N)
     caps = exp.robots[["capability_1", "capability_2"]].to_numpy(float).reshape(exp.n_runs, N, 2)
     pb = stats.poisson_binomial_gof(status, caps, rng, N_BOOT_PB)

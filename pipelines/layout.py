@@ -6,6 +6,8 @@ Under ``out``::
     analysis/<experiment>/summary.json       the numbers (every key of REQUIRED_KEYS)
     analysis/<experiment>/tables.md, *.csv   the same numbers as readable tables
     report/index.html, report/index.md       every figure, its caption, its numbers, the verdicts
+    regime/cells.parquet, regime.json,       the regime study (pipelines.regime): cells, figures and the
+    regime/section.md, regime/*.png          report section "Where the paper's claims hold"
 
 Figures of the paper keep its numbering for ``set1`` and ``set2``; any other experiment gets
 the same figures named ``<kind>_<experiment>.png``. The figures beyond the paper are named
@@ -57,6 +59,10 @@ def analysis_dir(out, experiment: str) -> Path:
 
 def summary_path(out, experiment: str) -> Path:
     return analysis_dir(out, experiment) / "summary.json"
+
+
+def regime_dir(out) -> Path:
+    return Path(out) / "regime"
 
 
 def report_dir(out) -> Path:

@@ -85,6 +85,47 @@ class Experiment:
     def pickup_update(self) -> str:
         return self.config["algorithm"]["pickup"]["update"]
 
+    def until(self, t: float) -> "Experiment":
+        """The same runs stopped at time ``t``: what runs of duration ``t`` would have stored.
+
+        A trial's state at step k never depends on what comes after it (per-step random streams,
+        docs/model.md sec. 4), so the runs of duration t are the first t / dt steps of these:
+        ``*_final`` are the trajectory samples at step n = t / dt (taken after that step), events,
+        samples and object-log rows are those up to step n, ``trips``, ``successes`` and
+        ``failures`` count the ``leave``, delivering ``arrive`` and ``timeout`` events up to n,
+        ``delivered_k`` the delivering arrivals of type k, and the config's ``timing.duration``
+        is t. tests/test_regime.py checks it against runs of duration t.
+
+        Raises:
+            MissingData: t is not a multiple of the runs' record.every or exceeds their duration.
+        """
+        tm, every = self.config["timing"], float(self.config["record"]["every"])
+        n, n_every = round(t / tm["dt"]), round(every / tm["dt"])
+        if t > tm["duration"] + 1e-9 or n % n_every or abs(n * tm["dt"] - t) > 1e-6 * max(1.0, t):
+            raise MissingData(f"experiment {self.name}: t = {t:g} s is not sampled (duration {tm['duration']:g} s, "
+                              f"record.every {every:g} s, dt {tm['dt']:g} s)")
+        ev = self.events[self.events["step"] <= n]
+        tr = self.trajectories[self.trajectories["step"] <= n]
+        at = tr[tr["step"] == n].set_index(["run_id", "robot"])
+        if len(at) != len(self.robots):
+            raise MissingData(f"experiment {self.name}: {len(self.robots) - len(at)} robot(s) have no sample at t = {t:g} s")
+        key = pd.MultiIndex.from_frame(self.robots[["run_id", "robot"]])
+        robots = self.robots.copy()
+        for q in ("p1", "pobj1", "pobj2"):
+            robots[f"{q}_final"] = at[q].reindex(key).to_numpy()
+        delivering = (ev["kind"] == "arrive") & (ev["object_type"] > 0)
+        for col, m in (("trips", ev["kind"] == "leave"), ("successes", delivering), ("failures", ev["kind"] == "timeout")):
+            robots[col] = ev[m].groupby(["run_id", "robot"]).size().reindex(key, fill_value=0).to_numpy()
+        runs = self.runs.copy()
+        runs["n_steps"] = n
+        for k in (1, 2):
+            per_run = ev[delivering & (ev["object_type"] == k)].groupby("run_id").size()
+            runs[f"delivered_{k}"] = per_run.reindex(runs["run_id"], fill_value=0).to_numpy()
+        config = json.loads(json.dumps(self.config))
+        config["timing"]["duration"] = float(t)
+        return Experiment(self.name, config, runs, robots, ev.reset_index(drop=True), tr.reset_index(drop=True),
+                          self.objects[self.objects["step"] <= n].reset_index(drop=True))
+
 
 def experiments_in(root) -> list[str]:
     """Names of the experiments with at least one ``runs`` file in the store."""
@@ -122,16 +163,8 @@ def _differences(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def load(root, name: str, skip_corrupt: bool = False) -> Experiment:
-    """Read every complete run of experiment ``name`` from the store at ``root``.
-
-    Args:
-        skip_corrupt: leave out the runs whose files fail their checks (warning naming each
-            run and file) instead of raising.
-    Raises:
-        MissingData: no store, no runs of ``name``, an incomplete or (unless ``skip_corrupt``)
-            corrupt run, or runs whose model configurations differ (other than in the seed).
-    """
+def _complete_runs(root, name: str, skip_corrupt: bool) -> pd.DataFrame:
+    """The ``runs`` rows of every complete run of ``name`` (see ``load`` for what raises)."""
     root = Path(root)
     if not (root / "runs").exists():
         raise MissingData(f"no results store at {root} (no {root / 'runs'} folder)")
@@ -156,28 +189,75 @@ def load(root, name: str, skip_corrupt: bool = False) -> Experiment:
             f"store {root} has no runs of experiment '{name}' (nothing under {root / 'runs' / f'experiment={name}'}); "
             f"experiments present: {', '.join(have) or 'none'}; make them with: "
             f"python -m forage +experiment={name} -m 'seed=range(20)' store.root={root}")
-    configs = [json.loads(c) for c in runs["config"]]
-    for c in configs:
-        c.pop("seed", None)
+    return runs
+
+
+def _model_config(run_config: str) -> dict:
+    c = json.loads(run_config)
+    c.pop("seed", None)
+    return c
+
+
+def _ordered(runs: pd.DataFrame, tables: dict[str, pd.DataFrame], name: str, config: dict) -> Experiment:
+    """An Experiment of ``runs`` (one configuration), every table ordered by seed, then naturally."""
+    if runs["seed"].duplicated().any():
+        raise MissingData(f"experiment '{name}' has several runs with one seed and one configuration")
+    runs = runs.sort_values("seed", kind="stable").reset_index(drop=True)
+    order = pd.Index(runs["run_id"])
+
+    def ordered(df: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+        run = order.get_indexer(df["run_id"])
+        df = df[run >= 0]
+        df = df.assign(_run=run[run >= 0], _row=df.groupby("run_id", sort=False).cumcount())
+        return df.sort_values(["_run"] + keys + ["_row"], kind="stable").drop(columns=["_run", "_row"]).reset_index(drop=True)
+
+    keys = {"robots": ["robot"], "events": ["seq"], "trajectories": ["step", "robot"], "objects": ["step"]}
+    return Experiment(name, config, runs, *(ordered(tables[t], keys[t]) for t in ("robots", "events", "trajectories", "objects")))
+
+
+def _tables(root, name: str, ids: list[str]) -> dict[str, pd.DataFrame]:
+    return {t: _read(root, t, name, ids) for t in ("robots", "events", "trajectories", "objects")}
+
+
+def load(root, name: str, skip_corrupt: bool = False) -> Experiment:
+    """Read every complete run of experiment ``name`` from the store at ``root``.
+
+    Args:
+        skip_corrupt: leave out the runs whose files fail their checks (warning naming each
+            run and file) instead of raising.
+    Raises:
+        MissingData: no store, no runs of ``name``, an incomplete or (unless ``skip_corrupt``)
+            corrupt run, or runs whose model configurations differ (other than in the seed).
+    """
+    runs = _complete_runs(root, name, skip_corrupt)
+    configs = [_model_config(c) for c in runs["config"]]
     diff = sorted({k for c in configs[1:] for k in _differences(configs[0], c)})
     if diff:
         raise MissingData(f"experiment '{name}' in {root} mixes model configurations (they differ in {', '.join(diff)}); "
                           f"pooling them would mix experiments: use one store or experiment name per configuration")
-    if runs["seed"].duplicated().any():
-        raise MissingData(f"experiment '{name}' in {root} has several runs with one seed")
+    exp = _ordered(runs, _tables(root, name, list(runs["run_id"])), name, configs[0])
+    log.info("experiment %s: %d runs, %d robots, %d events, %d samples, %d object-log rows", name, exp.n_runs,
+             len(exp.robots), len(exp.events), len(exp.trajectories), len(exp.objects))
+    return exp
 
-    runs = runs.sort_values("seed", kind="stable").reset_index(drop=True)
-    ids = list(runs["run_id"])
-    order = {rid: i for i, rid in enumerate(ids)}
 
-    def ordered(df: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
-        df = df.assign(_run=df["run_id"].map(order), _row=df.groupby("run_id", sort=False).cumcount())
-        return df.sort_values(["_run"] + keys + ["_row"], kind="stable").drop(columns=["_run", "_row"]).reset_index(drop=True)
+def cells(root, name: str, skip_corrupt: bool = False) -> list[Experiment]:
+    """Every configuration of experiment ``name`` as its own Experiment (a *cell*: the runs that
+    differ only in the seed), for experiments that sweep a design (``pipelines.regime``).
 
-    robots = ordered(_read(root, "robots", name, ids), ["robot"])
-    events = ordered(_read(root, "events", name, ids), ["seq"])
-    trajectories = ordered(_read(root, "trajectories", name, ids), ["step", "robot"])
-    objects = ordered(_read(root, "objects", name, ids), ["step"])
-    log.info("experiment %s: %d runs, %d robots, %d events, %d samples, %d object-log rows",
-             name, len(runs), len(robots), len(events), len(trajectories), len(objects))
-    return Experiment(name, configs[0], runs, robots, events, trajectories, objects)
+    The store is read once; cells come in the order of their configurations' canonical JSON.
+    Raises ``MissingData`` as ``load`` does, except that configurations may differ.
+    """
+    runs = _complete_runs(root, name, skip_corrupt)
+    keys = [json.dumps(_model_config(c), sort_keys=True) for c in runs["config"]]
+    runs = runs.assign(_cell=keys)
+    tables = _tables(root, name, list(runs["run_id"]))
+    by_run = {t: dict(tuple(df.groupby("run_id", sort=False))) for t, df in tables.items()}
+    empty = {t: df.iloc[:0] for t, df in tables.items()}
+    out = []
+    for key, r in runs.groupby("_cell", sort=True):
+        ids = list(r["run_id"])
+        part = {t: pd.concat([by_run[t].get(i, empty[t]) for i in ids]) for t in tables}
+        out.append(_ordered(r.drop(columns="_cell"), part, name, json.loads(key)))
+    log.info("experiment %s: %d cells, %d runs", name, len(out), len(runs))
+    return out

@@ -11,7 +11,9 @@ from __future__ import annotations
 import html
 import json
 import math
+import re
 from pathlib import Path
+from typing import Optional
 
 from . import layout, summary
 from .figures import caption
@@ -158,7 +160,42 @@ def _verdict_rows(summaries):
     return [v for s in summaries.values() for v in s["verdicts"]]
 
 
-def markdown(summaries: dict[str, dict]) -> str:
+NO_REGIME = ("## Where the paper's claims hold\n\nNot computed for this report: `make regime` runs the regime study "
+             "and adds this section (`make reproduce` adds the convergence at the defaults).\n")
+
+
+def regime_section(out) -> str:
+    """The section written by ``pipelines.regime analyse`` (``regime/section.md``), or a note that it is absent."""
+    path = layout.regime_dir(out) / "section.md"
+    return path.read_text() if path.is_file() else NO_REGIME
+
+
+def _md_to_html(md: str) -> str:
+    """The Markdown of a regime section as HTML: headings, bullets, tables, images and paragraphs."""
+    esc, parts, table = html.escape, [], []
+    inline = lambda t: re.sub(r"`([^`]+)`", r"<code>\1</code>", esc(t))
+    for line in md.splitlines() + [""]:
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if not all(set(c) <= set("-") for c in cells):
+                table.append("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in cells) + "</tr>")
+            continue
+        if table:
+            parts.append("<table>" + "".join(table) + "</table>")
+            table = []
+        if m := re.match(r"(#+) (.*)", line):
+            level = len(m.group(1))
+            parts.append(f"<h{level}>{inline(m.group(2))}</h{level}>")
+        elif m := re.match(r"!\[(.*)\]\((.*)\)", line):
+            parts.append(f"<figure><img src='{esc(m.group(2))}' alt='{esc(m.group(1))}' style='max-width:100%'></figure>")
+        elif line.startswith("- "):
+            parts.append(f"<ul><li>{inline(line[2:])}</li></ul>")
+        elif line.strip():
+            parts.append(f"<p>{inline(line)}</p>")
+    return "\n".join(parts)
+
+
+def markdown(summaries: dict[str, dict], regime: Optional[str] = None) -> str:
     lines = ["# forage: reproduction report", "",
              "Numbers are read from `analysis/<experiment>/summary.json`; verdicts are computed from them with the "
              f"thresholds alpha = {THRESHOLDS['alpha']}, bimodality coefficient 5/9, recall {THRESHOLDS['recall']} "
@@ -167,6 +204,7 @@ def markdown(summaries: dict[str, dict]) -> str:
     lines += [f"| {v['claim']} | **{v['verdict']}** | {v['test']}: {_v(v['pvalue'])} | {_v(v['holm_pvalue'])} | "
               f"**{v['holm_verdict']}** | {v['because']} |" for v in _verdict_rows(summaries)]
     lines += ["", "Runs analysed:", ""] + [f"- {line}" for line in _sources(summaries)]
+    lines += ["", (regime or NO_REGIME).rstrip("\n")]
     for heading, items in _blocks(summaries):
         lines += ["", f"## {heading}"]
         for kind, e, stem, cap, nums in items:
@@ -185,7 +223,7 @@ def _cls(verdict: str) -> str:
     return {"reproduced": "reproduced", "not reproduced": "not"}.get(verdict, "mid")
 
 
-def html_page(summaries: dict[str, dict]) -> str:
+def html_page(summaries: dict[str, dict], regime: Optional[str] = None) -> str:
     esc = html.escape
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>forage: reproduction report</title>",
              f"<style>{_CSS}</style></head><body><h1>forage: reproduction report</h1>",
@@ -200,6 +238,7 @@ def html_page(summaries: dict[str, dict]) -> str:
                      f"<td class='{_cls(v['holm_verdict'])}'><b>{esc(v['holm_verdict'])}</b></td>"
                      f"<td>{esc(v['because'])}</td></tr>")
     parts.append("</table><p>Runs analysed:</p><ul>" + "".join(f"<li>{esc(x)}</li>" for x in _sources(summaries)) + "</ul>")
+    parts.append(_md_to_html(regime or NO_REGIME))
     for heading, items in _blocks(summaries):
         parts.append(f"<h2>{esc(heading)}</h2>")
         for kind, e, stem, cap, nums in items:
@@ -217,6 +256,7 @@ def write(out, experiments: list[str]) -> list[Path]:
     d = layout.report_dir(out)
     d.mkdir(parents=True, exist_ok=True)
     md, page = d / "index.md", d / "index.html"
-    md.write_text(markdown(summaries))
-    page.write_text(html_page(summaries))
+    section = regime_section(out)
+    md.write_text(markdown(summaries, section))
+    page.write_text(html_page(summaries, section))
     return [md, page]

@@ -54,17 +54,22 @@ def per_robot(exp: Experiment, quantity: str) -> pd.DataFrame:
     """One row per robot: outcomes, longest success and failure streaks, replayed final value."""
     r = rule(exp, quantity)
     oc = outcomes(exp, quantity)
-    seqs = {key: g["success"].to_numpy(bool) for key, g in oc.groupby(["run_id", "robot"], sort=False)}
     rb = exp.robots[["run_id", "seed", "robot", "trips", f"{quantity}_final"]].copy()
-    rows = [seqs.get((rid, int(n)), np.zeros(0, bool)) for rid, n in zip(rb["run_id"], rb["robot"])]
-    streak = [stats.longest_streaks(s) for s in rows]
-    lengths = np.array([len(s) for s in rows], dtype=np.int64)
-    padded = np.zeros((len(rows), int(lengths.max(initial=0))), dtype=bool)
-    for i, s in enumerate(rows):
-        padded[i, :len(s)] = s
+    # Each robot's outcomes, in log order (``seq``), as one row of a padded (robots, longest) array.
+    key = pd.MultiIndex.from_frame(rb[["run_id", "robot"]])
+    row = key.get_indexer(pd.MultiIndex.from_frame(oc[["run_id", "robot"]]))
+    if (row < 0).any():
+        raise ValueError(f"{exp.name}: {int((row < 0).sum())} outcome(s) of robots missing from the robots table")
+    order = np.lexsort((oc["seq"].to_numpy(), row))
+    row, success = row[order], oc["success"].to_numpy(bool)[order]
+    lengths = np.bincount(row, minlength=len(rb)).astype(np.int64)
+    pos = np.arange(len(row)) - (np.cumsum(lengths) - lengths)[row]
+    padded = np.zeros((len(rb), int(lengths.max(initial=0))), dtype=bool)
+    padded[row, pos] = success
+    up, down = stats.longest_streaks_by_group(success, row, len(rb))
     rb["outcomes"] = lengths
-    rb["longest_success"] = [a for a, _ in streak]
-    rb["longest_failure"] = [b for _, b in streak]
+    rb["longest_success"] = up
+    rb["longest_failure"] = down
     rb["replayed"] = stats.replay_final(padded, lengths, r["p_initial"], r["p_min"], r["p_max"], r["delta"],
                                         learning_rule(exp, quantity))
     return rb
@@ -89,8 +94,8 @@ def summarise(exp: Experiment) -> dict:
                                 "max": int(t["trips"].max())},
             "longest_success": {"median": float(t["longest_success"].median()), "max": int(t["longest_success"].max())},
             "longest_failure": {"median": float(t["longest_failure"].median()), "max": int(t["longest_failure"].max())},
-            "fraction_success_streak_reaching_max": _fraction_reaching(t["longest_success"], up),
-            "fraction_failure_streak_reaching_min": _fraction_reaching(t["longest_failure"], down),
+            "fraction_success_streak_reaching_max": fraction_reaching(t["longest_success"], up),
+            "fraction_failure_streak_reaching_min": fraction_reaching(t["longest_failure"], down),
             "fraction_at_max": float(at_max.mean()),
             "fraction_at_min": float(at_min.mean()),
             "replay_max_abs_error": float((t["replayed"] - final).abs().max()),
@@ -98,7 +103,7 @@ def summarise(exp: Experiment) -> dict:
     return out
 
 
-def _fraction_reaching(longest: pd.Series, needed: int) -> float:
+def fraction_reaching(longest: pd.Series, needed: int) -> float:
     """Fraction of robots whose longest streak is at least ``needed`` (none if the bound is never reached)."""
     return float((longest >= needed).mean()) if needed >= 0 else 0.0
 

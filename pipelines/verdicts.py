@@ -127,28 +127,39 @@ JUDGES = {"two_peaks": (two_peaks, _two_peaks_verdict), "binomial": (binomial, _
           "preferences": (preferences, _preferences_verdict)}
 
 
+def specs(experiment: str, modified: bool) -> list[tuple]:
+    """(id, claim, paper section, figure, kind, summary key) of every claim that applies, in report order."""
+    label = LABELS.get(experiment, experiment)
+    fig = lambda kind: layout.figure_name(kind, experiment)
+    sec = "V-A" if experiment == "set1" else "V-B"
+    todo = [("task_allocation", f"Task allocation occurs in {label}: the final P1 has two peaks", sec, fig("p1"), "two_peaks", "p1_final"),
+            ("binomial_foragers", f"The number of foragers per run in {label} follows the binomial distribution",
+             sec, fig("foragers"), "binomial", "foragers")]
+    if modified:
+        todo[1:1] = [(f"subtask_type{k}", f"Sub-task allocation for type {k} in {label}: the final P_obj-{k} has two peaks",
+                      "V-B", fig(f"pobj{k}"), "two_peaks", f"pobj{k}_final") for k in (1, 2)]
+        todo.append(("preferences", f"Robot preferences in {label} follow their capabilities (Figure 8 regions)", "V-B",
+                     fig("preference"), "preferences", "preference"))
+    return todo
+
+
+def verdict(kind: str, s: dict) -> str:
+    """The verdict alone of a claim of ``kind`` from its summary ``s``, judged on the claim's own
+    test p-value (``TESTS``): what ``claims`` reports, without the reasons (``pipelines.cells``)."""
+    return JUDGES[kind][1](s, s[TESTS[kind]])
+
+
 def claims(experiment: str, summary: dict) -> list[dict]:
     """Every claim of the paper that applies to this experiment, with its verdict.
 
     Each claim also names its test and raw p-value (``test``, ``pvalue``); ``adjust`` adds the
     Holm fields.
     """
-    label = LABELS.get(experiment, experiment)
-    fig = lambda kind: layout.figure_name(kind, experiment)
-    todo = [("task_allocation", f"Task allocation occurs in {label}: the final P1 has two peaks", "V-A" if experiment == "set1" else "V-B",
-             fig("p1"), "two_peaks", "p1_final"),
-            ("binomial_foragers", f"The number of foragers per run in {label} follows the binomial distribution",
-             "V-A" if experiment == "set1" else "V-B", fig("foragers"), "binomial", "foragers")]
-    if summary.get("algorithm") == "modified":
-        todo[1:1] = [(f"subtask_type{k}", f"Sub-task allocation for type {k} in {label}: the final P_obj-{k} has two peaks",
-                      "V-B", fig(f"pobj{k}"), "two_peaks", f"pobj{k}_final") for k in (1, 2)]
-        todo.append(("preferences", f"Robot preferences in {label} follow their capabilities (Figure 8 regions)", "V-B",
-                     fig("preference"), "preferences", "preference"))
     out = []
-    for cid, text, sec, figure, kind, key in todo:
-        verdict, why = JUDGES[kind][0](summary[key])
+    for cid, text, sec, figure, kind, key in specs(experiment, summary.get("algorithm") == "modified"):
+        judged, why = JUDGES[kind][0](summary[key])
         out.append({"id": cid, "experiment": experiment, "claim": text, "paper_section": sec, "figure": figure,
-                    "verdict": verdict, "because": why, "kind": kind, "summary_key": key,
+                    "verdict": judged, "because": why, "kind": kind, "summary_key": key,
                     "test": f"{key}.{TESTS[kind]}", "pvalue": summary[key][TESTS[kind]]})
     return out
 

@@ -332,3 +332,18 @@ def test_empirical_pvalue():
     assert stats.empirical_pvalue(5.0, [1, 2, 3, 6]) == pytest.approx(2 / 5)
     assert stats.empirical_pvalue(0.0, [1, 2, 3]) == pytest.approx(1.0)
     assert math.isnan(stats.empirical_pvalue(math.nan, [1, 2]))
+
+
+def test_longest_streaks_by_group_equals_the_loop_per_group():
+    rng = np.random.default_rng(5)
+    lengths = rng.integers(0, 30, 200)
+    lengths[:3] = 0                                   # empty groups, also at the start
+    group = np.repeat(np.arange(len(lengths)), lengths)
+    success = rng.random(len(group)) < rng.uniform(0.1, 0.9, len(lengths))[group]
+    up, down = stats.longest_streaks_by_group(success, group, len(lengths))
+    start = np.cumsum(lengths) - lengths
+    want = [stats.longest_streaks(success[s:s + n]) for s, n in zip(start, lengths)]
+    assert up.tolist() == [a for a, _ in want] and down.tolist() == [b for _, b in want]
+    # A streak does not run on from one group into the next.
+    up, down = stats.longest_streaks_by_group([True, True, True, True, False], [0, 0, 1, 1, 1], 3)
+    assert up.tolist() == [2, 2, 0] and down.tolist() == [0, 1, 0]
