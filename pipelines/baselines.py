@@ -286,7 +286,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.command == "run":
-        counts = run(args.store, args.seeds, args.n_robots, args.duration, args.n_jobs)
+        from forage.config import ConfigError
+
+        try:
+            counts = run(args.store, args.seeds, args.n_robots, args.duration, args.n_jobs)
+        except ConfigError as e:      # raised before anything is written
+            print(f"baselines: {e}", file=sys.stderr)
+            return 2
         print(f"baselines: {counts} in {args.store}")
         return 1 if counts.get("failed") else 0
     try:

@@ -180,7 +180,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.command == "run":
         if args.cells < 0 or args.seeds < 1:
             ap.error(f"--cells must be >= 0 and --seeds >= 1 (got {args.cells}, {args.seeds})")
-        counts = run(args.store, args.cells, args.seeds, args.paper_duration, args.n_jobs)
+        from forage.config import ConfigError
+
+        try:
+            counts = run(args.store, args.cells, args.seeds, args.paper_duration, args.n_jobs)
+        except ConfigError as e:      # raised before anything is written
+            print(f"regime: {e}", file=sys.stderr)
+            return 2
         print(f"regime: {counts} in {args.store}")
         return 1 if counts.get("failed") else 0
     try:

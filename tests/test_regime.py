@@ -238,3 +238,12 @@ def test_streak_lines_are_the_rules_arithmetic():
     assert np.isfinite(lines["to_max"]).all() and np.isfinite(lines["to_min"].iloc[0])
     assert lines["to_max"].iloc[1] < lines["to_max"].iloc[0]          # surer successes need fewer trips
     assert lines["to_min"].iloc[1] > lines["to_min"].iloc[0]          # and more to fail 8 times in a row
+
+
+def test_a_bad_design_is_refused_before_anything_is_written(tmp_path, capsys):
+    root = tmp_path / "store"
+    assert regime.main(["run", "--store", str(root), "--cells", "1", "--seeds", "1", "--paper-duration", "-5"]) == 2
+    assert "timing.duration=-25" in capsys.readouterr().err and not root.exists()
+    with pytest.raises(SystemExit):
+        regime.main(["run", "--store", str(root), "--cells", "-1"])
+    assert not root.exists()
