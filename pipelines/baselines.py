@@ -60,7 +60,7 @@ from scipy import stats as sps
 
 from forage import store
 
-from .configs import compose, copy, put
+from .configs import compose, copy, finish, put
 from .load import MissingData
 
 log = logging.getLogger(__name__)
@@ -285,23 +285,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     a.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if args.command == "run":
-        from forage.config import ConfigError
-
-        try:
-            counts = run(args.store, args.seeds, args.n_robots, args.duration, args.n_jobs)
-        except ConfigError as e:      # raised before anything is written
-            print(f"baselines: {e}", file=sys.stderr)
-            return 2
-        print(f"baselines: {counts} in {args.store}")
-        return 1 if counts.get("failed") else 0
-    try:
-        paths = analyse(args.store, args.out, args.energy_per_item, args.seed)
-    except MissingData as e:
-        print(f"baselines: {e}", file=sys.stderr)
-        return 2
-    print(f"baselines: wrote {', '.join(str(p) for p in paths.values())}")
-    return 0
+    return finish("baselines", args.command,
+                  lambda: run(args.store, args.seeds, args.n_robots, args.duration, args.n_jobs),
+                  lambda: analyse(args.store, args.out, args.energy_per_item, args.seed))
 
 
 if __name__ == "__main__":

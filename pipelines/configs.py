@@ -2,11 +2,14 @@
 
 ``compose(name)`` is ``+experiment=name`` composed by Hydra exactly as the CLI composes it,
 resolved to a plain dict; ``get`` and ``put`` read and set a value by its override key
-(``robot.speed``). Only the design builders import this module (it imports forage's Hydra schema).
+(``robot.speed``). ``finish`` is the end of a design driver's ``run`` / ``analyse`` command line.
+Only the design builders import this module (it imports forage's Hydra schema).
 """
 from __future__ import annotations
 
 import json
+import sys
+from typing import Callable
 
 
 def compose(name: str) -> dict:
@@ -36,3 +39,24 @@ def put(d: dict, key: str, value) -> None:
     for k in path:
         d = d[k]
     d[last] = value
+
+
+def finish(tag: str, command: str, run: Callable[[], dict], analyse: Callable[[], dict]) -> int:
+    """Run a driver's subcommand and print its one-line result. Exit status: 0 done, 1 a run
+    failed, 2 a rejected config (``run``: raised before anything is written) or a store lacking
+    what the analysis needs (``analyse``)."""
+    from forage.config import ConfigError
+
+    from .load import MissingData
+
+    try:
+        if command == "run":
+            counts = run()
+            print(f"{tag}: {counts}")
+            return 1 if counts.get("failed") else 0
+        paths = analyse()
+    except (ConfigError, MissingData) as e:
+        print(f"{tag}: {e}", file=sys.stderr)
+        return 2
+    print(f"{tag}: wrote {', '.join(str(p) for p in paths.values())}")
+    return 0

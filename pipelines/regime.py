@@ -45,8 +45,7 @@ from typing import Optional, Sequence
 
 import pandas as pd
 
-from .configs import compose, copy, put
-from .load import MissingData
+from .configs import compose, copy, finish, put
 
 log = logging.getLogger(__name__)
 
@@ -177,25 +176,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     logging.getLogger("forage").setLevel(logging.WARNING)   # one line per run written is too many here
-    if args.command == "run":
-        if args.cells < 0 or args.seeds < 1:
-            ap.error(f"--cells must be >= 0 and --seeds >= 1 (got {args.cells}, {args.seeds})")
-        from forage.config import ConfigError
-
-        try:
-            counts = run(args.store, args.cells, args.seeds, args.paper_duration, args.n_jobs)
-        except ConfigError as e:      # raised before anything is written
-            print(f"regime: {e}", file=sys.stderr)
-            return 2
-        print(f"regime: {counts} in {args.store}")
-        return 1 if counts.get("failed") else 0
-    try:
-        paths = analyse(args.store, args.out, args.seed, args.n_jobs)
-    except MissingData as e:
-        print(f"regime: {e}", file=sys.stderr)
-        return 2
-    print(f"regime: wrote {', '.join(str(p) for p in paths.values())}")
-    return 0
+    if args.command == "run" and (args.cells < 0 or args.seeds < 1):
+        ap.error(f"--cells must be >= 0 and --seeds >= 1 (got {args.cells}, {args.seeds})")
+    return finish("regime", args.command,
+                  lambda: run(args.store, args.cells, args.seeds, args.paper_duration, args.n_jobs),
+                  lambda: analyse(args.store, args.out, args.seed, args.n_jobs))
 
 
 if __name__ == "__main__":
