@@ -53,7 +53,7 @@ from .load import Experiment, MissingData, cells as load_cells
 log = logging.getLogger(__name__)
 
 STREAMS = {"p1": 1, "pobj1": 2, "pobj2": 3, "foragers": 4, "preference": 5}
-CLAIMS = ("task_allocation", "subtask_type1", "subtask_type2", "binomial_foragers", "preferences")
+CLAIMS = verdicts.CLAIM_IDS
 
 
 def inputs(config: dict) -> dict:
@@ -97,11 +97,11 @@ def row(exp: Experiment, rng) -> dict:
         r = allocation.rule(exp, q)
         name = streaks.learning_rule(exp, q)
         t = streaks.per_robot(exp, q)
-        oc = streaks.outcomes(exp, q)
+        n_outcomes = t["outcomes"].sum()
         up, down = (stats.needed_streak(name, r["p_initial"], r["p_min"], r["p_max"], r["delta"], s) for s in (True, False))
         out.update({
             f"{q}_outcomes_per_robot": float(t["outcomes"].mean()),
-            f"{q}_success": float(oc["success"].mean()) if len(oc) else math.nan,
+            f"{q}_success": float(t["outcome_successes"].sum() / n_outcomes) if n_outcomes else math.nan,
             f"{q}_longest_success": int(t["longest_success"].max()), f"{q}_longest_failure": int(t["longest_failure"].max()),
             f"{q}_streak_needed_success": int(up), f"{q}_streak_needed_failure": int(down),
             f"{q}_reach_max": streaks.fraction_reaching(t["longest_success"], up),

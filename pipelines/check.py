@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from . import layout
+from . import layout, regime
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # Keys of the sturdier statistics (issue 11), beside layout.REQUIRED_KEYS; {q} per learned probability.
@@ -86,7 +86,7 @@ def regime_problems(out) -> list[str]:
     found = [f"missing regime output {d / f}" for f in REGIME_FILES if not (d / f).is_file()]
     if (d / "regime.json").is_file():
         s = json.loads((d / "regime.json").read_text())
-        for e in ("regime_set1", "regime_set2"):
+        for e in regime.EXPERIMENTS:
             factors = sorted(c["factor"] for c in s.get("convergence", []) if c.get("experiment") == e)
             if factors != sorted(s.get("factors", [])) or not factors:
                 found.append(f"regime.json: convergence of {e} at factors {factors}, expected {s.get('factors')}")

@@ -249,15 +249,14 @@ def cells(root, name: str, skip_corrupt: bool = False) -> list[Experiment]:
     Raises ``MissingData`` as ``load`` does, except that configurations may differ.
     """
     runs = _complete_runs(root, name, skip_corrupt)
-    keys = [json.dumps(_model_config(c), sort_keys=True) for c in runs["config"]]
-    runs = runs.assign(_cell=keys)
+    keys = pd.Series([json.dumps(_model_config(c), sort_keys=True) for c in runs["config"]])
+    cell, configs = pd.factorize(keys, sort=True)          # each run's cell, the cells' configs
     tables = _tables(root, name, list(runs["run_id"]))
-    by_run = {t: dict(tuple(df.groupby("run_id", sort=False))) for t, df in tables.items()}
-    empty = {t: df.iloc[:0] for t, df in tables.items()}
+    index = pd.Index(runs["run_id"])
+    split = {t: dict(tuple(df.groupby(cell[index.get_indexer(df["run_id"])]))) for t, df in tables.items()}
     out = []
-    for key, r in runs.groupby("_cell", sort=True):
-        ids = list(r["run_id"])
-        part = {t: pd.concat([by_run[t].get(i, empty[t]) for i in ids]) for t in tables}
-        out.append(_ordered(r.drop(columns="_cell"), part, name, json.loads(key)))
+    for i, key in enumerate(configs):
+        part = {t: split[t].get(i, df.iloc[:0]) for t, df in tables.items()}
+        out.append(_ordered(runs[cell == i], part, name, json.loads(key)))
     log.info("experiment %s: %d cells, %d runs", name, len(out), len(runs))
     return out

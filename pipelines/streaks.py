@@ -51,7 +51,8 @@ def learning_rule(exp: Experiment, quantity: str) -> str:
 
 
 def per_robot(exp: Experiment, quantity: str) -> pd.DataFrame:
-    """One row per robot: outcomes, longest success and failure streaks, replayed final value."""
+    """One row per robot: outcomes and how many succeeded, longest success and failure streaks,
+    replayed final value."""
     r = rule(exp, quantity)
     oc = outcomes(exp, quantity)
     rb = exp.robots[["run_id", "seed", "robot", "trips", f"{quantity}_final"]].copy()
@@ -68,6 +69,7 @@ def per_robot(exp: Experiment, quantity: str) -> pd.DataFrame:
     padded[row, pos] = success
     up, down = stats.longest_streaks_by_group(success, row, len(rb))
     rb["outcomes"] = lengths
+    rb["outcome_successes"] = np.bincount(row, weights=success, minlength=len(rb)).astype(np.int64)
     rb["longest_success"] = up
     rb["longest_failure"] = down
     rb["replayed"] = stats.replay_final(padded, lengths, r["p_initial"], r["p_min"], r["p_max"], r["delta"],

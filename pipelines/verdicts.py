@@ -46,6 +46,8 @@ THRESHOLDS = {"alpha": ALPHA, "bimodality_coefficient": BC_UNIFORM, "recall": RE
 TESTS = {"two_peaks": "dip_pvalue", "binomial": "gof_pvalue", "preferences": "kappa_pvalue"}
 
 LABELS = {"set1": "Set I", "set2": "Set II"}
+# Every claim id ``specs`` can give, in report order.
+CLAIM_IDS = ("task_allocation", "subtask_type1", "subtask_type2", "binomial_foragers", "preferences")
 
 
 def _f(x) -> str:

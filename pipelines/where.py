@@ -34,13 +34,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import indices, regime, stats
+from . import indices, regime, stats, verdicts
 from .summary import jsonable
 
 CLAIM_LABELS = {"task_allocation": "task allocation (P1 two peaks)", "subtask_type1": "sub-task type 1 (P_obj-1 two peaks)",
                 "subtask_type2": "sub-task type 2 (P_obj-2 two peaks)", "binomial_foragers": "binomial forager counts",
                 "preferences": "preferences follow capabilities"}
-SET_LABELS = {"regime_set1": "Set I", "regime_set2": "Set II"}
+SET_LABELS = {e: verdicts.LABELS[s] for e, s in regime.EXPERIMENTS.items()}
 VERDICT_ORDER = ("reproduced", "partly reproduced", "inconclusive", "not reproduced")
 PALETTE = {"reproduced": "#1a7f37", "partly reproduced": "#4f9fd6", "inconclusive": "#d4a72c", "not reproduced": "#b42318"}
 # claim -> (x column, y column, streak prefix for the theoretical lines); "mean" averages both types.
