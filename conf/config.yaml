@@ -5,6 +5,7 @@ defaults:
   - algorithm: original
   - arena: square
   - swarm: default
+  - supply: respawn
   - timing: default
   - robot: default
   - override hydra/launcher: forage

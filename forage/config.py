@@ -36,6 +36,7 @@ from . import rules
 ALGORITHMS = ("original", "modified")
 ARENA_SHAPES = ("square", "circle")
 PICKUP_UPDATES = ("attempt", "trip")
+SUPPLIES = ("respawn", "rate")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
@@ -112,6 +113,24 @@ class SwarmConfig:
 
 
 @dataclass
+class SupplyConfig:
+    """How objects come onto the floor (docs/model.md sec. 1, object supply).
+
+    ``name``: ``respawn`` (the paper, Sec. III-A: a delivered object reappears at once at a
+    random free place) or ``rate`` (beyond the paper: objects of each type appear at random free
+    places as a Poisson process of ``rate`` objects per second per type while fewer than
+    ``swarm.objects`` of that type lie on the floor; delivered objects do not reappear).
+    ``rate`` and ``initial`` (objects per type on the floor at the start; null: ``swarm.objects``)
+    are one value or a list of two, one per type, and apply to ``rate`` only (``Any``, as the
+    pick-up parameters: OmegaConf 2.3 has no unions with containers; ``validate`` checks them).
+    """
+
+    name: str = "respawn"
+    rate: Any = None
+    initial: Any = None
+
+
+@dataclass
 class TimingConfig:
     duration: float = 180.0
     search_time: float = 15.0
@@ -147,6 +166,7 @@ class ForageConfig:
     algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
     arena: ArenaConfig = field(default_factory=ArenaConfig)
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
+    supply: SupplyConfig = field(default_factory=SupplyConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
@@ -197,6 +217,7 @@ def _from_dict(data: Mapping) -> ForageConfig:
         pk = cfg.algorithm.pickup
         for name in ("p_initial", "p_min", "p_max", "delta"):
             setattr(pk, name, _ints_as_floats(getattr(pk, name)))
+    cfg.supply.rate = _ints_as_floats(cfg.supply.rate)
     validate(cfg)
     return cfg
 
@@ -307,9 +328,16 @@ def to_dict(cfg: ForageConfig) -> dict:
 
 
 def model_dict(cfg: ForageConfig) -> dict:
-    """The resolved config that determines the results: everything but where they are written."""
+    """The resolved config that determines the results: everything but where they are written.
+
+    The paper's supply (``supply=respawn``, the default, which takes no other value) is left
+    out, so a config that does not use the supply group keeps the run id and the stored config
+    it had before the group existed; readers take a missing ``supply`` as ``respawn``.
+    """
     d = to_dict(cfg)
     d.pop("store")
+    if d["supply"] == to_dict(ForageConfig())["supply"]:
+        d.pop("supply")
     return d
 
 
@@ -394,6 +422,7 @@ def validate(cfg: ForageConfig) -> None:
         raise ConfigError("store.root", cfg.store.root, "must be a non-empty path")
     _validate_algorithm(cfg)
     _validate_swarm(cfg)
+    _validate_supply(cfg)
     _validate_timing(cfg)
     _validate_geometry(cfg)
 
@@ -448,6 +477,45 @@ def _validate_swarm(cfg: ForageConfig) -> None:
         raise ConfigError("swarm.capability", sw.capability, "low must be <= high")
     if _number("swarm.object_radius", sw.object_radius) <= 0:
         raise ConfigError("swarm.object_radius", sw.object_radius, "must be > 0")
+
+
+def supply_per_type(value: Any, key: str, default: tuple) -> tuple:
+    """A supply value (``supply.rate``, ``supply.initial``) as one value per object type; null
+    gives ``default``."""
+    if value is None:
+        return default
+    if isinstance(value, (list, tuple)):
+        if len(value) != 2:
+            raise ConfigError(key, value, "give one value or a list of two (one per object type)")
+        return tuple(value)
+    return (value, value)
+
+
+def _validate_supply(cfg: ForageConfig) -> None:
+    """The object supply (docs/model.md sec. 1): the paper's respawn, or appearances at a rate."""
+    sp = cfg.supply
+    if sp.name not in SUPPLIES:
+        raise ConfigError("supply.name", sp.name, f"unknown supply; valid: {', '.join(SUPPLIES)} (select it with supply=rate)")
+    if sp.name == "respawn":
+        for key in ("rate", "initial"):
+            if getattr(sp, key) is not None:
+                raise ConfigError(f"supply.{key}", getattr(sp, key), "applies only to supply=rate (a respawned "
+                                  "object reappears at once; select the rate supply with supply=rate)")
+        return
+    if sp.rate is None:
+        raise ConfigError("supply.rate", None, "supply=rate needs supply.rate, objects per second per type (one number or [t1, t2])")
+    listed = lambda key, v, k: f"{key}[{k}]" if isinstance(v, (list, tuple)) else key
+    for k, r in enumerate(supply_per_type(sp.rate, "supply.rate", ())):
+        key = listed("supply.rate", sp.rate, k)
+        if _number(key, r) < 0:
+            raise ConfigError(key, r, "must be >= 0 (objects per second)")
+    initial = supply_per_type(sp.initial, "supply.initial", tuple(cfg.swarm.objects))
+    for k, n in enumerate(initial):
+        key = listed("supply.initial", sp.initial, k)
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ConfigError(key, n, "must be a non-negative integer (objects on the floor at the start)")
+        if n > cfg.swarm.objects[k]:
+            raise ConfigError(key, n, f"must be <= swarm.objects[{k}] ({cfg.swarm.objects[k]}), the most of that type on the floor")
 
 
 def _validate_timing(cfg: ForageConfig) -> None:
@@ -553,6 +621,9 @@ class Model:
     leave_rule: str
     pickup_rule: Optional[str]
     assign: str
+    supply: str = "respawn"
+    supply_rate: tuple[float, float] = (0.0, 0.0)
+    supply_initial: Optional[tuple[int, int]] = None
 
     @classmethod
     def from_config(cls, cfg: ForageConfig) -> "Model":
@@ -577,19 +648,31 @@ class Model:
             leave_rule=alg.leave.rule,
             pickup_rule=pk.rule if modified else None,
             assign=alg.assign,
+            supply=cfg.supply.name,
+            supply_rate=tuple(float(r) for r in supply_per_type(cfg.supply.rate, "supply.rate", (0.0, 0.0))),
+            supply_initial=tuple(int(n) for n in supply_per_type(cfg.supply.initial, "supply.initial", tuple(cfg.swarm.objects))),
         )
+
+    @property
+    def object_slots(self) -> tuple[int, int]:
+        """Object rows per type: ``swarm.objects``; under ``supply=rate`` N more, so that a new
+        object always finds a row that is neither on the floor nor carried."""
+        if self.supply == "rate":
+            return (self.n_objects[0] + self.n_robots, self.n_objects[1] + self.n_robots)
+        return self.n_objects
 
     def shape_key(self) -> tuple:
         """Runs whose models share this key can run in one batch, whatever their other values:
         it holds what fixes array shapes and the code path (robots, objects per type, steps,
         recording, algorithm, rules, arena shape) and the contact geometry the neighbour search
-        is built for (robot and object radii, clearance). Everything else (probabilities, rules'
-        parameters, speed, heading noise, search time, arena and nest size, capability range,
-        dt at equal steps) may differ per trial (docs/performance.md, mixed batches)."""
+        is built for (robot and object radii, clearance), and the supply with its initial objects.
+        Everything else (probabilities, rules' parameters, speed, heading noise, search time,
+        arena and nest size, capability range, dt at equal steps, supply rate) may differ per
+        trial (docs/performance.md, mixed batches)."""
         c = self.cfg
         return (self.n_robots, self.n_objects, self.n_steps, self.record_every, self.modified,
                 self.pickup_per_attempt, c.arena.shape, self.leave_rule, self.pickup_rule, self.assign,
-                c.robot.radius, c.swarm.object_radius, c.robot.clearance)
+                c.robot.radius, c.swarm.object_radius, c.robot.clearance, self.supply, self.supply_initial)
 
     def batch_key(self) -> str:
         """Runs whose model differs only in the seed share this key and can run as one batch."""

@@ -1,7 +1,8 @@
 """The phases of one control step (paper Sec. II and IV), one function each.
 
 ``step`` calls them in the paper's order: ``leave``, ``sense``, ``pick_up``, ``move_searching``,
-``move_returning``, ``advance``, ``timeout``, ``arrive`` (which calls ``respawn``). Each phase
+``move_returning``, ``advance``, ``timeout``, ``arrive``, ``deliver`` (which calls ``respawn``
+under the paper's supply) and, under ``supply=rate``, ``appear``. Each phase
 is a function of the parameters (``Params``), the state (``state.Swarm``, updated in place), the
 world around it (``World``: objects and their contact index, placement pools, the logs) and its
 inputs (draws, contacts), and returns what a later phase needs as a small explicit result.
@@ -16,8 +17,8 @@ transitions (leave, pick-up, time-out, arrival, bounce, contact while returning)
 index list of the robots concerned, not on whole-batch masks, and the contact queries skip the
 robots proven clear (``sense``): a robot whose nearest floor object was at distance D at step s
 moves at most one step length a step, so it cannot touch an object before step
-s + floor((D - reach) / step length); objects only appear at respawns, which reset the bound of
-the robots near the new object. Skipping a query therefore never changes a result.
+s + floor((D - reach) / step length); objects only appear at respawns and appearances (``_put``),
+which reset the bound of the robots near the new object. Skipping a query therefore never changes a result.
 """
 from __future__ import annotations
 
@@ -72,6 +73,8 @@ class Params:
     place_dist: float            # respawn: minimum distance between object centres
     clear_rate: np.ndarray       # (K,) steps per metre of approach, shrunk by 1e-9 so rounding never overstates it
     clear_offset: np.ndarray     # (K,) steps to cover the object reach, plus one for safety (module docstring)
+    respawn: bool = True         # supply=respawn (Sec. III-A); False: supply=rate, objects by ``appear``
+    cap: tuple = ()              # supply=rate: most objects per type on the floor (swarm.objects)
 
 
 @dataclass
@@ -501,18 +504,66 @@ def _place(par: Params, world: World, b):
     return np.stack([px, py], axis=1)
 
 
-def respawn(par: Params, st: Swarm, world: World, step: int, bs, js):
-    """Sec. III-A: a delivered object reappears at a random free place, same type.
-
-    Deliveries are placed in order within a trial (each sees the ones before it) and in
-    parallel across trials: round r places the r-th delivery of every trial that has one.
+def deliver(par: Params, st: Swarm, world: World, step: int, bs, js):
+    """Sec. III-A: the deliveries are counted; under the paper's supply the object reappears at
+    once (``respawn``); under ``supply=rate`` it leaves the arena (its slot is free again for a
+    new object of ``appear``).
 
     Args:
         bs: (D,) ascending trial of each delivery; js: (D,) local object delivered.
     """
+    np.add.at(world.delivered, (bs, world.objects.kind[js] - 1), 1)
+    if par.respawn:
+        respawn(par, st, world, step, bs, js)
+
+
+def respawn(par: Params, st: Swarm, world: World, step: int, bs, js):
+    """Sec. III-A: a delivered object reappears at a random free place, same type."""
+    _put(par, st, world, step, bs, js)
+
+
+def appear(par: Params, st: Swarm, world: World, step: int, counts):
+    """Beyond the paper (docs/model.md sec. 1, ``supply=rate``): new objects at random free places.
+
+    ``counts`` (B, 2) are the step's Poisson draws of appearances per trial and type. While fewer
+    than ``swarm.objects`` of a type lie on the floor, that many appear, at most as many as the
+    floor lacks (the process is blocked at the cap). A type has ``swarm.objects`` + N object
+    slots, so one that is neither on the floor nor carried is always there for a new object: it
+    takes the lowest such slot, type 1 before type 2.
+    """
+    bk = counts.nonzero()
+    if bk[0].size == 0:
+        return
+    objs = world.objects
+    N = st.n_robots
+    bs, js = [], []
+    for b, k in zip(*(v.tolist() for v in bk)):
+        of_type = objs.kind == k + 1
+        room = par.cap[k] - np.count_nonzero(objs.on_floor[b] & of_type)
+        n = min(int(counts[b, k]), room)
+        if n <= 0:
+            continue
+        rows = slice(b * N, (b + 1) * N)
+        held = np.zeros(of_type.size, bool)
+        held[st.carried[rows][st.carrying[rows] > 0]] = True
+        free = (of_type & ~objs.on_floor[b] & ~held).nonzero()[0]
+        bs.append(np.full(n, b, np.int64))
+        js.append(free[:n].astype(np.int64))
+    if bs:
+        _put(par, st, world, step, np.concatenate(bs), np.concatenate(js))
+
+
+def _put(par: Params, st: Swarm, world: World, step: int, bs, js):
+    """Objects ``js`` of trials ``bs`` onto the floor at random free places, logged as placed.
+
+    Objects are placed in order within a trial (each sees the ones before it) and in parallel
+    across trials: round r places the r-th object of every trial that has one.
+
+    Args:
+        bs: (D,) ascending trial of each object; js: (D,) local object.
+    """
     objs = world.objects
     M, N = objs.on_floor.shape[1], st.n_robots
-    np.add.at(world.delivered, (bs, objs.kind[js] - 1), 1)
     rank = np.arange(bs.size) - np.searchsorted(bs, bs)
     near = []
     for r in range(int(rank.max()) + 1):
@@ -570,4 +621,6 @@ def step(par: Params, st: Swarm, world: World, t: int, u) -> None:
         log.events(ARRIVE, t, ai, atype, aobj, st)
         d = atype > 0
         if np.count_nonzero(d):
-            respawn(par, st, world, t, world.trial[ai[d]], aobj[d].astype(np.int64))   # Sec. III-A
+            deliver(par, st, world, t, world.trial[ai[d]], aobj[d].astype(np.int64))   # Sec. III-A
+    if u.supply is not None:
+        appear(par, st, world, t, u.supply)                             # supply=rate (docs/model.md)

@@ -6,8 +6,9 @@ headings are (2, K) coordinate rows (one numpy call moves or clamps both coordin
 trial. Units: metres, control steps. Observers get ``Swarm.view()``: (B, N, ...) copies.
 
 Invariants (checked by the tests): robots stay in the arena; resting robots are in the nest;
-an object is either on the floor or carried by exactly one robot, so the count per type is
-constant; P1 and P_obj-k stay within their bounds.
+an object is either on the floor or carried by exactly one robot; under the paper's supply the count per type is
+constant (under ``supply=rate`` at most ``swarm.objects`` per type lie on the floor); P1 and
+P_obj-k stay within their bounds.
 """
 from __future__ import annotations
 

@@ -8,7 +8,9 @@ are not imported here.
 
 Randomness: trial ``b`` owns ``SeedSequence(seeds[b])``, spawned into three streams: ``init``
 (capabilities, start positions, first objects), ``step`` (a fixed 5 uniforms per robot per
-step, drawn in blocks) and ``respawn`` (new object positions, consumed only at deliveries). The
+step, drawn in blocks) and ``respawn`` (new object positions, consumed only at deliveries, or at
+appearances under ``supply=rate``, whose Poisson counts per step and type come from a fourth
+child, spawn key 3, drawn for the whole run at the start). The
 values a trial sees never depend on the other trials of the batch, so a trial's records are
 identical alone or at any position of any batch, mixed or not.
 
@@ -65,6 +67,7 @@ class Draws(NamedTuple):
     noise: tuple
     bounce: np.ndarray
     pick: np.ndarray
+    supply: Optional[np.ndarray] = None   # (B, 2) appearances per trial and type (supply=rate), else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -130,12 +133,22 @@ class _FloorPools:
 class _Streams:
     """Per-trial generators; step draws come in blocks of ``block`` steps."""
 
-    def __init__(self, seeds: Sequence[int], n_robots: int, block: int):
+    def __init__(self, seeds: Sequence[int], n_robots: int, block: int, supply: Optional[Sequence[Model]] = None):
         children = [np.random.SeedSequence(int(s)).spawn(3) for s in seeds]
         self.init = [np.random.Generator(np.random.PCG64(c[0])) for c in children]
         self.step = [np.random.Generator(np.random.PCG64(c[1])) for c in children]
         self.respawn = [np.random.Generator(np.random.PCG64(c[2])) for c in children]
         self.n = n_robots
+        # supply=rate: the appearances of every step, (n_steps, B, 2), from a fourth stream
+        # (spawn key 3, so the other three are those of any supply). Placement positions come
+        # from the ``respawn`` stream, which the rate supply does not otherwise use.
+        self.supply = None
+        if supply is not None:
+            counts = []
+            for s, m in zip(seeds, supply):
+                g = np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(s)).spawn(4)[3]))
+                counts.append(g.poisson(np.multiply(m.supply_rate, m.cfg.timing.dt), size=(m.n_steps, 2)).astype(np.int32))
+            self.supply = np.stack(counts, axis=1)
         # Any block length gives the same numbers; cap it so a block stays a few tens of MB.
         self.block = max(1, min(block, _BLOCK_ELEMENTS // (9 * max(1, len(seeds) * n_robots))))
 
@@ -289,6 +302,7 @@ def params(models: Sequence[Model]) -> Params:
         r_object=r_object, wall_margin=rb.radius + rb.clearance,
         place_dist=2 * m0.cfg.swarm.object_radius + rb.clearance,
         clear_rate=rate, clear_offset=r_object * rate + 1,
+        respawn=m0.supply == "respawn", cap=m0.n_objects,
     )
 
 
@@ -307,7 +321,8 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
     """
     m0 = models[0]
     B, N = len(streams.init), m0.n_robots
-    kinds = np.array([1] * m0.n_objects[0] + [2] * m0.n_objects[1], dtype=np.int8)
+    slots = m0.object_slots
+    kinds = np.array([1] * slots[0] + [2] * slots[1], dtype=np.int8)
     M = len(kinds)
     cap = np.empty((B, N, 2))
     pos = np.empty((B, N, 2))
@@ -319,7 +334,18 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
         a = rng.random(N) * 2 * np.pi
         head[b] = np.stack([np.cos(a), np.sin(a)], axis=-1)
     # Each trial's objects come next in its own stream, so all trials can be placed together.
-    opos = _place_initial_batch(arenas, streams.init, M, m0.cfg.swarm.object_radius, m0.cfg.robot.clearance)
+    # supply=rate starts with supply.initial objects per type, in the first slots of each type;
+    # the other slots are off the floor (position 0, never read).
+    n0 = m0.supply_initial
+    on_floor = np.zeros(M, bool)
+    on_floor[:n0[0]] = True
+    on_floor[slots[0]:slots[0] + n0[1]] = True
+    if on_floor.all():
+        opos = _place_initial_batch(arenas, streams.init, M, m0.cfg.swarm.object_radius, m0.cfg.robot.clearance)
+    else:
+        opos = np.zeros((B, M, 2))
+        if on_floor.any():
+            opos[:, on_floor] = _place_initial_batch(arenas, streams.init, int(on_floor.sum()), m0.cfg.swarm.object_radius, m0.cfg.robot.clearance)
     K = B * N
     zeros = lambda *s, dt=np.int64: np.zeros((K,) + s, dtype=dt)
     if m0.modified:
@@ -337,7 +363,7 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
         trips=zeros(), successes=zeros(), failures=zeros(),
         clear_until=np.where(phase == RESTING, np.inf, -np.inf), robot_clear_until=np.full(K, -np.inf),
     )
-    return swarm, Objects(pos=opos, kind=kinds, on_floor=np.ones((B, M), bool))
+    return swarm, Objects(pos=opos, kind=kinds, on_floor=np.repeat(on_floor[None], B, axis=0))
 
 
 def _check_finite(st: Swarm, objs: Objects, step: int, seeds: Sequence[int], modified: bool) -> None:
@@ -380,7 +406,8 @@ def _draws(streams: _Streams, noise, n_steps: int):
         ang = (2 * u[:, U_NOISE] - 1) * noise
         cos, sin = np.cos(ang), np.sin(ang)
         for k in range(blk):
-            yield step, Draws(u[k, U_LEAVE], u[k, U_TYPE], (cos[k], sin[k]), u[k, U_BOUNCE], u[k, U_PICK])
+            supply = None if streams.supply is None else streams.supply[step - 1]
+            yield step, Draws(u[k, U_LEAVE], u[k, U_TYPE], (cos[k], sin[k]), u[k, U_BOUNCE], u[k, U_PICK], supply)
             step += 1
 
 
@@ -392,7 +419,8 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
     # the robot stays clear of objects.
     cell = par.r_object + neighbours.OBJECT_CELL_STEPS * float(par.step_len.max())
     log = Log(N, M)
-    log.objects(np.arange(B * M), 0, objs.pos.reshape(-1, 2).copy(), PLACED)
+    g = np.flatnonzero(objs.on_floor.reshape(-1))
+    log.objects(g, 0, objs.pos.reshape(-1, 2)[g].copy(), PLACED)
     return World(
         arena=_row_arena(arenas, N), objects=objs,
         index=neighbours.ObjectContacts(objs.pos, objs.on_floor, par.r_object, max(a.half for a in arenas), cell=cell),
@@ -423,7 +451,7 @@ def run(model, seeds: Sequence[int], block: int = 128,
     m0 = models[0]
     arenas = [Arena.from_config(m.cfg.arena) for m in models]
     par = params(models)
-    streams = _Streams(seeds, m0.n_robots, block)
+    streams = _Streams(seeds, m0.n_robots, block, models if m0.supply == "rate" else None)
     st, objs = init(models, streams, arenas)
     B, N = st.n_trials, st.n_robots
     world = _world(m0, par, objs, arenas, streams, N)

@@ -112,6 +112,9 @@ ROLLOUTS = {
     "crowded": (("+experiment=set2", "arena.side=1.6", "swarm.robots=30", "swarm.objects=[12,12]",
                  "swarm.capability=[0.8,1.0]", "algorithm.leave.p_initial=0.08",
                  "timing.duration=60", "timing.search_time=10"), (0, 1)),
+    # supply=rate (docs/model.md sec. 1): appearances, a floor below the cap, objects leaving.
+    "set2-rate": (("+experiment=set2", "supply=rate", "supply.rate=[0.1,0.4]", "supply.initial=[3,10]",
+                   "timing.duration=120"), (0, 1)),
 }
 
 
@@ -150,6 +153,9 @@ STORE_RUNS = {
                                 "algorithm.leave.delta=0.002", "algorithm.pickup.delta=0.004"), (0, 1)),
     "set2-uniform": (("+experiment=set2", "algorithm.assign=uniform", "algorithm.pickup.rule=fixed",
                       "algorithm.pickup.update=trip"), (0, 1)),
+    # The rate supply (docs/model.md sec. 1) in both experiment sets.
+    "set1-rate": (("+experiment=set1", "supply=rate", "supply.rate=0.1", "supply.initial=0"), (0, 1)),
+    "set2-rate": (("+experiment=set2", "supply=rate", "supply.rate=[0.2,0.05]", "algorithm.pickup.update=trip"), (0, 1)),
 }
 
 

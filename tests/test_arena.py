@@ -55,7 +55,7 @@ def test_samplers_respect_floor_and_nest(arena):
 # ---------------------------------------------------------------------------------------------
 # Invariants at every step of seeded runs (state after each step, via trial.run's observer).
 
-NAMES = ["set1", "set2", "set2-trip", "set2-circle", "crowded"]
+NAMES = ["set1", "set2", "set2-trip", "set2-circle", "crowded", "set2-rate"]
 
 
 def _arena(ro) -> Arena:

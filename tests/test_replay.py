@@ -24,9 +24,10 @@ import pytest
 from forage import rules, store
 
 EXPERIMENTS = ["set1", "set2", "set2-trip", "narrow", "narrow-trip", "set1-constant", "set1-fixed", "set2-constant",
-               "set2-uniform"]
+               "set2-uniform", "set1-rate", "set2-rate"]
 MODES = {"set1": None, "set2": "attempt", "set2-trip": "trip", "narrow": "attempt", "narrow-trip": "trip",
-         "set1-constant": None, "set1-fixed": None, "set2-constant": "attempt", "set2-uniform": "trip"}
+         "set1-constant": None, "set1-fixed": None, "set2-constant": "attempt", "set2-uniform": "trip",
+         "set1-rate": None, "set2-rate": "trip"}
 CODE = {"leave": "L", "pickup_failure": "F", "pickup_success": "S", "timeout": "T", "arrive": "A"}
 # A robot's life: trips "leave, failed attempts, then a success or a timeout, then arrive"; the
 # trial may end during the last trip.

@@ -14,11 +14,12 @@ from forage.config import Model
 from forage.state import RESTING, SEARCHING
 from conftest import SHORT
 
-NAMES = ["set1", "set2", "set2-trip", "set2-circle", "crowded"]
+NAMES = ["set1", "set2", "set2-trip", "set2-circle", "crowded", "set2-rate"]
+RESPAWN = [n for n in NAMES if n != "set2-rate"]   # supply=respawn: the object count is constant
 KINDS = {name: i for i, name in enumerate(trial.EVENT_KINDS)}
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", RESPAWN)
 def test_objects_per_type_are_conserved_at_every_step(rollout, name):
     ro = rollout(name)
     for k in (1, 2):
@@ -88,7 +89,7 @@ def test_two_robots_grabbing_one_object_in_one_step(compose, monkeypatch):
     assert ev["robot"][first & (ev["kind"] == KINDS["pickup_success"])].tolist() == [0]
 
 
-@pytest.mark.parametrize("name", ["set2", "set2-trip", "set2-circle", "crowded"])
+@pytest.mark.parametrize("name", ["set2", "set2-trip", "set2-circle", "crowded", "set2-rate"])
 def test_modified_robots_carry_only_their_assigned_type(rollout, name):
     ro = rollout(name)
     carrying = ro.carrying > 0
