@@ -9,7 +9,7 @@ OUT ?= outputs
 SEEDS ?= 20
 PYTEST_ARGS ?=
 
-.PHONY: help install test reproduce sweeps convergence figures check-outputs verify beyond baselines regime bench clean
+.PHONY: help install test reproduce sweeps convergence figures check-outputs verify beyond baselines adaptation regime bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -55,6 +55,11 @@ baselines: install ## learning rules vs baselines over N = 5..40, $(SEEDS) seeds
 	$(BIN)/python -m pipelines.baselines run --store $(STORE) --seeds $(SEEDS)
 	$(BIN)/python -m pipelines.baselines analyse --store $(STORE) --out $(OUT)/baselines
 
+adaptation: sweeps ## when adaptation pays: VDR vs the best fixed P1 over N = 2..80, 4 supplies, 2 speeds, $(SEEDS) seeds (~15-20 min on 2 cores)
+	$(BIN)/python -m pipelines.adaptation run --store $(STORE) --seeds $(SEEDS)
+	$(BIN)/python -m pipelines.adaptation analyse --store $(STORE) --out $(OUT)
+	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
+
 CELLS ?= 64
 regime: sweeps ## where the claims hold: $(CELLS) design cells + the defaults, $(SEEDS) seeds, 5 x the paper's duration (~9 min on 2 cores)
 	$(BIN)/python -m pipelines.regime run --store $(STORE) --cells $(CELLS) --seeds $(SEEDS)
@@ -65,4 +70,4 @@ bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
 	$(BIN)/python bench/bench.py
 
 clean: ## remove generated outputs (keeps .venv)
-	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra outputs/animation outputs/regime outputs/baselines
+	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra outputs/animation outputs/regime outputs/baselines outputs/adaptation

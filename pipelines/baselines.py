@@ -22,26 +22,26 @@ Only this subcommand imports the simulator; ``analyse`` reads the store only.
 
 - ``efficiency.parquet`` (and ``.csv``): one row per run: run_id, experiment, cell, rule
   (``algorithm.leave.rule``), assign (``algorithm.assign``; null for Set I, which has no types),
-  variant (rule for Set I, ``vdr/<assign>`` for Set II), n_robots, seed, delivered
-  (delivered_1 + delivered_2), robot_seconds_out, efficiency, net_energy, energy_per_item.
-  robot_seconds_out is the time the robots spent outside the nest: per robot, from each
-  ``leave`` event to the next ``arrive`` (or to the run's end, step ``n_steps``), in steps times
-  dt. efficiency = delivered / robot_seconds_out (items per robot-second outside: already a
-  per-robot rate). net_energy = E delivered - robot_seconds_out (robot-seconds).
+  variant (rule for Set I, ``vdr/<assign>`` for Set II), n_robots, seed, and at the run's full
+  duration, as defined and computed by ``pipelines.efficiency``: delivered (delivering
+  ``arrive`` events, = delivered_1 + delivered_2), robot_seconds_out (per robot, from each
+  ``leave`` to the next ``arrive``, or to the run's end), robot_seconds_searching and
+  robot_seconds_returning (its two parts, split at the ``pickup_success`` or ``timeout``),
+  efficiency = delivered / robot_seconds_out (items per robot-second outside: already a
+  per-robot rate), net_energy = E delivered - robot_seconds_out (robot-seconds), energy_per_item.
 - ``summary.csv``: per (experiment, variant, cell, n_robots): runs, mean efficiency and its
   95 % run-bootstrap interval (``BOOTSTRAP`` resamples of the runs, seeded).
 - ``verdicts.md`` / ``.parquet`` / ``.csv``: per comparison and (cell, N), a one-sided
   Mann-Whitney U test over runs that the first variant's efficiency is higher; ``reproduced``
   when p < ``ALPHA`` (the claim "adaptation increases efficiency over a fixed P1" is the row
-  ``vdr > fixed``; ``constant > fixed`` and ``vdr/uniform > vdr/proportional`` beside it).
+  ``vdr > fixed``; ``constant > fixed`` beside it; in Set II the claim "the paper's proportional
+  assignment beats a fair coin" is the row ``vdr/proportional > vdr/uniform``).
 - ``efficiency.png``: mean efficiency against N per variant, one panel per (experiment, cell),
   seaborn's 95 % bootstrap interval over runs.
 
-E (``ENERGY_PER_ITEM``, ``--energy-per-item``) follows the energy convention of the ARGoS
-foraging example (argos3-examples, ``experiments/foraging.argos``): a gain of 1000 per item and a
-cost of 1 per walking robot per control step at 10 steps per second, i.e. 100 robot-seconds
-outside per item; forage's control step is the same 0.1 s. net_energy > 0: the items repaid the
-time spent searching.
+E (``--energy-per-item``, default ``ENERGY_PER_ITEM`` = 100 robot-seconds per item) follows the
+energy convention of the ARGoS foraging example; ``pipelines.efficiency`` gives its derivation.
+net_energy > 0: the items repaid the time spent outside.
 """
 from __future__ import annotations
 
@@ -58,9 +58,9 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from forage import store
-
 from .configs import compose, copy, finish, put
+from .efficiency import ENERGY_PER_ITEM
+from .efficiency import read as read_efficiency
 from .load import MissingData
 
 log = logging.getLogger(__name__)
@@ -72,13 +72,13 @@ VARIANTS = {"baselines_set1": ("algorithm.leave.rule", ("vdr", "constant", "fixe
             "baselines_set2": ("algorithm.assign", ("proportional", "uniform"))}
 # The paper's density at N = 15 (Tables I, V; arena/square.yaml).
 PAPER_N, PAPER_OBJECTS, PAPER_SIDE, PAPER_NEST = 15, (30, 35), 3.0, 0.3
-ENERGY_PER_ITEM = 100.0                         # robot-seconds per item (ARGoS foraging example)
 ALPHA = 0.05
 BOOTSTRAP = 2000
 COMPARISONS = (("baselines_set1", "vdr", "fixed"), ("baselines_set1", "constant", "fixed"),
-               ("baselines_set2", "vdr/uniform", "vdr/proportional"))
+               ("baselines_set2", "vdr/proportional", "vdr/uniform"))
 COLUMNS = ["run_id", "experiment", "cell", "rule", "assign", "variant", "n_robots", "seed", "delivered",
-           "robot_seconds_out", "efficiency", "net_energy", "energy_per_item"]
+           "robot_seconds_out", "robot_seconds_searching", "robot_seconds_returning", "efficiency", "net_energy",
+           "energy_per_item"]
 
 
 def scaled(n: int) -> dict:
@@ -124,72 +124,27 @@ def run(root: str, seeds: int, n_robots: Sequence[int] = N_ROBOTS, duration: Opt
     return counts
 
 
-def seconds_out(events: pd.DataFrame, n_steps: pd.Series, dt: pd.Series) -> pd.Series:
-    """Robot-seconds outside the nest per run: sum over trips of (next arrive or n_steps) - leave.
-
-    A robot's trips alternate ``leave``, ``arrive``; the last may still be open at the end, so per
-    robot the steps outside are sum(arrive steps) - sum(leave steps) + n_steps (#leave - #arrive).
-
-    Args:
-        events: run_id, robot, seq, step, kind (other kinds are ignored).
-        n_steps, dt: per run, indexed by run_id.
-    Raises:
-        ValueError: a robot's leave and arrive events do not alternate.
-    """
-    ev = events[events["kind"].isin(["leave", "arrive"])].sort_values(["run_id", "robot", "seq"])
-    is_leave = (ev["kind"] == "leave").to_numpy()
-    prev_same = (ev["run_id"].shift() == ev["run_id"]) & (ev["robot"].shift() == ev["robot"])
-    prev_leave = pd.Series(is_leave, index=ev.index).shift(fill_value=False)
-    broken = np.where(prev_same, prev_leave == is_leave, ~is_leave)   # a robot starts in the nest
-    if broken.any():
-        row = ev[broken].iloc[0]
-        raise ValueError(f"run {row.run_id} robot {row.robot}: {row.kind} at seq {row.seq} breaks leave/arrive alternation")
-    signed = np.where(is_leave, -ev["step"].to_numpy(np.int64), ev["step"].to_numpy(np.int64))
-    open_trips = np.where(is_leave, 1, -1)
-    g = pd.DataFrame({"run_id": ev["run_id"].to_numpy(), "s": signed, "o": open_trips}).groupby("run_id")[["s", "o"]].sum()
-    g = g.reindex(n_steps.index, fill_value=0)
-    return ((g["s"] + g["o"] * n_steps) * dt).rename("robot_seconds_out")
-
-
 def efficiency(root, energy_per_item: float = ENERGY_PER_ITEM) -> pd.DataFrame:
-    """One row per complete run of the baselines experiments (``COLUMNS``).
+    """One row per complete run of the baselines experiments (``COLUMNS``), at its full duration.
 
     Raises:
         MissingData: no run of either experiment in the store, or a corrupt or incomplete run.
     """
     frames = []
     for name in EXPERIMENTS:
-        only = [("experiment", "==", name)]
         try:
-            runs = store.read(root, "runs", filters=only, strict=True,
-                              columns=["run_id", "seed", "config", "n_steps", "dt", "delivered_1", "delivered_2", "n_robots"])
-        except store.StoreError as e:
-            raise MissingData(f"experiment '{name}' in {root}: {e}") from e
-        if runs.empty:
-            raise MissingData(f"store {root} has no runs of experiment '{name}'; make them with: "
-                              f"python -m pipelines.baselines run --store {root}")
-        events = store.read(root, "events", filters=only + [("run_id", "in", list(runs["run_id"]))], strict=True,
-                            columns=["run_id", "robot", "seq", "step", "kind"])
-        runs = runs.set_index("run_id")
-        cfg = [json.loads(c) for c in runs["config"]]
-        modified = [c["algorithm"]["name"] == "modified" for c in cfg]
-        df = pd.DataFrame({
-            "run_id": runs.index, "experiment": name,
-            "cell": [next((k for k, v in CELLS.items() if math.isclose(v, c["robot"]["speed"])), f"speed={c['robot']['speed']}")
-                     for c in cfg],
-            "rule": [c["algorithm"]["leave"]["rule"] for c in cfg],
-            "assign": [c["algorithm"]["assign"] if m else None for c, m in zip(cfg, modified)],
-            "n_robots": runs["n_robots"].to_numpy(np.int64), "seed": runs["seed"].to_numpy(np.int64),
-            "delivered": (runs["delivered_1"] + runs["delivered_2"]).to_numpy(np.int64),
-            "robot_seconds_out": seconds_out(events, runs["n_steps"], runs["dt"]).to_numpy(float),
-        })
+            df = read_efficiency(root, name, energy_per_item=energy_per_item)
+        except MissingData as e:
+            raise MissingData(f"{e}; for the baselines' whole design: python -m pipelines.baselines run --store {root}") from e
+        cfg = [json.loads(c) for c in df["config"]]
+        df["cell"] = [next((k for k, v in CELLS.items() if math.isclose(v, c["robot"]["speed"])),
+                           f"speed={c['robot']['speed']}") for c in cfg]
+        df["rule"] = [c["algorithm"]["leave"]["rule"] for c in cfg]
+        # Set I (the original algorithm) has no object types, hence no assignment.
+        df["assign"] = [c["algorithm"]["assign"] if c["algorithm"]["name"] == "modified" else None for c in cfg]
         df["variant"] = np.where(df["assign"].isna(), df["rule"], df["rule"] + "/" + df["assign"].fillna(""))
         frames.append(df)
     df = pd.concat(frames, ignore_index=True)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        df["efficiency"] = np.where(df["robot_seconds_out"] > 0, df["delivered"] / df["robot_seconds_out"], np.nan)
-    df["net_energy"] = energy_per_item * df["delivered"] - df["robot_seconds_out"]
-    df["energy_per_item"] = float(energy_per_item)
     return df[COLUMNS].sort_values(["experiment", "variant", "cell", "n_robots", "seed"]).reset_index(drop=True)
 
 

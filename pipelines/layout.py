@@ -8,6 +8,8 @@ Under ``out``::
     report/index.html, report/index.md       every figure, its caption, its numbers, the verdicts
     regime/cells.parquet, regime.json,       the regime study (pipelines.regime): cells, figures and the
     regime/section.md, regime/*.png          report section "Where the paper's claims hold"
+    adaptation/efficiency.parquet, gain.parquet, the adaptation study (pipelines.adaptation): per-run
+    adaptation/section.md, adaptation/*.png  efficiency, gains, figures, section "When adaptation pays"
 
 Figures of the paper keep its numbering for ``set1`` and ``set2``; any other experiment gets
 the same figures named ``<kind>_<experiment>.png``. The figures beyond the paper are named
@@ -63,6 +65,10 @@ def summary_path(out, experiment: str) -> Path:
 
 def regime_dir(out) -> Path:
     return Path(out) / "regime"
+
+
+def adaptation_dir(out) -> Path:
+    return Path(out) / "adaptation"
 
 
 def report_dir(out) -> Path:

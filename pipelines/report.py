@@ -164,6 +164,16 @@ NO_REGIME = ("## Where the paper's claims hold\n\nNot computed for this report: 
              "and adds this section (`make reproduce` adds the convergence at the defaults).\n")
 
 
+NO_ADAPTATION = ("## When adaptation pays\n\nNot computed for this report: `make adaptation` runs the study "
+                 "of the VDR against the best fixed P1 over group size and object supply and adds this section.\n")
+
+
+def adaptation_section(out) -> str:
+    """The section written by ``pipelines.adaptation analyse`` (``adaptation/section.md``), or a note that it is absent."""
+    path = layout.adaptation_dir(out) / "section.md"
+    return path.read_text() if path.is_file() else NO_ADAPTATION
+
+
 def regime_section(out) -> str:
     """The section written by ``pipelines.regime analyse`` (``regime/section.md``), or a note that it is absent."""
     path = layout.regime_dir(out) / "section.md"
@@ -256,7 +266,7 @@ def write(out, experiments: list[str]) -> list[Path]:
     d = layout.report_dir(out)
     d.mkdir(parents=True, exist_ok=True)
     md, page = d / "index.md", d / "index.html"
-    section = regime_section(out)
+    section = regime_section(out).rstrip("\n") + "\n\n" + adaptation_section(out)
     md.write_text(markdown(summaries, section))
     page.write_text(html_page(summaries, section))
     return [md, page]

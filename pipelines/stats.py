@@ -738,3 +738,30 @@ def trips_needed(q, k: int, level: float = 0.5, n_max: int = 10000) -> np.ndarra
     reached = _run_probability_path(qs, int(k), int(n_max)) >= level
     first = np.where(reached.any(axis=0), np.argmax(reached, axis=0), np.inf)
     return first[inv].reshape(q_arr.shape)
+
+
+def two_sample_bootstrap_ci(x, y, statistic, rng: np.random.Generator, n_boot: int = 2000,
+                            level: float = 0.95) -> dict:
+    """Percentile bootstrap CI of ``statistic(mean x, mean y)``, the runs of each sample
+    resampled with replacement, independently (two independent groups of runs).
+
+    Args:
+        x: (R,) per-run values of one group; y: (S,) of the other.
+        statistic: maps (mean x, mean y) arrays to values, vectorised (ratio, difference).
+    Returns:
+        dict of estimate, low, high (NaN when a group is empty, the estimate is not finite, or
+        no replicate is; non-finite replicates are left out of the percentiles).
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if not len(x) or not len(y):
+        return {"estimate": math.nan, "low": math.nan, "high": math.nan}
+    mx = x[rng.integers(0, len(x), size=(n_boot, len(x)))].mean(axis=1)
+    my = y[rng.integers(0, len(y), size=(n_boot, len(y)))].mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reps = np.asarray(statistic(mx, my), float)
+        est = float(statistic(x.mean(), y.mean()))
+    est = est if math.isfinite(est) else math.nan      # a ratio over a zero mean is undefined
+    ok = reps[np.isfinite(reps)]
+    a = (1 - level) / 2
+    low, high = (np.quantile(ok, [a, 1 - a]) if len(ok) else (math.nan, math.nan))
+    return {"estimate": est, "low": float(low), "high": float(high)}

@@ -1,4 +1,4 @@
-"""pipelines.baselines: the design, robot-seconds outside the nest, the efficiency table, verdicts."""
+"""pipelines.baselines: the design, the efficiency table (from pipelines.efficiency), verdicts."""
 import json
 import math
 
@@ -7,14 +7,7 @@ import pandas as pd
 import pytest
 
 from forage import store
-from pipelines import baselines
-
-
-def _events(rows):
-    """A hand-made events frame: (run_id, robot, step, kind) in order; seq numbered per run."""
-    df = pd.DataFrame(rows, columns=["run_id", "robot", "step", "kind"])
-    df["seq"] = df.groupby("run_id").cumcount()
-    return df
+from pipelines import baselines, efficiency
 
 
 def _loop_seconds_out(events: pd.DataFrame, n_steps: int, dt: float) -> float:
@@ -32,28 +25,6 @@ def _loop_seconds_out(events: pd.DataFrame, n_steps: int, dt: float) -> float:
         if left is not None:
             total += n_steps - left
     return total * dt
-
-
-def test_seconds_out_of_a_hand_made_log():
-    ev = _events([
-        ("a", 0, 10, "leave"), ("a", 0, 15, "pickup_failure"), ("a", 0, 30, "arrive"),   # 20 steps
-        ("a", 1, 5, "leave"), ("a", 0, 50, "leave"), ("a", 1, 25, "timeout"), ("a", 1, 45, "arrive"),  # 40
-        ("a", 0, 90, "pickup_success"), ("a", 0, 95, "arrive"),                         # 45
-        ("a", 1, 80, "leave"),                                                          # open: 100 - 80
-        ("b", 0, 0, "leave"),                                                           # open: 50 - 0
-    ])
-    got = baselines.seconds_out(ev, pd.Series({"a": 100, "b": 50, "c": 10}), pd.Series({"a": 0.1, "b": 0.5, "c": 0.1}))
-    assert got["a"] == pytest.approx((20 + 40 + 45 + 20) * 0.1)
-    assert got["b"] == pytest.approx(25.0)
-    assert got["c"] == 0.0   # a run with no trip at all
-
-
-def test_seconds_out_rejects_a_broken_log():
-    ev = _events([("a", 0, 10, "leave"), ("a", 0, 20, "leave"), ("a", 0, 30, "arrive")])
-    with pytest.raises(ValueError, match="alternation"):
-        baselines.seconds_out(ev, pd.Series({"a": 100}), pd.Series({"a": 0.1}))
-    with pytest.raises(ValueError, match="alternation"):
-        baselines.seconds_out(_events([("a", 0, 10, "arrive")]), pd.Series({"a": 100}), pd.Series({"a": 0.1}))
 
 
 def test_design_scales_the_paper_density_and_keeps_the_defaults():
@@ -100,6 +71,8 @@ def test_reduced_run_end_to_end(reduced):
     assert (eff["delivered"].to_numpy() == (runs["delivered_1"] + runs["delivered_2"]).to_numpy()).all()
     assert eff["delivered"].sum() > 0
     assert (eff["efficiency"] == eff["delivered"] / eff["robot_seconds_out"]).all()
+    assert (eff["robot_seconds_out"] == eff["robot_seconds_searching"] + eff["robot_seconds_returning"]).all()
+    assert (eff[["robot_seconds_searching", "robot_seconds_returning"]] > 0).all().all()
     assert np.allclose(eff["net_energy"], 100.0 * eff["delivered"] - eff["robot_seconds_out"])
     for r, c in zip(eff.itertuples(), runs["config"]):
         c = json.loads(c)
@@ -126,6 +99,7 @@ def test_reduced_run_end_to_end(reduced):
     assert len(v) == 3 * 2 * 2 and set(v["verdict"]) <= {"reproduced", "not reproduced"}
     assert ((v["p_value"] < baselines.ALPHA) == (v["verdict"] == "reproduced")).all()
     assert "vdr > fixed" in (out / "verdicts.md").read_text()
+    assert "vdr/proportional > vdr/uniform" in (out / "verdicts.md").read_text()
     assert (out / "efficiency.png").stat().st_size > 10_000
     s = pd.read_csv(out / "summary.csv")
     assert ((s["ci_low"] <= s["efficiency"]) & (s["efficiency"] <= s["ci_high"])).all()
@@ -134,12 +108,27 @@ def test_reduced_run_end_to_end(reduced):
 def test_verdicts_detect_a_real_difference():
     rng = np.random.default_rng(0)
     rows = []
-    for variant, mu in (("vdr", 2.0), ("constant", 1.0), ("fixed", 1.0)):
-        rows += [{"experiment": "baselines_set1", "variant": variant, "cell": "default", "n_robots": 15,
+    for exp, variant, mu in (("baselines_set1", "vdr", 2.0), ("baselines_set1", "constant", 1.0),
+                             ("baselines_set1", "fixed", 1.0), ("baselines_set2", "vdr/proportional", 2.0),
+                             ("baselines_set2", "vdr/uniform", 1.0)):
+        rows += [{"experiment": exp, "variant": variant, "cell": "default", "n_robots": 15,
                   "efficiency": mu + 0.1 * rng.standard_normal()} for _ in range(20)]
     v = baselines.verdicts(pd.DataFrame(rows)).set_index("comparison")
     assert v.loc["vdr > fixed", "verdict"] == "reproduced" and v.loc["vdr > fixed", "p_value"] < 1e-6
     assert v.loc["constant > fixed", "verdict"] == "not reproduced"
+    # Set II's claim of interest: proportional assignment beats the fair coin (one-sided that way).
+    assert list(v.index) == ["vdr > fixed", "constant > fixed", "vdr/proportional > vdr/uniform"]
+    assert v.loc["vdr/proportional > vdr/uniform", "verdict"] == "reproduced"
+    flipped = baselines.verdicts(pd.DataFrame(rows).replace({"vdr/proportional": "vdr/uniform",
+                                                             "vdr/uniform": "vdr/proportional"}))
+    assert flipped.set_index("comparison").loc["vdr/proportional > vdr/uniform", "p_value"] > 0.5
+
+
+def test_the_efficiency_columns_and_energy_are_pipelines_efficiency():
+    assert baselines.ENERGY_PER_ITEM == efficiency.ENERGY_PER_ITEM
+    measured = [c for c in efficiency.COLUMNS if c not in ("run_id", "t")]
+    assert [c for c in baselines.COLUMNS if c in measured] == measured
+    assert baselines.COLUMNS.index("robot_seconds_searching") == baselines.COLUMNS.index("robot_seconds_out") + 1
 
 
 def test_analyse_without_runs_says_how_to_make_them(tmp_path):

@@ -7,6 +7,8 @@ every existing config (bench/golden.py) and its run ids.
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -141,3 +143,25 @@ def test_bad_supply_values_name_key_value_and_rule(overrides, key, rule):
     with pytest.raises(ConfigError) as e:
         compose_config("+experiment=set1", *overrides)
     assert e.value.key == key and rule in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("experiment, rate", [("set1", "0.2"), ("set2", "[0.05,0.3]")])
+def test_rate_supply_runs_from_the_command_line(tmp_path, experiment, rate):
+    import shlex
+    import subprocess
+    import sys
+
+    from forage import store
+
+    root = tmp_path / "store"
+    cmd = (f"{shlex.quote(sys.executable)} -m forage +experiment={experiment} supply=rate 'supply.rate={rate}' "
+           f"supply.initial=0 timing.duration=40 -m 'seed=range(2)' store.root={root}")
+    res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    runs = store.read(root, "runs", strict=True)
+    assert len(runs) == 2
+    for c in runs["config"]:
+        sp = json.loads(c)["supply"]
+        assert sp["name"] == "rate" and sp["initial"] == 0
+    objects = store.read(root, "objects", strict=True)
+    assert not (objects["t"] == 0).any() and (objects["kind"] == "placed").any()

@@ -1,0 +1,194 @@
+"""The adaptation study (pipelines.adaptation): the design, the held-out choice of the best fixed
+P1, efficiency recomputed from the event log by an independent loop, gains and the report section."""
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from forage import store
+from forage.config import config_hash, from_dict
+from pipelines import adaptation, configs, report, stats
+
+UNIT = 20.0         # read-out unit of the reduced runs (s): they last 5 x UNIT
+REDUCED = ["--n-robots", "2", "10", "--speeds", "0.1", "--supplies", "respawn", "rate:0.1",
+           "--seeds", "3", "--selection-seeds", "2", "--paper-duration", str(UNIT), "--n-jobs", "1"]
+
+
+def test_design_holds_the_arena_fixed_and_scores_on_other_seeds_than_it_selects_on():
+    d = adaptation.Design("unused")
+    set1 = configs.compose("set1")
+    runs = d.stage1()
+    cells = len(adaptation.N_ROBOTS) * len(adaptation.SPEEDS) * len(adaptation.SUPPLIES)
+    per_cell = 3 * adaptation.SEEDS + len(adaptation.P1_GRID) * adaptation.SELECTION_SEEDS
+    assert len(runs) == cells * per_cell
+    assert {c["arena"]["side"] for c in runs} == {3.0} and {tuple(c["swarm"]["objects"]) for c in runs} == {(30, 35)}
+    assert {c["swarm"]["robots"] for c in runs} == set(adaptation.N_ROBOTS)
+    assert {c["timing"]["duration"] for c in runs} == {5 * set1["timing"]["duration"]}
+    fixed = [c for c in runs if c["algorithm"]["leave"]["rule"] == "fixed"]
+    grid = {c["algorithm"]["leave"]["p_initial"] for c in fixed if c["seed"] >= adaptation.SELECTION_SEED}
+    assert grid == set(adaptation.P1_GRID) and min(grid) == 0.0 and max(grid) == 1.0   # both bounds
+    scored_fixed = [c for c in fixed if c["seed"] < adaptation.SELECTION_SEED]
+    assert {c["algorithm"]["leave"]["p_initial"] for c in scored_fixed} == {set1["algorithm"]["leave"]["p_initial"]}
+    adaptive = [c for c in runs if c["algorithm"]["leave"]["rule"] != "fixed"]
+    assert max(c["seed"] for c in adaptive) < adaptation.SELECTION_SEED
+    # Fixed P1 = p_initial is Set I's config with rule=fixed (5 x its duration), bounds untouched.
+    c = next(c for c in scored_fixed if c["swarm"]["robots"] == 15 and c["robot"]["speed"] == 0.1 and c["supply"]["name"] == "respawn")
+    ref = configs.copy(configs.compose("adaptation"))
+    ref["algorithm"]["leave"]["rule"] = "fixed"
+    ref["seed"], ref["store"]["root"] = c["seed"], "unused"
+    assert config_hash(from_dict(c)) == config_hash(from_dict(ref))
+    for c in runs[:: max(1, len(runs) // 200)]:
+        from_dict(c)       # every config validates
+
+
+def test_the_best_fixed_p1_is_chosen_on_the_held_out_seeds_only():
+    rows = []
+    for p1, sel, scored in ((0.001, 10.0, 50.0), (0.04, 30.0, 0.0), (1.0, 20.0, 100.0)):
+        for seed, value in ((1000, sel), (1001, sel), (0, scored), (1, scored)):
+            rows.append({"supply": "respawn", "supply_rate": None, "n_robots": 5, "speed": 0.1, "duration": 100.0,
+                         "factor": 5, "t": 100.0, "rule": "fixed", "p1_fixed": p1, "seed": seed,
+                         "role": "selection" if seed >= 1000 else "scored", "net_energy": value, "efficiency": 0.01})
+    best = adaptation.select(pd.DataFrame(rows))
+    assert best["best_p1"].tolist() == [0.04] and best["best_at_edge"].tolist() == [""]
+    low = adaptation.select(pd.DataFrame(rows).assign(net_energy=lambda d: np.where(d["p1_fixed"] == 0.001, 99.0, 0.0)))
+    assert low["best_at_edge"].tolist() == ["lowest"]
+
+
+@pytest.fixture(scope="module")
+def reduced(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("adaptation")
+    root, out = tmp / "store", tmp / "out"
+    assert adaptation.main(["run", "--store", str(root), *REDUCED]) == 0
+    assert adaptation.main(["analyse", "--store", str(root), "--out", str(out)]) == 0
+    return root, out
+
+
+def _loop(events: pd.DataFrame, T: int):
+    """The obvious version: walk each robot's events in order; up to step T, steps searching
+    (leave to pick-up or time-out), returning (to arrive) and the deliveries."""
+    searching = returning = delivered = 0
+    for _, ev in events.sort_values("seq").groupby("robot"):
+        state, since = "rest", 0
+        for step, kind, typ in zip(ev["step"], ev["kind"], ev["object_type"]):
+            if step > T:
+                break
+            if kind == "leave":
+                state, since = "search", step
+            elif kind in ("pickup_success", "timeout") and state == "search":
+                searching += step - since
+                state, since = "return", step
+            elif kind == "arrive":
+                returning += step - since
+                delivered += typ > 0
+                state = "rest"
+        if state == "search":
+            searching += T - since
+        elif state == "return":
+            returning += T - since
+    return searching, returning, delivered
+
+
+@pytest.mark.slow
+def test_efficiency_table_recomputed_from_the_event_log(reduced):
+    root, out = reduced
+    eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
+    assert list(eff.columns) == adaptation.COLUMNS
+    runs = store.read(root, "runs", filters=[("experiment", "==", "adaptation")])
+    assert set(eff["run_id"]) == set(runs["run_id"]) and len(eff) == 2 * len(runs)
+    assert set(eff["t"]) == {UNIT, 5 * UNIT} and set(eff["factor"]) == {1, 5}
+    assert eff.loc[eff["rule"] != "fixed", "p1_fixed"].isna().all() and eff.loc[eff["rule"] == "fixed", "p1_fixed"].notna().all()
+    assert set(eff["supply"]) == {"respawn", "rate"} and eff.loc[eff["supply"] == "rate", "supply_rate"].eq(0.1).all()
+    ev = store.read(root, "events", filters=[("experiment", "==", "adaptation")])
+    dt = 0.1
+    sample = eff.groupby(["rule", "supply", "factor"]).head(2)
+    for r in sample.itertuples():
+        s, ret, d = _loop(ev[ev["run_id"] == r.run_id], round(r.t / dt))
+        assert r.delivered == d
+        assert math.isclose(r.robot_seconds_searching, s * dt, abs_tol=1e-9)
+        assert math.isclose(r.robot_seconds_returning, ret * dt, abs_tol=1e-9)
+        assert math.isclose(r.robot_seconds_out, (s + ret) * dt, abs_tol=1e-9)
+        assert math.isclose(r.net_energy, 100.0 * d - (s + ret) * dt, abs_tol=1e-6)
+    # At the full duration the deliveries are the runs table's.
+    full = eff[eff["factor"] == 5].set_index("run_id")
+    tot = runs.set_index("run_id")[["delivered_1", "delivered_2"]].sum(axis=1)
+    assert (full["delivered"] == tot.reindex(full.index)).all()
+    # The rate supply starts empty: fewer deliveries at 1x than under respawn, on average.
+    one = eff[eff["factor"] == 1].groupby("supply")["delivered"].mean()
+    assert one["rate"] < one["respawn"]
+
+
+@pytest.mark.slow
+def test_gain_table_is_computed_from_the_efficiency_table(reduced):
+    root, out = reduced
+    eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
+    g = pd.read_parquet(out / "adaptation" / "gain.parquet")
+    assert len(g) == 2 * 2 * 2               # 2 N x 2 supplies x 2 read-outs
+    for r in g.itertuples():
+        cell = eff[(eff["n_robots"] == r.n_robots) & (eff["supply"] == r.supply) & (eff["factor"] == r.factor)]
+        sel = cell[(cell["role"] == "selection") & (cell["rule"] == "fixed")]
+        assert r.best_p1 == sel.groupby("p1_fixed")["net_energy"].mean().idxmax()
+        scored = cell[cell["role"] == "scored"]
+        vdr = scored[scored["rule"] == "vdr"]
+        best = scored[(scored["rule"] == "fixed") & np.isclose(scored["p1_fixed"], r.best_p1)]
+        assert r.runs_vdr == 3 and r.runs_best_fixed == 3 and set(best["seed"]) == {0, 1, 2}
+        want = vdr["efficiency"].mean() / best["efficiency"].mean()     # NaN: no robot went out in any run
+        got = r.vdr_vs_best_fixed_efficiency_ratio
+        assert (not math.isfinite(want) and math.isnan(got)) or math.isclose(got, want)
+        assert math.isclose(r.vdr_vs_best_fixed_net_energy_difference, vdr["net_energy"].mean() - best["net_energy"].mean(),
+                            abs_tol=1e-9)
+        if not math.isnan(got):
+            assert r.vdr_vs_best_fixed_efficiency_low <= got <= r.vdr_vs_best_fixed_efficiency_high
+    for f, gf in g.groupby("factor"):
+        np.testing.assert_allclose(gf["vdr_vs_best_fixed_net_energy_p_holm"],
+                                   stats.holm(gf["vdr_vs_best_fixed_net_energy_p"].to_numpy()))
+    sig = g["vdr_vs_best_fixed_net_energy_p_holm"] < adaptation.ALPHA
+    assert (g.loc[~sig, "vdr_vs_best_fixed_net_energy_verdict"] == "no difference").all()
+    assert set(g["vdr_vs_best_fixed_net_energy_verdict"]) <= {"higher", "lower", "no difference"}
+
+
+@pytest.mark.slow
+def test_section_and_report_show_the_study(reduced, tmp_path):
+    root, out = reduced
+    md = (out / "adaptation" / "section.md").read_text()
+    assert md.startswith("## When adaptation pays")
+    for a, b in adaptation.COMPARISONS:
+        assert f"{adaptation.NAMES[a]} against {adaptation.NAMES[b]}, net energy" in md
+    for f in ("efficiency.png", "net_energy.png", "map.png"):
+        assert (out / "adaptation" / f).stat().st_size > 10_000
+    g = pd.read_parquet(out / "adaptation" / "gain.parquet")
+    n_hi = int((g[g["factor"] == 5]["vdr_vs_best_fixed_net_energy_verdict"] == "higher").sum())
+    assert f"the VDR against the best fixed P1, net energy: higher in {n_hi} of 4 cells" in md
+    assert report.adaptation_section(out) == md
+    assert report.adaptation_section(tmp_path) == report.NO_ADAPTATION
+
+
+def test_verdicts_find_a_real_difference_and_none_where_there_is_none():
+    rng = np.random.default_rng(0)
+    rows = []
+    for n, shift in ((5, 300.0), (10, 0.0)):
+        for rule, p1, mu in (("vdr", None, 1000 + shift), ("constant", None, 1000.0), ("fixed", 0.04, 1000.0)):
+            for seed in range(20):
+                v = rng.normal(mu, 50)
+                rows.append({"supply": "respawn", "supply_rate": None, "n_robots": n, "speed": 0.1, "duration": 100.0,
+                             "factor": 5, "t": 100.0, "rule": rule, "p1_fixed": p1 if p1 else math.nan, "seed": seed,
+                             "role": "scored", "net_energy": v, "efficiency": v / 1e5})
+        for seed in (1000, 1001):
+            rows.append({"supply": "respawn", "supply_rate": None, "n_robots": n, "speed": 0.1, "duration": 100.0,
+                         "factor": 5, "t": 100.0, "rule": "fixed", "p1_fixed": 0.04, "seed": seed,
+                         "role": "selection", "net_energy": 1.0, "efficiency": 1.0})
+    g = adaptation.gain(pd.DataFrame(rows), 0.04).set_index("n_robots")
+    assert g.loc[5, "vdr_vs_best_fixed_net_energy_verdict"] == "higher"
+    assert g.loc[10, "vdr_vs_best_fixed_net_energy_verdict"] == "no difference"
+    assert g.loc[5, "fixed_p_initial_vs_best_fixed_net_energy_difference"] == 0.0
+    assert g["vdr_gap_closed"].isna().all()          # the best fixed P1 is p_initial: no gap to close
+
+
+def test_a_rejected_config_writes_nothing(tmp_path, capsys):
+    root = tmp_path / "store"
+    assert adaptation.main(["run", "--store", str(root), "--speeds", "5.0", "--n-robots", "2", "--seeds", "1",
+                            "--selection-seeds", "1", "--paper-duration", "20"]) == 2
+    assert "robot.speed" in capsys.readouterr().err
+    assert not root.exists() or not any(root.rglob("*.parquet"))
+    assert adaptation.main(["analyse", "--store", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2

@@ -1,0 +1,212 @@
+"""pipelines.efficiency: robot-seconds searching and returning, deliveries, efficiency, per run and read-out."""
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from forage import runs, store
+from pipelines import efficiency
+from pipelines.load import MissingData
+
+
+def _events(rows):
+    """A hand-made events frame: (run_id, robot, step, kind, object_type) in order; seq numbered per run."""
+    df = pd.DataFrame(rows, columns=["run_id", "robot", "step", "kind", "object_type"])
+    df["seq"] = df.groupby("run_id").cumcount()
+    df["p1"] = 0.04   # a column the function must ignore
+    return df
+
+
+# Run a: 100 steps of 0.1 s; run b: 50 steps of 0.5 s; run c: no event at all.
+LOG = _events([
+    ("a", 0, 10, "leave", 1), ("a", 0, 15, "pickup_failure", 1), ("a", 0, 20, "pickup_success", 1),
+    ("a", 1, 5, "leave", 2),
+    ("a", 0, 30, "arrive", 1),                                  # r0 trip 1: search 10, return 10, delivers
+    ("a", 1, 40, "pickup_success", 2), ("a", 0, 50, "leave", 1),
+    ("a", 1, 60, "arrive", 2),                                  # r1 trip 1: search 35, return 20, delivers
+    ("a", 0, 70, "timeout", 1), ("a", 0, 70, "arrive", 0),      # r0 trip 2: search 20, return 0 (same step)
+    ("a", 1, 80, "leave", 1), ("a", 0, 90, "leave", 2),
+    ("a", 1, 95, "pickup_success", 1),                          # r1 trip 2 open returning: 15 + 5 at T = 100
+    ("b", 3, 4, "leave", 0), ("b", 3, 9, "pickup_failure", 0),  # r0 trip 3 open searching: 10 at T = 100
+    ("b", 3, 24, "timeout", 0), ("b", 3, 30, "arrive", 0),      # b r3: search 20, return 6, nothing delivered
+])
+N_STEPS = pd.Series({"a": 100, "b": 50, "c": 10})
+DT = pd.Series({"a": 0.1, "b": 0.5, "c": 0.1})
+
+
+def test_a_hand_made_log_at_the_full_duration():
+    got = efficiency.from_events(LOG, N_STEPS, DT).set_index("run_id")
+    assert list(got.reset_index().columns) == efficiency.COLUMNS and list(got.index) == ["a", "b", "c"]
+    assert got["t"].tolist() == pytest.approx([10.0, 25.0, 1.0])
+    assert got["delivered"].tolist() == [2, 0, 0]
+    assert got["robot_seconds_searching"].tolist() == pytest.approx([(10 + 20 + 10 + 35 + 15) * 0.1, 20 * 0.5, 0])
+    assert got["robot_seconds_returning"].tolist() == pytest.approx([(10 + 0 + 20 + 5) * 0.1, 6 * 0.5, 0])
+    # Exactly their sum, by definition.
+    assert (got["robot_seconds_out"] == got["robot_seconds_searching"] + got["robot_seconds_returning"]).all()
+    assert got.loc["a", "efficiency"] == pytest.approx(2 / 12.5) and got.loc["b", "efficiency"] == 0.0
+    assert np.isnan(got.loc["c", "efficiency"])   # no robot ever left
+    assert got["net_energy"].tolist() == pytest.approx([100 * 2 - 12.5, -13.0, 0.0])
+    assert (got["energy_per_item"] == efficiency.ENERGY_PER_ITEM).all()
+    e10 = efficiency.from_events(LOG, N_STEPS, DT, energy_per_item=10.0).set_index("run_id")
+    assert e10.loc["a", "net_energy"] == pytest.approx(10 * 2 - 12.5) and (e10["energy_per_item"] == 10.0).all()
+
+
+def test_read_outs_cut_the_trips_open_at_t():
+    got = efficiency.from_events(LOG, N_STEPS, DT, until=[3.5, 5.0, 1000.0])
+    assert got["run_id"].tolist() == ["a"] * 3 + ["b"] * 3 + ["c"] * 3
+    assert got["t"].tolist() == pytest.approx([3.5, 5.0, 10.0, 3.5, 5.0, 25.0, 1.0, 1.0, 1.0])
+    a35, a50 = got.iloc[0], got.iloc[1]
+    # T = 35: r0's first trip is over; r1 is in the middle of its search (5 -> 40).
+    assert a35.delivered == 1
+    assert a35.robot_seconds_searching == pytest.approx((10 + 30) * 0.1)
+    assert a35.robot_seconds_returning == pytest.approx(10 * 0.1)
+    # T = 50: r1 is in the middle of its return (40 -> 60); r0 left at step 50 itself: 0 so far.
+    assert a50.delivered == 1
+    assert a50.robot_seconds_searching == pytest.approx((10 + 35 + 0) * 0.1)
+    assert a50.robot_seconds_returning == pytest.approx((10 + 10) * 0.1)
+    # b at T = 7 and 10: its one robot searching since step 4.
+    assert got.iloc[3].robot_seconds_searching == pytest.approx(3 * 0.5)
+    assert got.iloc[4].robot_seconds_searching == pytest.approx(6 * 0.5)
+    assert (got.iloc[3:5]["robot_seconds_returning"] == 0).all()
+    # A read-out past the end is the end.
+    full = efficiency.from_events(LOG, N_STEPS, DT)
+    pd.testing.assert_frame_equal(got.iloc[[2, 5, 8]].reset_index(drop=True), full)
+    zero = efficiency.from_events(LOG, N_STEPS, DT, until=[0.0])
+    assert (zero[["delivered", "robot_seconds_out"]] == 0).all().all()
+
+
+@pytest.mark.parametrize("rows, kind, seq", [
+    ([(10, "leave"), (20, "leave")], "leave", 1),
+    ([(10, "arrive")], "arrive", 0),                                         # a robot starts in the nest
+    ([(10, "pickup_success")], "pickup_success", 0),
+    ([(10, "leave"), (15, "pickup_failure"), (30, "arrive")], "arrive", 2),   # a failure does not end the search
+    ([(10, "leave"), (20, "pickup_success"), (25, "timeout")], "timeout", 2),
+    ([(10, "leave"), (20, "timeout"), (30, "arrive"), (40, "arrive")], "arrive", 3),
+])
+def test_a_broken_trip_order_is_named(rows, kind, seq):
+    ev = _events([("x", 7, step, k, 0) for step, k in rows]
+                 + [("a", 0, 1, "leave", 0)])   # another run, in order
+    with pytest.raises(ValueError, match=rf"run x robot 7: {kind} at seq {seq} breaks the alternation"):
+        efficiency.from_events(ev, pd.Series({"a": 100, "x": 100}), pd.Series({"a": 0.1, "x": 0.1}))
+
+
+def test_bad_inputs_are_refused():
+    ev = _events([("a", 0, 10, "leave", 0), ("a", 0, 5, "timeout", 0)])
+    with pytest.raises(ValueError, match="run a robot 0: timeout at seq 1 at step 5 comes before"):
+        efficiency.from_events(ev, pd.Series({"a": 100}), pd.Series({"a": 0.1}))
+    with pytest.raises(ValueError, match="not in n_steps"):
+        efficiency.from_events(LOG, N_STEPS.drop("b"), DT)
+    with pytest.raises(ValueError, match="until"):
+        efficiency.from_events(LOG, N_STEPS, DT, until=[-1.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# A small real store: Set I and Set II (two object types), one run at another dt.
+
+
+@pytest.fixture(scope="module")
+def small_store(tmp_path_factory, compose):
+    root = tmp_path_factory.mktemp("efficiency") / "store"
+    cfgs = []
+    for name, overrides, seeds in (("set1", ("+experiment=set1",), (0, 1)),
+                                   ("set2", ("+experiment=set2",), (0, 1, 2)),
+                                   ("set2", ("+experiment=set2", "timing.dt=0.2"), (3,))):
+        for s in seeds:
+            cfg = compose(*overrides, "timing.duration=60", f"seed={s}", f"store.root={root}")
+            cfg.experiment = name
+            cfgs.append(cfg)
+    assert all(o.status == "done" for o in runs.execute(cfgs))
+    return root
+
+
+def _loop(events: pd.DataFrame, n_steps: int, dt: float, t: float) -> dict:
+    """The obvious version: walk each robot's events in seq order, a clock running per stage, cut at T."""
+    T = min(round(t / dt), n_steps)
+    searching = returning = delivered = 0
+    for _, ev in events.sort_values("seq").groupby("robot"):
+        stage, since = "nest", None
+        for step, kind, otype in zip(ev["step"], ev["kind"], ev["object_type"]):
+            if step > T:
+                break
+            if kind == "leave":
+                assert stage == "nest"
+                stage, since = "searching", step
+            elif kind in ("pickup_success", "timeout"):
+                assert stage == "searching"
+                searching += step - since
+                stage, since = "returning", step
+            elif kind == "arrive":
+                assert stage == "returning"
+                returning += step - since
+                delivered += otype > 0
+                stage = "nest"
+        if stage == "searching":
+            searching += T - since
+        elif stage == "returning":
+            returning += T - since
+    return {"t": T * dt, "delivered": delivered, "robot_seconds_searching": searching * dt,
+            "robot_seconds_returning": returning * dt, "robot_seconds_out": (searching + returning) * dt}
+
+
+UNTIL = [0.0, 7.35, 20.0, 33.3, 59.9, 60.0, 1000.0]
+
+
+@pytest.mark.parametrize("experiment", ["set1", "set2"])
+def test_the_store_agrees_with_the_obvious_loop(small_store, experiment):
+    got = efficiency.read(small_store, experiment, until=UNTIL)
+    table = store.read(small_store, "runs", filters=[("experiment", "==", experiment)]).set_index("run_id")
+    ev = store.read(small_store, "events", filters=[("experiment", "==", experiment)])
+    assert len(got) == len(table) * len(UNTIL) and got["seed"].is_monotonic_increasing
+    assert list(got.columns) == efficiency.COLUMNS + efficiency.RUN_COLUMNS
+    for r in got.itertuples():
+        run = table.loc[r.run_id]
+        want = _loop(ev[ev["run_id"] == r.run_id], int(run["n_steps"]), float(run["dt"]), r.t)
+        for k, v in want.items():
+            assert getattr(r, k) == pytest.approx(v, abs=1e-9), (r.run_id, r.t, k)
+        assert (r.experiment, r.seed, r.n_robots, r.config) == (experiment, run["seed"], run["n_robots"], run["config"])
+    at_end = got.groupby("run_id").last()
+    # Deliveries counted from the events are those the simulator counted.
+    assert (at_end["delivered"] == (table["delivered_1"] + table["delivered_2"]).reindex(at_end.index)).all()
+    assert (at_end["delivered"] > 0).all() and (at_end["robot_seconds_returning"] > 0).all()
+    assert (at_end["t"] == (table["n_steps"] * table["dt"]).reindex(at_end.index)).all()
+
+
+def test_reading_in_chunks_or_a_selection_changes_nothing(small_store):
+    whole = efficiency.read(small_store, "set2", until=[10.0, 60.0])
+    assert set(whole["t"]) == {10.0, 60.0} and whole["run_id"].nunique() == 4
+    pd.testing.assert_frame_equal(efficiency.read(small_store, "set2", until=[10.0, 60.0], chunk=1), whole)
+    pick = sorted(whole["run_id"].unique())[:2]
+    some = efficiency.read(small_store, "set2", run_ids=pick, until=[10.0, 60.0])
+    pd.testing.assert_frame_equal(some, whole[whole["run_id"].isin(pick)].reset_index(drop=True))
+    assert efficiency.read(small_store, "set2", run_ids=[]).empty
+
+
+def test_missing_runs_say_how_to_make_them(small_store, tmp_path):
+    with pytest.raises(MissingData, match=r"no runs of experiment 'set9'.*python -m forage \+experiment=set9"):
+        efficiency.read(small_store, "set9")
+    with pytest.raises(MissingData, match="no run nope of experiment 'set1'"):
+        efficiency.read(small_store, "set1", run_ids=["nope"])
+    with pytest.raises(MissingData, match="experiments present: none"):
+        efficiency.read(tmp_path / "nothing", "set1")
+    # A run whose events file is gone is incomplete: the strict read refuses it.
+    broken = tmp_path / "broken"
+    shutil.copytree(small_store, broken)
+    next((broken / "events" / "experiment=set1").glob("*.parquet")).unlink()
+    with pytest.raises(MissingData, match="experiment 'set1'"):
+        efficiency.read(broken, "set1")
+
+
+def test_a_runs_table_that_disagrees_with_the_events_is_an_error(small_store, monkeypatch):
+    read = store.read
+
+    def off_by_one(root, table, **kw):
+        df = read(root, table, **kw)
+        if table == "runs":
+            df["delivered_1"] += 1
+        return df
+
+    monkeypatch.setattr(store, "read", off_by_one)
+    with pytest.raises(ValueError, match="delivered_1 \\+ delivered_2"):
+        efficiency.read(small_store, "set1")
+    assert len(efficiency.read(small_store, "set1", until=[30.0])) == 2   # only the full duration is checked
