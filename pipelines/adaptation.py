@@ -40,14 +40,13 @@ import math
 import os
 import sys
 import time
-from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from . import efficiency, plotting, stats
+from . import efficiency, layout, plotting, stats
 from .configs import compose, copy, finish
 from .load import MissingData
 
@@ -491,7 +490,7 @@ def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float) ->
 
 def analyse(root, out, energy_per_item: float = efficiency.ENERGY_PER_ITEM, seed: int = 0) -> dict:
     """efficiency.parquet, gain.parquet, the figures and section.md in ``<out>/adaptation``."""
-    d = Path(out) / "adaptation"
+    d = layout.adaptation_dir(out)
     d.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     eff = table(root, energy_per_item)
@@ -510,9 +509,10 @@ def analyse(root, out, energy_per_item: float = efficiency.ENERGY_PER_ITEM, seed
     paths["net_energy_figure"] = plotting.save(plot_efficiency(t, "net_energy", SPAN), d / "net_energy.png")
     paths["map"] = plotting.save(plot_map(g, _order(eff)), d / "map.png")
     md = section(g, settle, eff["duration"].max() / SPAN)
+    paths["section"] = d / "section.md"
     tmp = d / ".section.md.tmp"
     tmp.write_text(md)
-    paths["section"] = tmp.replace(d / "section.md") or d / "section.md"
+    tmp.replace(paths["section"])
     log.info("adaptation: %d rows analysed into %s in %.1f s", len(eff), d, time.perf_counter() - start)
     return paths
 

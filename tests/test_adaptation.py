@@ -1,6 +1,5 @@
 """The adaptation study (pipelines.adaptation): the design, the held-out choice of the best fixed
 P1, efficiency recomputed from the event log by an independent loop, gains and the report section."""
-import json
 import math
 
 import numpy as np
