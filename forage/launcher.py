@@ -15,10 +15,10 @@ Hydra hands a launcher every job of a sweep at once. This one
 
 Composition is the costly part of a sweep in Hydra (about 70 ms a job, against ~2 ms of
 simulation per trial of Set II), so ``compose_jobs`` composes one config per group of jobs whose
-overrides differ only in a plain ``seed=<int>`` and sets the seed on a copy for the others. The
-first such copy of each group is checked against a full composition of its job; on any
-difference (say a value interpolating a per-job Hydra field) the group falls back to composing
-each job.
+overrides differ only in a plain ``seed=<int>`` and sets the seed on a copy for the others. Where
+the group's task config holds an interpolation (say a value interpolating a per-job Hydra field),
+the first copy is checked against a full composition of its job, and on any difference the group
+falls back to composing each job; without one, a copy is exactly the composition.
 
 It is the default (``hydra/launcher: forage`` in conf/config.yaml); ``hydra/launcher=basic``
 runs the same jobs one at a time through the task function instead. ``ForageSweeper`` (in the
@@ -115,14 +115,19 @@ def compose_jobs(loader, master: DictConfig, job_overrides: Sequence[Sequence[st
     out: list = [None] * len(job_overrides)
     compose = lambda i: _task_dict(loader.load_sweep_config(master, list(job_overrides[i])))
     for jobs in groups.values():
-        out[jobs[0][0]] = base = compose(jobs[0][0])
+        first = loader.load_sweep_config(master, list(job_overrides[jobs[0][0]]))
+        plain = not _interpolates(first)
+        out[jobs[0][0]] = base = _task_dict(first)
         if len(jobs) == 1:
             continue
         fast = {}
         for i, seed in jobs[1:]:
             fast[i] = copy.deepcopy(base)
             fast[i]["seed"] = seed
-        if compose(jobs[1][0]) == fast[jobs[1][0]]:
+        # A task config without interpolations is its overrides' values and nothing else, so a
+        # copy with another seed is the composition of that job; otherwise (a value may read a
+        # per-job Hydra field or the seed) one job is composed to check the copies.
+        if plain or compose(jobs[1][0]) == fast[jobs[1][0]]:
             for i, c in fast.items():
                 out[i] = c
         else:
@@ -130,6 +135,20 @@ def compose_jobs(loader, master: DictConfig, job_overrides: Sequence[Sequence[st
             for i, _ in jobs[1:]:
                 out[i] = compose(i)
     return out
+
+
+def _interpolates(full: DictConfig) -> bool:
+    """Whether any value of the task part of a composed config (not its ``hydra`` node) is, or
+    holds, an interpolation."""
+    def walk(node) -> bool:
+        if isinstance(node, dict):
+            return any(walk(v) for v in node.values())
+        if isinstance(node, list):
+            return any(walk(v) for v in node)
+        return isinstance(node, str) and "${" in node
+
+    task = {k: v for k, v in OmegaConf.to_container(full, resolve=False).items() if k != "hydra"}
+    return walk(task)
 
 
 def precompose(loader, master: DictConfig, job_overrides: Sequence[Sequence[str]]) -> None:

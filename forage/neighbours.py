@@ -30,7 +30,6 @@ import math
 from functools import lru_cache
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 # ---------------------------------------------------------------------------------------------
 # Tuning constants, each with the measurement behind it: docs/performance.md, "Neighbour
@@ -371,6 +370,10 @@ def _tree_contacts(xy, active, radius: float, B: int, N: int):
     if B > 1:
         tx = x + (ids // N) * (2 * (float(np.abs(x).max()) + radius))
     ask = radius * (1 + 1e-9) + 1e-12 * (float(np.abs(tx).max()) + float(np.abs(y).max()))
+    # Imported here: only batches of hundreds of robots take this path, and scipy.spatial costs
+    # every process that imports forage about 0.25 s (docs/performance.md, "Fixed costs").
+    from scipy.spatial import cKDTree
+
     # The sliding-midpoint build: the whole call 5.9 against 6.8 ms a step with the default
     # (median) build at N=10000, 0.91 against 1.00 at N=1000 (docs/performance.md).
     tree = cKDTree(np.stack([tx, y], axis=1), balanced_tree=False, compact_nodes=False)

@@ -250,6 +250,19 @@ def test_composing_once_per_seed_group_equals_composing_every_job(loader_and_mas
     assert {c["swarm"]["robots"] for c in fast} == {15, 12}
 
 
+def test_a_seed_group_without_interpolations_is_composed_once(loader_and_master, monkeypatch):
+    loader, master_of = loader_and_master
+    master = master_of("+experiment=set2")
+    jobs = [["+experiment=set2", f"seed={s}"] for s in range(5)] + [["+experiment=set2", "seed=1", "swarm.robots=9"]]
+    calls = []
+    real = loader.load_sweep_config
+    monkeypatch.setattr(loader, "load_sweep_config", lambda m, o: calls.append(tuple(o)) or real(m, o))
+    fast = launcher.compose_jobs(loader, master, jobs)
+    assert len(calls) == 2                 # one per group: the seed group and the lone job
+    monkeypatch.undo()
+    assert fast == [launcher.job_config(loader.load_sweep_config(master, j)) for j in jobs]
+
+
 def test_a_config_that_depends_on_the_seed_is_composed_job_by_job(loader_and_master, caplog):
     """A value interpolating the seed makes the shortcut wrong; the check catches it."""
     # An experiment file whose store.root interpolates the seed (registered under a name no
