@@ -52,7 +52,7 @@ if mode == "kill-after-runs":
             os.kill(os.getpid(), signal.SIGKILL)
     store.write_run = write_run
 elif mode == "kill-in-write":
-    real, count = store.pq.write_table, [0]
+    real, count = store.writing.pq.write_table, [0]
     def write_table(table, where, **k):
         count[0] += 1
         if count[0] < int(arg):
@@ -64,7 +64,7 @@ elif mode == "kill-in-write":
         where.flush()
         os.fsync(where.fileno())
         os.kill(os.getpid(), signal.SIGKILL)
-    store.pq.write_table = write_table
+    store.writing.pq.write_table = write_table
 elif mode == "fail-delta":
     real, bad = trial.run, {float(d) for d in arg.split(",")}
     def run(model, seeds, **k):
@@ -229,7 +229,7 @@ def in_process_reference(tmp_path_factory, cfgs):
 
 def test_full_disk_leaves_nothing_half_written(tmp_path, monkeypatch, cfgs, in_process_reference):
     root = tmp_path / "store"
-    real, count = store.pq.write_table, [0]
+    real, count = store.writing.pq.write_table, [0]
 
     def write_table(table, where, **k):
         count[0] += 1
@@ -238,7 +238,7 @@ def test_full_disk_leaves_nothing_half_written(tmp_path, monkeypatch, cfgs, in_p
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real(table, where, **k)
 
-    monkeypatch.setattr(store.pq, "write_table", write_table)
+    monkeypatch.setattr(store.writing.pq, "write_table", write_table)
     configs = cfgs(root)
     with pytest.raises(store.StoreError, match="No space left on device") as err:
         runs.execute(configs)
@@ -248,7 +248,7 @@ def test_full_disk_leaves_nothing_half_written(tmp_path, monkeypatch, cfgs, in_p
     visible_files_readable(root)
     assert [store.run_status(root, "set2", config_hash(c)) for c in configs] == ["complete", "missing", "missing"]
     assert store.main(["verify", str(root)]) == 0
-    monkeypatch.setattr(store.pq, "write_table", real)
+    monkeypatch.setattr(store.writing.pq, "write_table", real)
     outcomes = runs.execute(configs)
     assert [o.status for o in outcomes] == ["skipped", "done", "done"]
     assert_sound(root, 3)
@@ -261,7 +261,7 @@ def test_read_only_file_system_is_a_clear_error(tmp_path, monkeypatch, cfgs):
     def replace(src, dst):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(dst))
 
-    monkeypatch.setattr(store.os, "replace", replace)
+    monkeypatch.setattr(store.writing.os, "replace", replace)
     with pytest.raises(store.StoreError, match="Read-only file system"):
         runs.execute(cfgs(root, (0,)))
     assert store.temporaries(root) == []

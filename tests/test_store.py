@@ -1,8 +1,13 @@
 """The results store as users query it (issue 2, section 5): layout, columns, run_id, determinism."""
 from __future__ import annotations
 
+import ast
+import importlib
 import json
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -219,3 +224,75 @@ def test_rerun_skips_complete_runs(root):
     outcomes = runs.execute(store_configs(root, ("set1",)))
     assert [o.status for o in outcomes] == ["skipped"] * len(STORE_RUNS["set1"][1])
     assert {f: f.stat().st_mtime_ns for f in root.glob("*/experiment=set1/*.parquet")} == before
+
+
+# ---------------------------------------------------------------------------------------------
+# The package's layering: each module of forage.store imports only the ones before it.
+
+# The order of forage/store/__init__.py's docstring; a new module must be placed in it. A strict
+# order in which each module imports only earlier ones leaves no room for an import cycle.
+LAYERS = ("schema", "writing", "checks", "reading", "maintenance", "cli")
+
+
+def _imports(path: Path) -> tuple[set[str], set[str]]:
+    """(modules of forage.store, other modules of forage or pipelines) that the source at ``path``
+    imports, relative or absolute, at any depth (a function's local import counts); the package
+    itself counts as ``__init__``."""
+    inner, outer = set(), set()
+
+    def add(dotted: str) -> None:
+        parts = dotted.split(".")
+        if parts[:2] == ["forage", "store"]:
+            inner.add(parts[2] if len(parts) > 2 else "__init__")
+        elif parts[0] in ("forage", "pipelines"):
+            outer.add(dotted)
+
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                add(a.name)
+        elif isinstance(node, ast.ImportFrom):
+            base = ["forage", "store"][:max(0, 3 - node.level)] if node.level else []
+            module = ".".join(base + ([node.module] if node.module else []))
+            if node.module is None or module in ("forage", "forage.store"):  # from . import x: x may be a module
+                for a in node.names:
+                    add(f"{module}.{a.name}")
+            else:
+                add(module)
+    return inner, outer
+
+
+def test_store_modules_import_only_the_layers_below_them():
+    folder = Path(store.__file__).parent
+    assert sorted(p.stem for p in folder.glob("*.py")) == sorted(("__init__", "__main__") + LAYERS)
+    for i, name in enumerate(LAYERS):
+        importlib.import_module(f"forage.store.{name}")
+        inner, outer = _imports(folder / f"{name}.py")
+        above = inner - set(LAYERS[:i])
+        assert not above, f"forage.store.{name} imports {sorted(above)}: only {list(LAYERS[:i])} are below it"
+        assert not outer, f"forage.store.{name} imports {sorted(outer)}: the store stands on pyarrow alone"
+    assert _imports(folder / "__main__.py") == ({"cli"}, set())
+    # The package imports the writing side at once and the reading side at first use (store._LAZY).
+    eager = _imports(folder / "__init__.py")[0]
+    assert eager == {"schema", "writing", "checks"} and eager | set(store._LAZY.values()) == set(LAYERS)
+
+
+def test_import_rejects_a_module_that_imports_one_above_it(tmp_path):
+    """The check above can fail: a schema that imports reading, or a module importing the package."""
+    for src in ("from .reading import read", "from . import checks", "from forage.store import cli",
+                "from forage import store", "def f():\n    from .. import store"):
+        (tmp_path / "m.py").write_text(src + "\n")
+        inner, _ = _imports(tmp_path / "m.py")
+        assert inner and not inner <= set(LAYERS[:1]), src
+    (tmp_path / "m.py").write_text("from forage import trial\n")
+    assert _imports(tmp_path / "m.py") == (set(), {"forage.trial"})
+
+
+def test_importing_the_store_imports_neither_pipelines_nor_the_simulator_nor_the_reader():
+    show = "print(' '.join(sorted(m for m in sys.modules if m.split('.')[0] in ('forage', 'pipelines', 'pandas') or m == 'pyarrow.dataset')))"
+    code = f"import sys, forage.store; {show}; forage.store.read; {show}"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    writer, reader = (line.split() for line in res.stdout.splitlines())
+    # A simulating process writes runs and checks them; it never needs pandas or pyarrow.dataset.
+    assert writer == sorted(["forage", "forage.store"] + [f"forage.store.{m}" for m in ("schema", "writing", "checks")])
+    assert "forage.store.reading" in reader and "pandas" in reader and "pyarrow.dataset" in reader

@@ -1,0 +1,82 @@
+"""The command line of the store: ``python -m forage.store verify|upgrade|clean <root>``.
+
+``verify <root>`` reports incomplete, missing, corrupt and orphaned runs and exits 1 if there are
+any; ``verify --repair`` moves their files into ``<root>/_quarantine/``; ``upgrade`` records the
+hashes of an older store; ``clean`` removes orphaned temporary files.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Iterable, Optional
+
+from .maintenance import QUARANTINE, _repair, _verify, upgrade, verify
+from .writing import clean_orphans
+
+
+def main(argv: Optional[Iterable[str]] = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m forage.store", description="Inspect a forage results store.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    v = sub.add_parser("verify", help="report corrupt, incomplete, missing and orphaned runs; exit 1 if any")
+    v.add_argument("root")
+    v.add_argument("--repair", action="store_true",
+                   help=f"move the files of those runs into <root>/{QUARANTINE}/ so that a rerun redoes them")
+    c = sub.add_parser("clean", help="remove orphaned temporary files (of writers no longer running)")
+    c.add_argument("root")
+    u = sub.add_parser("upgrade", help="record the SHA-256 of the files of runs written before forage recorded them")
+    u.add_argument("root")
+    args = ap.parse_args(list(argv) if argv is not None else None)
+    if not Path(args.root).is_dir():
+        print(f"no store at {args.root}", file=sys.stderr)
+        return 1
+    if args.cmd == "clean":
+        removed = clean_orphans(args.root)
+        print(f"removed {len(removed)} orphaned temporary files")
+        for p in removed:
+            print(f"removed: {p}")
+        return 0
+    if args.cmd == "upgrade":
+        res = upgrade(args.root)
+        print(f"{len(res['upgraded'])} run(s) upgraded, {len(res['already'])} already checked, "
+              f"{len(res['refused'])} refused")
+        for item in res["upgraded"]:
+            print(f"upgraded: {item}")
+        for item in res["refused"]:
+            print(f"refused: {item}")
+        if res["refused"]:
+            print(f"refused runs fail a check: `python -m forage.store verify --repair {args.root}` moves them "
+                  f"aside, then rerun their sweeps")
+        return 1 if res["refused"] else 0
+    rep, checks = _verify(args.root)
+    _print_report(rep, args.root)
+    bad = any(rep[k] for k in ("incomplete", "missing", "corrupt", "orphaned"))
+    if not args.repair:
+        if rep["incomplete"] or rep["missing"] or rep["corrupt"]:
+            print(f"rerun the sweep to redo these runs (complete runs are skipped); `python -m forage.store verify "
+                  f"--repair {args.root}` first moves their files aside; `clean` removes orphaned temporary files")
+        return 1 if bad else 0
+    dest, moved = _repair(Path(args.root), rep, checks)
+    for src, dst in moved:
+        print(f"moved: {src} -> {dst}")
+    if moved:
+        runs_moved = {(s.parent.name, s.stem) for s, _ in moved if s.suffix == ".parquet"}
+        print(f"moved {len(moved)} file(s) of {len(runs_moved)} run(s) to {dest}; rerun the sweep to redo them")
+    after = verify(args.root)
+    left = [f"{k}: {item}" for k in ("incomplete", "missing", "corrupt", "orphaned") for item in after[k]]
+    for line in left:
+        print(f"still {line}")
+    return 1 if left else 0
+
+
+def _print_report(rep: dict, root) -> None:
+    print(f"{len(rep['complete'])} complete, {len(rep['incomplete'])} incomplete, {len(rep['missing'])} missing, "
+          f"{len(rep['corrupt'])} corrupt, {len(rep['orphaned'])} orphaned temporary files, "
+          f"{len(rep['unchecked'])} unchecked")
+    for k in ("corrupt", "incomplete", "missing", "orphaned"):
+        for item in rep[k]:
+            print(f"{k}: {item}")
+    if rep["unchecked"]:
+        print(f"unchecked: {len(rep['unchecked'])} run(s) have no SHA-256 recorded (written before forage recorded "
+              f"them); `python -m forage.store upgrade {root}` records them")
