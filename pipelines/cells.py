@@ -1,7 +1,8 @@
 """The cells table of the regime study: one row per experiment, cell and read-out time.
 
-``table(root, experiments)`` reads each regime experiment of the store as its cells
-(``load.cells``: the runs that differ only in the seed), stops every cell at 1x, 2x and 5x the
+``table(root, experiments)`` lists each regime experiment of the store as its cells
+(``load.cell_list``: the runs that differ only in the seed), reads one cell at a time (in the
+worker that computes it, so peak memory is set by the largest cell, not by the store), stops every cell at 1x, 2x and 5x the
 paper's duration (``Experiment.until``: the runs a shorter duration would have stored) and
 computes, per (cell, t), with the functions of the report:
 
@@ -48,7 +49,7 @@ import pandas as pd
 
 from . import allocation, foragers, preference, regime, stats, streaks, verdicts
 from .configs import compose, get
-from .load import Experiment, MissingData, cells as load_cells
+from .load import Cell, Experiment, MissingData, cell_list
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +130,8 @@ _WORK: list = []   # the work of ``table``, inherited by forked workers (the cel
 
 
 def _cell_rows(i: int) -> list[dict]:
-    exp, e_index, cell, unit, seed = _WORK[i]
+    handle, e_index, cell, unit, seed = _WORK[i]
+    exp = handle.load()           # this cell's rows only: memory is set by the largest cell
     rows = []
     for f in regime.FACTORS:
         stopped = exp.until(f * unit)
@@ -138,9 +140,9 @@ def _cell_rows(i: int) -> list[dict]:
     return rows
 
 
-def unit_of(exp: Experiment) -> float:
-    """The read-out unit of a regime cell: its duration / ``regime.SPAN`` (the paper's duration in a
-    full run; record.every is the same unit)."""
+def unit_of(exp) -> float:
+    """The read-out unit of a regime cell (an ``Experiment`` or a ``load.Cell``): its duration /
+    ``regime.SPAN`` (the paper's duration in a full run; record.every is the same unit)."""
     return float(exp.config["timing"]["duration"]) / regime.SPAN
 
 
@@ -153,7 +155,7 @@ def table(root, experiments: Sequence[str] = tuple(regime.EXPERIMENTS), seed: in
     """
     work = []
     for e_index, name in enumerate(experiments):
-        found = load_cells(root, name, skip_corrupt=skip_corrupt)
+        found: list[Cell] = cell_list(root, name, skip_corrupt=skip_corrupt)
         defaults = compose(name)
         ids = cell_ids([c.config for c in found], defaults, len(found))
         for exp, cell in zip(found, ids):

@@ -241,22 +241,38 @@ def load(root, name: str, skip_corrupt: bool = False) -> Experiment:
     return exp
 
 
-def cells(root, name: str, skip_corrupt: bool = False) -> list[Experiment]:
-    """Every configuration of experiment ``name`` as its own Experiment (a *cell*: the runs that
-    differ only in the seed), for experiments that sweep a design (``pipelines.regime``).
+@dataclass(frozen=True)
+class Cell:
+    """One configuration of a design experiment, not read yet: its config and its runs' rows.
 
-    The store is read once; cells come in the order of their configurations' canonical JSON.
+    ``load()`` reads its runs' tables (only those files), so a study can hold every cell of a
+    store and keep one cell's rows in memory at a time.
+    """
+
+    root: Path
+    name: str
+    config: dict
+    runs: pd.DataFrame
+
+    def load(self) -> Experiment:
+        return _ordered(self.runs, _tables(self.root, self.name, list(self.runs["run_id"])), self.name, self.config)
+
+
+def cell_list(root, name: str, skip_corrupt: bool = False) -> list[Cell]:
+    """Every configuration of experiment ``name`` as a ``Cell`` (the runs that differ only in the
+    seed), for experiments that sweep a design (``pipelines.regime``), in the order of their
+    configurations' canonical JSON. Only the ``runs`` table is read.
+
     Raises ``MissingData`` as ``load`` does, except that configurations may differ.
     """
     runs = _complete_runs(root, name, skip_corrupt)
     keys = pd.Series([json.dumps(_model_config(c), sort_keys=True) for c in runs["config"]])
     cell, configs = pd.factorize(keys, sort=True)          # each run's cell, the cells' configs
-    tables = _tables(root, name, list(runs["run_id"]))
-    index = pd.Index(runs["run_id"])
-    split = {t: dict(tuple(df.groupby(cell[index.get_indexer(df["run_id"])]))) for t, df in tables.items()}
-    out = []
-    for i, key in enumerate(configs):
-        part = {t: split[t].get(i, df.iloc[:0]) for t, df in tables.items()}
-        out.append(_ordered(runs[cell == i], part, name, json.loads(key)))
+    out = [Cell(Path(root), name, json.loads(key), runs[cell == i].reset_index(drop=True)) for i, key in enumerate(configs)]
     log.info("experiment %s: %d cells, %d runs", name, len(out), len(runs))
     return out
+
+
+def cells(root, name: str, skip_corrupt: bool = False) -> list[Experiment]:
+    """``cell_list`` with every cell read (all of them in memory: small designs and tests)."""
+    return [c.load() for c in cell_list(root, name, skip_corrupt)]

@@ -247,3 +247,17 @@ def test_a_bad_design_is_refused_before_anything_is_written(tmp_path, capsys):
     with pytest.raises(SystemExit):
         regime.main(["run", "--store", str(root), "--cells", "-1"])
     assert not root.exists()
+
+
+@pytest.mark.slow
+def test_the_cells_table_reads_one_cell_at_a_time(reduced, monkeypatch, tmp_path):
+    """Peak memory is set by the largest cell: no read of the tables asks for more than one cell's runs,
+    and the table is the one the analysis wrote."""
+    root, out = reduced
+    asked = []
+    real = load._tables
+    monkeypatch.setattr(load, "_tables", lambda r, name, ids: asked.append(len(ids)) or real(r, name, ids))
+    df = cells.table(root, list(regime.EXPERIMENTS), n_jobs=1)
+    assert len(asked) == 2 * (N_CELLS + 1) and max(asked) == SEEDS
+    df.to_parquet(tmp_path / "cells.parquet", index=False)        # the same round trip as the written table
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "cells.parquet"), pd.read_parquet(out / "regime" / "cells.parquet"))
