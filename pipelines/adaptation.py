@@ -46,6 +46,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
+from forage import store
+
 from . import efficiency, layout, plotting, stats
 from .configs import compose, copy, finish
 from .load import MissingData
@@ -188,8 +190,6 @@ def _labels(config: str) -> dict:
 
 def table(root, energy_per_item: float = efficiency.ENERGY_PER_ITEM, run_ids=None) -> pd.DataFrame:
     """``COLUMNS``: one row per run of the experiment and read-out (1x and 5x the paper's duration)."""
-    from forage import store
-
     filters = [("experiment", "==", EXPERIMENT)] + ([("run_id", "in", list(run_ids))] if run_ids is not None else [])
     try:
         runs = store.read(root, "runs", filters=filters, columns=["run_id", "config"], strict=True)
@@ -327,23 +327,30 @@ def _match(frame: pd.DataFrame, key: dict) -> pd.Series:
     return m
 
 
-def settle_times(root, eff: pd.DataFrame, band: float = 0.1) -> pd.DataFrame:
-    """How long the VDR takes to act: per cell, the mean P1 of the scored vdr runs over time, and
-    the first sample time after which it stays within ``band`` x |P1(0) - P1_end| of P1_end, the
-    mean over the last tenth of the run. Columns: CELL, settle_s, p1_end, p1_start."""
-    from forage import store
+def settle_time(t, p, band: float = 0.1) -> tuple[float, float, float]:
+    """(settle time, start, end) of a mean P1 ``p`` sampled at times ``t`` (ascending): end is the
+    mean over the last tenth of the run, and the settle time the first sample after which ``p``
+    stays within ``band`` x |start - end| of end (0: always within; NaN: outside at the last sample)."""
+    end = float(p[t >= 0.9 * t.max()].mean())
+    start = float(p[0])
+    outside = np.flatnonzero(np.abs(p - end) > band * abs(start - end))
+    if outside.size == 0:
+        return 0.0, start, end
+    if outside[-1] + 1 < len(t):
+        return float(t[outside[-1] + 1]), start, end
+    return math.nan, start, end
 
+
+def settle_times(root, eff: pd.DataFrame, band: float = 0.1) -> pd.DataFrame:
+    """How long the VDR takes to act: per cell, ``settle_time`` of the mean P1 of its scored vdr
+    runs over time. Columns: CELL, settle_s, p1_start, p1_end."""
     vdr = eff[(eff["rule"] == "vdr") & (eff["factor"] == SPAN)]
     rows = []
     for key, g in vdr.groupby(CELL, dropna=False):
         tr = store.read(root, "trajectories", filters=[("experiment", "==", EXPERIMENT), ("run_id", "in", list(g["run_id"]))],
                         columns=["run_id", "t", "p1"], strict=True)
         mean = tr.groupby("t")["p1"].mean()
-        t = mean.index.to_numpy(float)
-        end = mean[t >= 0.9 * t.max()].mean()
-        start = mean.iloc[0]
-        outside = np.abs(mean.to_numpy() - end) > band * abs(start - end)
-        settle = float(t[np.flatnonzero(outside)[-1] + 1]) if outside.any() and outside.nonzero()[0][-1] + 1 < len(t) else (0.0 if not outside.any() else math.nan)
+        settle, start, end = settle_time(mean.index.to_numpy(float), mean.to_numpy(float), band)
         rows.append(dict(zip(CELL, key), settle_s=settle, p1_start=float(start), p1_end=float(end)))
     return pd.DataFrame(rows)
 

@@ -191,3 +191,15 @@ def test_a_rejected_config_writes_nothing(tmp_path, capsys):
     assert "robot.speed" in capsys.readouterr().err
     assert not root.exists() or not any(root.rglob("*.parquet"))
     assert adaptation.main(["analyse", "--store", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_settle_time_is_the_first_sample_after_which_p1_stays_near_its_final_level():
+    t = np.arange(0.0, 100.0, 10.0)
+    p = np.array([0.04, 0.03, 0.02, 0.012, 0.011, 0.0101, 0.01, 0.01, 0.01, 0.01])
+    settle, start, end = adaptation.settle_time(t, p)
+    assert (start, end) == (0.04, 0.01) and settle == 30.0       # within 0.003 of 0.01 from t = 30 on
+    assert adaptation.settle_time(t, np.full(10, 0.04))[0] == 0.0
+    fine = np.arange(100.0)
+    drift = np.where(fine < 95, 0.01, 0.03)                       # still moving in the last samples
+    drift[0] = 0.04
+    assert math.isnan(adaptation.settle_time(fine, drift)[0])
