@@ -34,7 +34,11 @@ import pandas as pd
 
 from . import stats
 
-COLUMNS = ["output", "input", "S", "S_corrected", "null_mean", "p_value", "bins", "n"]
+COLUMNS = ["output", "input", "S", "S_corrected", "S_low", "S_high", "null_mean", "p_value", "S_rbd", "S_rbd_low",
+           "S_rbd_high", "bins", "n"]
+BOOTSTRAP = 500          # Bayesian-bootstrap replicates for the interval of S_corrected
+RBD_HARMONICS = 6        # M of RBD-FAST (SALib's default is 10; 6 measured better at n = 64, docs/analysis.md)
+RBD_RESAMPLES = 200
 
 
 def group(x, bins: int) -> np.ndarray:
@@ -77,7 +81,9 @@ def first_order(x, y, rng: np.random.Generator, bins: int = 8, permutations: int
 
     Returns:
         dict of S (raw correlation ratio), null_mean (mean S under permutations, about
-        (bins - 1) / (n - 1)), S_corrected, p_value, bins (groups used), n (pairs used). S,
+        (bins - 1) / (n - 1)), S_corrected with its 95 % Bayesian-bootstrap interval S_low,
+        S_high (``BOOTSTRAP`` replicates drawn from a child of ``rng``), p_value, bins (groups
+        used), n (pairs used). S,
         S_corrected, p_value and null_mean are NaN when fewer than 2 groups, y is constant or
         n < 4; S_corrected is NaN too when null_mean is 1 (every cell its own group).
     """
@@ -92,7 +98,8 @@ def first_order(x, y, rng: np.random.Generator, bins: int = 8, permutations: int
     n = len(y)
     label = group(x, bins) if n else np.zeros(0, dtype=np.int64)
     G = int(label.max(initial=-1)) + 1
-    out = {"S": math.nan, "S_corrected": math.nan, "null_mean": math.nan, "p_value": math.nan,
+    out = {"S": math.nan, "S_corrected": math.nan, "S_low": math.nan, "S_high": math.nan, "null_mean": math.nan,
+           "p_value": math.nan,
            "bins": G, "n": int(n)}
     if G < 2 or n < 4 or np.ptp(y) == 0:
         return out
@@ -102,11 +109,65 @@ def first_order(x, y, rng: np.random.Generator, bins: int = 8, permutations: int
     yc = y - y.mean()
     var = float(np.mean(yc**2))
     s = float(_between_share(yc, member, counts, var))
+    # The bootstrap draws come from a child of ``rng`` (spawning does not advance its stream), so the
+    # permutations, and so S_corrected and p_value, are those of before the interval was added.
+    boot = rng.spawn(1)[0]
     null = _between_share(rng.permuted(np.broadcast_to(yc, (permutations, n)), axis=1), member, counts, var)
     null_mean = float(null.mean())
     corrected = max(0.0, (s - null_mean) / (1 - null_mean)) if null_mean < 1 else math.nan
-    out.update(S=s, S_corrected=corrected, null_mean=null_mean, p_value=stats.empirical_pvalue(s, null))
+    low, high = _bootstrap(member, y, null_mean, boot) if null_mean < 1 else (math.nan, math.nan)
+    out.update(S=s, S_corrected=corrected, S_low=low, S_high=high, null_mean=null_mean,
+               p_value=stats.empirical_pvalue(s, null))
     return out
+
+
+def _bootstrap(member: np.ndarray, y: np.ndarray, null_mean: float, rng: np.random.Generator,
+               n_boot: int = BOOTSTRAP, level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of S_corrected by the Bayesian bootstrap (Rubin 1981): each replicate
+    weights the cells by Dirichlet(1, ..., 1) weights instead of drawing them with replacement, so
+    no cell is duplicated (a duplicated cell always shares its own group, which inflates a
+    correlation ratio); the groups and the permutation bias of the whole sample are kept.
+
+    Args:
+        member: (n, G) 0/1 group membership; y: (n,) outcomes.
+    """
+    w = rng.dirichlet(np.ones(len(y)), size=n_boot)                  # (B, n), rows sum to 1
+    mean = w @ y                                                      # (B,)
+    dev = y[None, :] - mean[:, None]
+    total = (w * dev**2).sum(axis=1)
+    wg = w @ member                                                   # (B, G) group weights
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gmean = (w * dev) @ member / wg                               # group means of the deviations
+        s = np.nansum(wg * gmean**2, axis=1) / total
+    reps = np.maximum(0.0, (s - null_mean) / (1 - null_mean))
+    ok = reps[np.isfinite(reps)]
+    a = (1 - level) / 2
+    return (float(np.quantile(ok, a)), float(np.quantile(ok, 1 - a))) if len(ok) else (math.nan, math.nan)
+
+
+def rbd_fast(x, y, rng: np.random.Generator, harmonics: int = RBD_HARMONICS,
+             resamples: int = RBD_RESAMPLES) -> dict:
+    """SALib's RBD-FAST first-order index of ``x`` for ``y`` from the given pairs, with its
+    bootstrap 95 % interval (S1 -+ S1_conf): S_rbd, S_rbd_low, S_rbd_high (NaN where undefined).
+
+    RBD-FAST (Tarantola et al. 2006, Tissot & Prieur 2012 bias correction) orders the cells by x
+    and reads the first ``harmonics`` Fourier amplitudes of y in that order; like the correlation
+    ratio it needs no design of its own.
+    """
+    from SALib.analyze import rbd_fast as salib_rbd
+
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    keep = np.isfinite(x) & np.isfinite(y)
+    x, y = x[keep], y[keep]
+    nan = {"S_rbd": math.nan, "S_rbd_low": math.nan, "S_rbd_high": math.nan}
+    if len(y) < 2 * harmonics + 2 or np.ptp(y) == 0 or np.ptp(x) == 0:
+        return nan
+    problem = {"num_vars": 1, "names": ["x"], "bounds": [[float(x.min()), float(x.max())]]}
+    r = salib_rbd.analyze(problem, x[:, None], y, M=harmonics, num_resamples=resamples,
+                          seed=int(rng.integers(2**31 - 1)))
+    s1, conf = float(r["S1"][0]), float(r["S1_conf"][0])
+    return {"S_rbd": s1, "S_rbd_low": s1 - conf, "S_rbd_high": s1 + conf}
 
 
 def table(frame: pd.DataFrame, inputs, outputs, rng: np.random.Generator, bins: int = 8,
@@ -125,9 +186,11 @@ def table(frame: pd.DataFrame, inputs, outputs, rng: np.random.Generator, bins: 
         bins, n.
     """
     rows = []
+    rbd = rng.spawn(1)[0]        # SALib's seeds: a child stream, so the permutations are unchanged
     for out in outputs:
         y = frame[out].to_numpy(dtype=float, na_value=np.nan)
         for inp in inputs:
             rows.append({"output": out, "input": inp,
-                         **first_order(frame[inp].to_numpy(), y, rng, bins, permutations)})
+                         **first_order(frame[inp].to_numpy(), y, rng, bins, permutations),
+                         **rbd_fast(frame[inp].to_numpy(dtype=float), y, rbd)})
     return pd.DataFrame(rows, columns=COLUMNS)

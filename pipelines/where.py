@@ -270,10 +270,14 @@ def plot_indices(idx: pd.DataFrame, experiment: str):
     d = idx[idx["experiment"] == experiment].assign(readout=lambda x: x["factor"].map(lambda f: f"{f}x paper's duration"))
 
     def heat(data, **kw):
-        m = data.pivot(index="output", columns="input", values="S_corrected")
-        m = m.loc[[o for o in OUTCOMES[experiment] if o in m.index], [k for k in regime.INPUTS if k in m.columns]]
-        sns.heatmap(m, vmin=0, vmax=1, cmap="viridis", annot=True, fmt=".2f", cbar=False, ax=kw.get("ax") or None,
-                    annot_kws={"fontsize": 8})
+        rows = [o for o in OUTCOMES[experiment] if o in set(data["output"])]
+        cols = [k for k in regime.INPUTS if k in set(data["input"])]
+        m = data.pivot(index="output", columns="input", values="S_corrected").loc[rows, cols]
+        text = data.assign(t=[f"{s:.2f}\n[{lo:.2f}, {hi:.2f}]" if np.isfinite(s) else "" for s, lo, hi in
+                              zip(data["S_corrected"], data["S_low"], data["S_high"])])
+        text = text.pivot(index="output", columns="input", values="t").loc[rows, cols]
+        sns.heatmap(m, vmin=0, vmax=1, cmap="viridis", annot=text, fmt="", cbar=False, ax=kw.get("ax") or None,
+                    annot_kws={"fontsize": 6})
 
     g = sns.FacetGrid(d, col="readout", height=3.6, aspect=1.1)
     g.map_dataframe(heat)
@@ -282,7 +286,7 @@ def plot_indices(idx: pd.DataFrame, experiment: str):
     for ax in g.axes.flat:
         ax.tick_params(axis="x", labelrotation=35)
     g.figure.suptitle(f"{SET_LABELS.get(experiment, experiment)}: first-order sensitivity indices (given data, "
-                      f"bias-corrected) over the design cells", y=1.03, fontsize=10)
+                      f"bias-corrected, 95 % bootstrap interval) over the design cells", y=1.03, fontsize=10)
     return g.figure
 
 
@@ -318,11 +322,13 @@ def markdown(s: dict, figures: dict) -> str:
     if s["indices"]:
         top = pd.DataFrame(s["indices"]).dropna(subset=["S_corrected"])
         top = top[top["factor"] == regime.FACTORS[0]].sort_values("S_corrected", ascending=False)
-        lines += ["", "Largest first-order indices at the paper's duration (bias-corrected; permutation p):", ""]
+        lines += ["", "Largest first-order indices at the paper's duration (bias-corrected, 95 % bootstrap interval; "
+                  "permutation p; SALib's RBD-FAST with its interval beside):", ""]
         for e, g in top.groupby("experiment"):
             best = g.groupby("output").head(1)
             lines.append(f"- {SET_LABELS.get(e, e)}: " + "; ".join(
-                f"{r.output}: {r.input} {r.S_corrected:.2f} (p {r.p_value:.3g})" for r in best.itertuples()))
+                f"{r.output}: {r.input} {r.S_corrected:.2f} [{r.S_low:.2f}, {r.S_high:.2f}] (p {r.p_value:.3g}; "
+                f"RBD-FAST {r.S_rbd:.2f} [{r.S_rbd_low:.2f}, {r.S_rbd_high:.2f}])" for r in best.itertuples()))
     return "\n".join(lines) + "\n"
 
 

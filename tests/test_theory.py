@@ -262,7 +262,8 @@ def test_table_shape_order_and_determinism():
     frame.loc[[0, 7], "z"] = np.nan
     inputs, outputs = ["level4", "level2", "a"], ["z", "y"]
     t = indices.table(frame, inputs, outputs, rng(11), permutations=100)
-    assert list(t.columns) == ["output", "input", "S", "S_corrected", "null_mean", "p_value", "bins", "n"]
+    assert list(t.columns) == ["output", "input", "S", "S_corrected", "S_low", "S_high", "null_mean", "p_value",
+                               "S_rbd", "S_rbd_low", "S_rbd_high", "bins", "n"]
     assert len(t) == 6
     assert list(zip(t["output"], t["input"])) == [(o, i) for o in outputs for i in inputs]
     assert list(t["n"]) == [62] * 3 + [64] * 3
@@ -276,3 +277,44 @@ def test_table_shape_order_and_determinism():
     other = indices.table(frame, inputs, outputs, rng(12), permutations=100)
     assert not np.array_equal(other["null_mean"], t["null_mean"])
     np.testing.assert_array_equal(other["S"], t["S"])
+
+
+def _ishigami(n: int, seed: int):
+    from scipy.stats import qmc
+
+    x = -np.pi + 2 * np.pi * qmc.Sobol(3, scramble=True, seed=seed).random(n)
+    return x, np.sin(x[:, 0]) + 7 * np.sin(x[:, 1]) ** 2 + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0])
+
+
+ISHIGAMI_S1 = np.array([0.3139, 0.4424, 0.0])      # a = 7, b = 0.1 (Ishigami & Homma 1990)
+
+
+def test_on_ishigami_at_the_regime_size_the_correlation_ratio_beats_rbd_fast():
+    """Side by side at n = 64 (the cells of one regime read-out): the hand-written estimator's
+    error is smaller than SALib's RBD-FAST's on every input, and RBD-FAST's interval covers the
+    truth; the reason forage keeps the former and reports the latter beside it (docs/analysis.md)."""
+    hand, rbd, covered = [], [], []
+    for r in range(30):
+        x, y = _ishigami(64, r)
+        g = rng(r)
+        hand.append([indices.first_order(x[:, i], y, g, bins=8, permutations=100)["S"] for i in range(3)])
+        f = [indices.rbd_fast(x[:, i], y, g) for i in range(3)]
+        rbd.append([d["S_rbd"] for d in f])
+        covered.append([d["S_rbd_low"] <= s <= d["S_rbd_high"] for d, s in zip(f, ISHIGAMI_S1)])
+    rmse = lambda v: np.sqrt(((np.array(v) - ISHIGAMI_S1) ** 2).mean(axis=0))
+    assert (rmse(hand) < rmse(rbd)).all(), (rmse(hand), rmse(rbd))
+    assert np.mean(covered, axis=0).min() >= 0.8
+    # Both see the order of importance: x2 > x1 > x3.
+    for v in (hand, rbd):
+        m = np.mean(v, axis=0)
+        assert m[1] > m[0] > m[2]
+
+
+def test_the_interval_of_the_corrected_index_brackets_it_and_shrinks_with_more_cells():
+    widths = []
+    for n in (64, 512):
+        x, y = _ishigami(n, 3)
+        r = indices.first_order(x[:, 1], y, rng(3), bins=8, permutations=100)
+        assert r["S_low"] <= r["S_corrected"] <= r["S_high"]
+        widths.append(r["S_high"] - r["S_low"])
+    assert widths[1] < 0.6 * widths[0]
