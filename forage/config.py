@@ -348,7 +348,7 @@ def config_hash(cfg: ForageConfig, n: int = 12) -> str:
 
 
 def per_type(value: Any, key: str) -> tuple[float, float]:
-    """A pick-up parameter as one number per object type (Sec. IV-B: P_obj-1, P_obj-2)."""
+    """A per-type parameter as one number per object type (P_obj-1, P_obj-2, Sec. IV-B; supply.rate)."""
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
             raise ConfigError(key, value, "give one number or a list of two (one per object type)")
@@ -479,14 +479,13 @@ def _validate_swarm(cfg: ForageConfig) -> None:
         raise ConfigError("swarm.object_radius", sw.object_radius, "must be > 0")
 
 
-def supply_per_type(value: Any, key: str, default: tuple) -> tuple:
-    """A supply value (``supply.rate``, ``supply.initial``) as one value per object type; null
-    gives ``default``."""
+def counts_per_type(value: Any, key: str, default: tuple) -> tuple:
+    """``supply.initial`` as one count per object type (null: ``default``); checked by ``validate``."""
     if value is None:
         return default
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
-            raise ConfigError(key, value, "give one value or a list of two (one per object type)")
+            raise ConfigError(key, value, "give one count or a list of two (one per object type)")
         return tuple(value)
     return (value, value)
 
@@ -505,11 +504,11 @@ def _validate_supply(cfg: ForageConfig) -> None:
     if sp.rate is None:
         raise ConfigError("supply.rate", None, "supply=rate needs supply.rate, objects per second per type (one number or [t1, t2])")
     listed = lambda key, v, k: f"{key}[{k}]" if isinstance(v, (list, tuple)) else key
-    for k, r in enumerate(supply_per_type(sp.rate, "supply.rate", ())):
+    for k, r in enumerate(per_type(sp.rate, "supply.rate")):
         key = listed("supply.rate", sp.rate, k)
         if _number(key, r) < 0:
             raise ConfigError(key, r, "must be >= 0 (objects per second)")
-    initial = supply_per_type(sp.initial, "supply.initial", tuple(cfg.swarm.objects))
+    initial = counts_per_type(sp.initial, "supply.initial", tuple(cfg.swarm.objects))
     for k, n in enumerate(initial):
         key = listed("supply.initial", sp.initial, k)
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
@@ -649,8 +648,8 @@ class Model:
             pickup_rule=pk.rule if modified else None,
             assign=alg.assign,
             supply=cfg.supply.name,
-            supply_rate=tuple(float(r) for r in supply_per_type(cfg.supply.rate, "supply.rate", (0.0, 0.0))),
-            supply_initial=tuple(int(n) for n in supply_per_type(cfg.supply.initial, "supply.initial", tuple(cfg.swarm.objects))),
+            supply_rate=per_type(cfg.supply.rate, "supply.rate") if cfg.supply.rate is not None else (0.0, 0.0),
+            supply_initial=tuple(int(n) for n in counts_per_type(cfg.supply.initial, "supply.initial", tuple(cfg.swarm.objects))),
         )
 
     @property

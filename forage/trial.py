@@ -134,21 +134,21 @@ class _Streams:
     """Per-trial generators; step draws come in blocks of ``block`` steps."""
 
     def __init__(self, seeds: Sequence[int], n_robots: int, block: int, supply: Optional[Sequence[Model]] = None):
-        children = [np.random.SeedSequence(int(s)).spawn(3) for s in seeds]
+        # Children 0-2 are the same whatever the number spawned, so the fourth (supply=rate only)
+        # leaves the other streams, and every record of the paper's supply, as they were.
+        children = [np.random.SeedSequence(int(s)).spawn(4) for s in seeds]
         self.init = [np.random.Generator(np.random.PCG64(c[0])) for c in children]
         self.step = [np.random.Generator(np.random.PCG64(c[1])) for c in children]
         self.respawn = [np.random.Generator(np.random.PCG64(c[2])) for c in children]
         self.n = n_robots
-        # supply=rate: the appearances of every step, (n_steps, B, 2), from a fourth stream
-        # (spawn key 3, so the other three are those of any supply). Placement positions come
-        # from the ``respawn`` stream, which the rate supply does not otherwise use.
+        # supply=rate: the appearances of every step, (n_steps, B, 2), from the fourth stream.
+        # Placement positions come from the ``respawn`` stream, which the rate supply does not
+        # otherwise use.
         self.supply = None
         if supply is not None:
-            counts = []
-            for s, m in zip(seeds, supply):
-                g = np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(s)).spawn(4)[3]))
-                counts.append(g.poisson(np.multiply(m.supply_rate, m.cfg.timing.dt), size=(m.n_steps, 2)).astype(np.int32))
-            self.supply = np.stack(counts, axis=1)
+            self.supply = np.stack([np.random.Generator(np.random.PCG64(c[3])).poisson(
+                np.multiply(m.supply_rate, m.cfg.timing.dt), size=(m.n_steps, 2)).astype(np.int32)
+                for c, m in zip(children, supply)], axis=1)
         # Any block length gives the same numbers; cap it so a block stays a few tens of MB.
         self.block = max(1, min(block, _BLOCK_ELEMENTS // (9 * max(1, len(seeds) * n_robots))))
 
@@ -340,12 +340,10 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
     on_floor = np.zeros(M, bool)
     on_floor[:n0[0]] = True
     on_floor[slots[0]:slots[0] + n0[1]] = True
-    if on_floor.all():
-        opos = _place_initial_batch(arenas, streams.init, M, m0.cfg.swarm.object_radius, m0.cfg.robot.clearance)
-    else:
-        opos = np.zeros((B, M, 2))
-        if on_floor.any():
-            opos[:, on_floor] = _place_initial_batch(arenas, streams.init, int(on_floor.sum()), m0.cfg.swarm.object_radius, m0.cfg.robot.clearance)
+    opos = np.zeros((B, M, 2))
+    if on_floor.any():
+        opos[:, on_floor] = _place_initial_batch(arenas, streams.init, int(on_floor.sum()), m0.cfg.swarm.object_radius,
+                                                 m0.cfg.robot.clearance)
     K = B * N
     zeros = lambda *s, dt=np.int64: np.zeros((K,) + s, dtype=dt)
     if m0.modified:

@@ -37,6 +37,7 @@ import argparse
 import json
 import logging
 import math
+import operator
 import os
 import sys
 import time
@@ -141,15 +142,10 @@ class Design:
         out = []
         for cell in self.cells():
             n, v, (name, rate) = cell
-            hit = best[(best["n_robots"] == n) & np.isclose(best["speed"], v) & (best["supply"] == name)
-                       & _same_rate(best["supply_rate"], rate)]
+            hit = best[_match(best, {"n_robots": n, "speed": v, "supply": name, "supply_rate": rate})]
             for p1 in sorted(set(hit["best_p1"])):
                 out += self._make(cell, "fixed", float(p1), self.seeds)
         return out
-
-
-def _same_rate(col: pd.Series, rate) -> pd.Series:
-    return col.isna() if rate is None else np.isclose(col.astype(float), rate)
 
 
 def run(root: str, seeds: int = SEEDS, selection_seeds: int = SELECTION_SEEDS, n_robots=N_ROBOTS, speeds=SPEEDS,
@@ -252,33 +248,30 @@ def _allocations(g: pd.DataFrame, best_p1: float, p_initial: float) -> dict:
             "best_fixed": fixed[np.isclose(fixed["p1_fixed"], best_p1)]}
 
 
-def _ratio(a, b):
-    return a / b
+def scored(eff: pd.DataFrame, best: pd.DataFrame, p_initial: float):
+    """Per cell and read-out: (key, its row of ``select``, the scored runs of each allocation)."""
+    for key, g in _cells(eff):
+        b = best[_match(best, dict(zip(CELL + ["factor"], key)))]
+        if b.empty:
+            raise MissingData(f"cell {dict(zip(CELL + ['factor'], key))}: no held-out fixed-P1 runs")
+        b = b.iloc[0]
+        yield key, b, _allocations(g, b["best_p1"], p_initial)
 
 
-def _difference(a, b):
-    return a - b
-
-
-def gain(eff: pd.DataFrame, p_initial: float, seed: int = 0, alpha: float = ALPHA) -> pd.DataFrame:
+def gain(eff: pd.DataFrame, p_initial: float, seed: int = 0, alpha: float = ALPHA,
+         best: Optional[pd.DataFrame] = None) -> pd.DataFrame:
     """One row per cell and read-out: mean efficiency and net energy of each allocation; per
     comparison of ``COMPARISONS`` and metric, the ratio (efficiency) or difference (net energy) of
     the means with a run-bootstrap 95 % interval, a two-sided Mann-Whitney p, its Holm adjustment
     across the cells (family: comparison, metric, read-out) and the verdict: 'higher', 'lower'
     (adjusted p < alpha, by the sign of the difference of the means) or 'no difference'; and per
     adaptive rule ``<rule>_gap_closed``: (its net energy - fixed p_initial's) / (best fixed's - fixed
-    p_initial's), the share of the gap to the best fixed P1 it closes (null where there is no gap)."""
+    p_initial's), the share of the gap to the best fixed P1 it closes (null where there is no gap).
+    ``best``: ``select(eff)``, computed here if not given."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 16]))
-    best = select(eff)
     rows = []
-    for key, g in _cells(eff):
-        b = best[_match(best, dict(zip(CELL + ["factor"], key)))]
-        if b.empty:
-            raise MissingData(f"cell {dict(zip(CELL + ['factor'], key))}: no held-out fixed-P1 runs")
-        b = b.iloc[0]
-        alloc = _allocations(g, b["best_p1"], p_initial)
-        row = dict(zip(CELL + ["factor"], key), t=float(g["t"].iloc[0]), best_p1=b["best_p1"],
-                   best_at_edge=b["best_at_edge"])
+    for key, b, alloc in scored(eff, select(eff) if best is None else best, p_initial):
+        row = dict(zip(CELL + ["factor"], key), t=float(b["t"]), best_p1=b["best_p1"], best_at_edge=b["best_at_edge"])
         for name, a in alloc.items():
             if a.empty:
                 raise MissingData(f"cell {dict(zip(CELL, key))}: no scored runs of {name}; run: python -m pipelines.adaptation run")
@@ -289,7 +282,7 @@ def gain(eff: pd.DataFrame, p_initial: float, seed: int = 0, alpha: float = ALPH
             for metric, how in METRICS.items():
                 x = alloc[a_name][metric].dropna().to_numpy(float)
                 y = alloc[b_name][metric].dropna().to_numpy(float)
-                ci = stats.two_sample_bootstrap_ci(x, y, _ratio if how == "ratio" else _difference, rng, BOOTSTRAP)
+                ci = stats.two_sample_bootstrap_ci(x, y, operator.truediv if how == "ratio" else operator.sub, rng, BOOTSTRAP)
                 same = len(x) and len(y) and np.array_equal(np.sort(x), np.sort(y))
                 p = 1.0 if same else (float(sps.mannwhitneyu(x, y, alternative="two-sided").pvalue) if len(x) and len(y) else math.nan)
                 c = f"{a_name}_vs_{b_name}_{metric}"
@@ -371,11 +364,8 @@ def _order(eff: pd.DataFrame) -> list[str]:
 
 def tidy(eff: pd.DataFrame, best: pd.DataFrame, p_initial: float) -> pd.DataFrame:
     """The scored runs of the four allocations, one row per run and read-out, labelled."""
-    parts = []
-    for key, g in _cells(eff):
-        b = best[_match(best, dict(zip(CELL + ["factor"], key)))].iloc[0]
-        for name, a in _allocations(g, b["best_p1"], p_initial).items():
-            parts.append(a.assign(allocation=name.replace("_", " ")))
+    parts = [a.assign(allocation=name.replace("_", " "))
+             for _, _, alloc in scored(eff, best, p_initial) for name, a in alloc.items()]
     out = pd.concat(parts, ignore_index=True)
     out["supply_label"] = [supply_label(s, r) for s, r in zip(out["supply"], out["supply_rate"])]
     return out
@@ -502,7 +492,8 @@ def analyse(root, out, energy_per_item: float = efficiency.ENERGY_PER_ITEM, seed
     start = time.perf_counter()
     eff = table(root, energy_per_item)
     p_initial = float(compose(EXPERIMENT)["algorithm"]["leave"]["p_initial"])
-    g = gain(eff, p_initial, seed=seed)
+    best = select(eff)
+    g = gain(eff, p_initial, seed=seed, best=best)
     settle = settle_times(root, eff)
     g = g.merge(settle[CELL + ["settle_s"]], on=CELL, how="left")
     paths = {"efficiency": d / "efficiency.parquet", "gain": d / "gain.parquet"}
@@ -510,7 +501,6 @@ def analyse(root, out, energy_per_item: float = efficiency.ENERGY_PER_ITEM, seed
         tmp = paths[name].with_name(f".{paths[name].name}.tmp")
         frame.to_parquet(tmp, index=False)
         tmp.replace(paths[name])
-    best = select(eff)
     t = tidy(eff, best, p_initial)
     paths["efficiency_figure"] = plotting.save(plot_efficiency(t, "efficiency", SPAN), d / "efficiency.png")
     paths["net_energy_figure"] = plotting.save(plot_efficiency(t, "net_energy", SPAN), d / "net_energy.png")
