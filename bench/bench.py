@@ -22,6 +22,13 @@ Prints a table and writes ``outputs/bench/bench.json``:
   query at N=1000 and N=10000 with forage's grid against ``scipy.spatial.cKDTree``
   (``query_pairs``, ``sparse_distance_matrix``, ``query_ball_point``, each with the exact
   squared-distance recheck, so every method gives the same answer; checked);
+* the store at scale (bench/store_scale.py, unless ``--no-store-scale``): a store of 10,000
+  short Set I runs in 4 cells written through the CLI, and one of half its cells; files per run,
+  ms per run in ``store.write_batch`` at 100 and 200 runs a batch against one batch per run,
+  ``store.read`` of robots and events (first and second read of a fresh interpreter) against
+  reading the same rows from one Parquet file, and the peak RSS of a per-cell analysis
+  (``pipelines.load.cell_list``, ``Cell.load``) of half the cells against all of them;
+  ``--store-scale-only`` runs this section alone;
 * peak resident memory (RSS) of every measurement.
 
 The goals are printed beside the figures as targets, met or NOT MET; they are not assertions.
@@ -47,6 +54,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "bench"))
+import store_scale  # noqa: E402  (bench/store_scale.py: the "store at scale" section)
+
 SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
 MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
 CONTACT_RADIUS = 0.08   # 2 robot radii + clearance (docs/model.md)
@@ -63,7 +73,7 @@ TARGETS = [
     ("n10000_rss_mb", "<=", 2000.0, "N=10000 peak RSS MB"),
     ("reproduce_wall_s", "<=", 30.0, "reproduction wall s"),
     ("reproduce_rss_mb", "<=", 500.0, "reproduction peak RSS MB"),
-]
+] + store_scale.TARGETS   # the store at scale (issue: the store redesign)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -289,7 +299,7 @@ def child_contacts(spec: dict) -> dict:
     return {"sizes": out}
 
 
-CHILDREN = {"trial": child_trial, "threshold": child_threshold, "contacts": child_contacts}
+CHILDREN = {"trial": child_trial, "threshold": child_threshold, "contacts": child_contacts, **store_scale.CHILDREN}
 
 
 def child_main(spec: dict) -> None:
@@ -402,8 +412,8 @@ def measure_reproduce() -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _ratio(a: dict, b: dict, key: str = "rate"):
-    if "error" in a or "error" in b:
+def _ratio(a, b, key: str = "rate"):
+    if a is None or b is None or "error" in a or "error" in b:
         return None
     return a[key] / b[key]
 
@@ -412,8 +422,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(REPO / "outputs" / "bench"))
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="short runs, one repeat, 10-seed mixed sweep (a smoke run)")
+    ap.add_argument("--quick", action="store_true",
+                    help="short runs, one repeat, 10-seed mixed sweep, a 1,000-run store (a smoke run)")
     ap.add_argument("--no-reproduce", action="store_true")
+    ap.add_argument("--no-store-scale", action="store_true", help="skip the store at scale (4-7 min on 2 cores)")
+    ap.add_argument("--store-scale-only", action="store_true",
+                    help="run only the store at scale (bench.json then holds only its results)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -434,75 +448,87 @@ def main() -> int:
         print(f"  {name:16s} {r['rate'] / 1e6:7.3f} M robot-steps/s {vs}  ({r['wall_s']:.2f} s wall, "
               f"{cpu}{r['rss_mb']:.0f} MB{extra})", flush=True)
 
-    # forage.trial.run, each N=15 case beside the reference on the same model (3 seeds at most),
-    # forage and reference alternated.
-    cases = {
-        "n15_b1": (15, 1, 300.0 * q),
-        "n15_b20": (15, 20, 300.0),          # the mission's batch: Set II, seeds 0..19
-        "n15_b1000": (15, 1000, 60.0 * q),
-        "n1000": (1000, 1, 100.0 * q),
-        "n10000": (10000, 1, 40.0 * q),
-    }
-    for name, (robots, batch, duration) in cases.items():
-        job = {"overrides": _overrides(robots, duration), "seeds": list(range(batch))}
-        jobs = {name: lambda j=job: _child({"kind": "trial", "jobs": [j]})}
-        if robots == 15:
-            ref_job = dict(job, seeds=list(range(min(batch, 3))))
-            jobs[f"reference_{name}"] = lambda j=ref_job: _child({"kind": "trial", "jobs": [j], "reference": True})
-        results.update(best_of(jobs, repeat))
-        show(name, results[name], results.get(f"reference_{name}", results.get("reference_n15_b20")),
-             "" if robots == 15 else "; vs the reference at N=15")
-    ref15 = results["reference_n15_b20"]
-    show("reference N=15", ref15, extra=", 3 seeds of Set II")
+    core = not args.store_scale_only
+    if core:
+        # forage.trial.run, each N=15 case beside the reference on the same model (3 seeds at most),
+        # forage and reference alternated.
+        cases = {
+            "n15_b1": (15, 1, 300.0 * q),
+            "n15_b20": (15, 20, 300.0),          # the mission's batch: Set II, seeds 0..19
+            "n15_b1000": (15, 1000, 60.0 * q),
+            "n1000": (1000, 1, 100.0 * q),
+            "n10000": (10000, 1, 40.0 * q),
+        }
+        for name, (robots, batch, duration) in cases.items():
+            job = {"overrides": _overrides(robots, duration), "seeds": list(range(batch))}
+            jobs = {name: lambda j=job: _child({"kind": "trial", "jobs": [j]})}
+            if robots == 15:
+                ref_job = dict(job, seeds=list(range(min(batch, 3))))
+                jobs[f"reference_{name}"] = lambda j=ref_job: _child({"kind": "trial", "jobs": [j], "reference": True})
+            results.update(best_of(jobs, repeat))
+            show(name, results[name], results.get(f"reference_{name}", results.get("reference_n15_b20")),
+                 "" if robots == 15 else "; vs the reference at N=15")
+        ref15 = results["reference_n15_b20"]
+        show("reference N=15", ref15, extra=", 3 seeds of Set II")
 
-    # Through the CLI: the mission's sweep and the mixed sweep, each alternated with the
-    # reference on the same models (for the mixed sweep: seed 0 of each configuration).
-    ref_set2 = {"overrides": ["+experiment=set2"], "seeds": [0, 1, 2]}
-    results.update(best_of({"cli_set2": lambda: cli_run(SET2_SWEEP, 20),
-                            "reference_cli_set2": lambda: _child({"kind": "trial", "jobs": [ref_set2], "reference": True})},
-                           repeat))
-    show("cli set2 x20", results["cli_set2"], results["reference_cli_set2"])
-    n_mixed = 10 if args.quick else 100
-    mixed = ("+experiment=set1", "-m", f"seed=range({n_mixed})", f"robot.speed={','.join(MIXED_SPEEDS)}",
-             f"algorithm.leave.delta={','.join(MIXED_DELTAS)}")
-    ref_jobs = [{"overrides": ["+experiment=set1", f"robot.speed={s}", f"algorithm.leave.delta={d}"], "seeds": [0]}
-                for s in MIXED_SPEEDS for d in MIXED_DELTAS]
-    n_runs = n_mixed * len(MIXED_SPEEDS) * len(MIXED_DELTAS)
-    results.update(best_of({"mixed": lambda: cli_run(mixed, n_runs),
-                            "reference_mixed": lambda: _child({"kind": "trial", "jobs": ref_jobs, "reference": True})},
-                           min(repeat, 2)))
-    show(f"cli mixed x{n_runs}", results["mixed"], results["reference_mixed"])
-    show("reference mixed", results["reference_mixed"], extra=", seed 0 of each of the 6 configurations")
+        # Through the CLI: the mission's sweep and the mixed sweep, each alternated with the
+        # reference on the same models (for the mixed sweep: seed 0 of each configuration).
+        ref_set2 = {"overrides": ["+experiment=set2"], "seeds": [0, 1, 2]}
+        results.update(best_of({"cli_set2": lambda: cli_run(SET2_SWEEP, 20),
+                                "reference_cli_set2": lambda: _child({"kind": "trial", "jobs": [ref_set2], "reference": True})},
+                               repeat))
+        show("cli set2 x20", results["cli_set2"], results["reference_cli_set2"])
+        n_mixed = 10 if args.quick else 100
+        mixed = ("+experiment=set1", "-m", f"seed=range({n_mixed})", f"robot.speed={','.join(MIXED_SPEEDS)}",
+                 f"algorithm.leave.delta={','.join(MIXED_DELTAS)}")
+        ref_jobs = [{"overrides": ["+experiment=set1", f"robot.speed={s}", f"algorithm.leave.delta={d}"], "seeds": [0]}
+                    for s in MIXED_SPEEDS for d in MIXED_DELTAS]
+        n_runs = n_mixed * len(MIXED_SPEEDS) * len(MIXED_DELTAS)
+        results.update(best_of({"mixed": lambda: cli_run(mixed, n_runs),
+                                "reference_mixed": lambda: _child({"kind": "trial", "jobs": ref_jobs, "reference": True})},
+                               min(repeat, 2)))
+        show(f"cli mixed x{n_runs}", results["mixed"], results["reference_mixed"])
+        show("reference mixed", results["reference_mixed"], extra=", seed 0 of each of the 6 configurations")
 
-    results["threshold"] = measure({"kind": "threshold", "sizes": [8, 16, 32, 64, 128, 256, 1024]})
-    results["contacts"] = measure({"kind": "contacts", "sizes": [1000, 10000], "repeat": 3 if args.quick else 7})
-    if not args.no_reproduce:
-        results["reproduce"] = measure_reproduce()
-        if "error" not in results["reproduce"]:
-            print(f"  {'reproduce':16s} {results['reproduce']['wall_s']:.2f} s wall", flush=True)
+        results["threshold"] = measure({"kind": "threshold", "sizes": [8, 16, 32, 64, 128, 256, 1024]})
+        results["contacts"] = measure({"kind": "contacts", "sizes": [1000, 10000], "repeat": 3 if args.quick else 7})
+        if not args.no_reproduce:
+            results["reproduce"] = measure_reproduce()
+            if "error" not in results["reproduce"]:
+                print(f"  {'reproduce':16s} {results['reproduce']['wall_s']:.2f} s wall", flush=True)
+
+    # The store at scale (bench/store_scale.py): its own CLI sweeps and child measurements.
+    if not args.no_store_scale:
+        print("  store at scale: 10,000-run CLI sweep and half of it, writes, reads, per-cell analysis ...", flush=True)
+        results["store_scale"] = store_scale.measure(_child, timed_command, min(repeat, 3), args.quick)
+        print(f"  {'store at scale':16s} {results['store_scale']['wall_s']:.0f} s"
+              + (f"; FAILED: {', '.join(results['store_scale']['failed'])}" if results["store_scale"]["failed"] else ""),
+              flush=True)
 
     # Goals
     r = results
     per_core = None
-    if "error" not in r["n15_b1000"] and "error" not in r["reference_n15_b1000"]:
+    if core and "error" not in r["n15_b1000"] and "error" not in r["reference_n15_b1000"]:
         per_core = r["n15_b1000"]["cpu_rate"] / r["reference_n15_b1000"]["cpu_rate"]
     values = {
-        "mixed_vs_reference": _ratio(r["mixed"], r["reference_mixed"]),
-        "n15_b20_vs_reference": _ratio(r["n15_b20"], r["reference_n15_b20"]),
+        "mixed_vs_reference": _ratio(r.get("mixed"), r.get("reference_mixed")),
+        "n15_b20_vs_reference": _ratio(r.get("n15_b20"), r.get("reference_n15_b20")),
         "n15_b1000_vs_reference_per_core": per_core,
-        "cli_set2_wall_s": r["cli_set2"].get("wall_s"),
-        "n10000_cost_vs_n15": _ratio(r["n15_b1000"], r["n10000"]),
-        "sim_set2_wall_s": r["n15_b20"].get("wall_s"),
-        "n10000_rss_mb": r["n10000"].get("rss_mb"),
+        "cli_set2_wall_s": r.get("cli_set2", {}).get("wall_s"),
+        "n10000_cost_vs_n15": _ratio(r.get("n15_b1000"), r.get("n10000")),
+        "sim_set2_wall_s": r.get("n15_b20", {}).get("wall_s"),
+        "n10000_rss_mb": r.get("n10000", {}).get("rss_mb"),
         "reproduce_wall_s": r.get("reproduce", {}).get("wall_s"),
         "reproduce_rss_mb": r.get("reproduce", {}).get("rss_mb"),
+        **store_scale.values(r.get("store_scale", {})),
     }
+    ran = {"core": core, "reproduce": core and not args.no_reproduce, "store": not args.no_store_scale}
     verdicts = {}
     print()
     print(f"{'goal':42s} {'value':>9s} {'target':>10s}  verdict")
     for key, op, target, label in TARGETS:
         v = values[key]
-        if key.startswith("reproduce") and args.no_reproduce:
+        if not ran["reproduce" if key.startswith("reproduce") else "store" if key.startswith("store_") else "core"]:
             continue
         met = None if v is None else bool(v >= target if op == ">=" else v <= target)
         verdicts[key] = {"value": v, "target": target, "op": op, "met": met, "label": label}
@@ -511,13 +537,15 @@ def main() -> int:
         print(f"{label:42s} {shown:>9s} {op + ' ' + f'{target:g}' + unit:>10s}  "
               f"{'-' if met is None else 'met' if met else 'NOT MET'}")
 
-    if "error" not in r["threshold"]:
+    if "threshold" in r and "error" not in r["threshold"]:
         paths = [k for k in ("dense", "tree", "grid") if k in r["threshold"]["robots"][0]]
         print(f"\nneighbour search, us per query robot (robots: {' / '.join(paths)}; objects: dense / grid):")
         for kind, cols in (("robots", paths), ("objects", ["dense", "grid"])):
             cells = "  ".join(f"{x['n']}: " + "/".join(f"{x[c] * 1e6:.2f}" for c in cols) for x in r["threshold"][kind])
             print(f"  {kind:8s} {cells}")
-    if "error" not in r["contacts"]:
+    if "contacts" not in r:
+        pass
+    elif "error" not in r["contacts"]:
         print("\nfull robot-contact query, one trial, ms (best; all methods give the same answer unless marked):")
         for row in r["contacts"]["sizes"]:
             cells = "  ".join(f"{k} {v * 1e3:.2f}{'' if row['same_answer'][k] else ' (DIFFERENT ANSWER)'}"
@@ -541,11 +569,14 @@ def main() -> int:
            "method": "best wall time of --repeat fresh interpreters per measurement; rates include set-up "
                      "(initial placement, draws); ratios are to bench/reference.py timed in the same run on the "
                      "same models (a subset of the seeds, scaled per robot-step); per core: robot-steps per CPU "
-                     "second; N>15 arenas scaled by sqrt(N/15), nest too",
+                     "second; N>15 arenas scaled by sqrt(N/15), nest too; store at scale: reads are ratios to "
+                     "reading the same rows from one Parquet file, writes ms per run in store.write_batch "
+                     "(bench/store_scale.py)",
            "quick": args.quick}
     (out / "bench.json").write_text(json.dumps(doc, indent=2))
     print(f"wrote {out / 'bench.json'}")
     failed = [k for k, v in results.items() if isinstance(v, dict) and "error" in v]
+    failed += [f"store_scale.{k}" for k in results.get("store_scale", {}).get("failed", [])]
     if failed:
         print(f"FAILED: {', '.join(failed)}", file=sys.stderr)
     return 1 if failed else 0

@@ -13,15 +13,22 @@ which Hydra accepts, is rejected by ``forage.config.from_dict`` before the job r
 then validates its config, simulates and writes one run to the store; a sweep goes through
 forage's launcher (forage.launcher), which validates every job first and batches by seed.
 
+Hydra's ``hydra.main`` composes the config once only to read ``hydra.mode`` (``Hydra.get_mode``)
+before composing it again to run; ``hydra_run_mode`` answers without composing where no config
+file, stored config or override can set ``hydra.mode``, so a single run composes its config once,
+and so does a sweep of seeds (its jobs take the master config: ``forage.launcher.master_cell``).
+
 Exit status: 0 success; 2 the configuration was rejected (nothing was written to the store);
 1 a run failed (store not writable, simulation error). Either failure prints one line on stderr,
 ``forage: ...``, instead of a traceback; ``HYDRA_FULL_ERROR=1`` restores Hydra's tracebacks.
 """
 from __future__ import annotations
 
+import contextlib
 import fnmatch
 import logging
 import os
+import re
 import sys
 from importlib import resources
 from pathlib import Path
@@ -184,6 +191,94 @@ def _value(o: Override):
 
 
 # ---------------------------------------------------------------------------------------------
+# Hydra's run-mode detection.
+
+# A ``mode`` key in a config file (not in a comment), the only way a file can set hydra.mode.
+_MODE_KEY = re.compile(r"^[^#\n]*\bmode\s*:", re.MULTILINE)
+
+
+def _conf_files(node) -> list:
+    """Every .yaml file under a directory of the forage.conf package."""
+    out = []
+    for child in node.iterdir():
+        if child.is_dir():
+            out += _conf_files(child)
+        elif child.name.endswith(".yaml"):
+            out.append(child)
+    return out
+
+
+def _stored_mode(node) -> bool:
+    """Whether a config of Hydra's ConfigStore sets ``hydra.mode`` (or ``mode``, for the configs
+    of Hydra's own groups), walking the store's groups."""
+    if isinstance(node, dict):
+        return any(_stored_mode(v) for v in node.values())
+    cfg = getattr(node, "node", None)
+    if not OmegaConf.is_dict(cfg):
+        return False
+    under_hydra = (getattr(node, "group", None) or "").startswith("hydra")
+    keys = ("hydra.mode", "mode") if under_hydra else ("hydra.mode",)
+    return any(OmegaConf.select(cfg, k, default=None, throw_on_missing=False) is not None for k in keys)
+
+
+def run_mode_is_unset(args) -> bool:
+    """Whether nothing this command composes can set ``hydra.mode``, so that Hydra's
+    ``Hydra.get_mode`` would return None (the default of its schema, ``HydraConf.mode``).
+
+    Conservative: False where Hydra reads other config files (``--config-dir``, ``--config-name``,
+    ``--config-path``), an override names ``hydra.mode``, ``hydra.searchpath`` or the ``hydra``
+    node, or a file of forage.conf holds a ``mode:`` key anywhere. (The configs of Hydra's
+    ConfigStore, filled in as Hydra discovers its plugins, are looked at by ``hydra_run_mode``.)
+
+    Args:
+        args: Hydra's parsed command line (``hydra._internal.utils.get_args_parser``).
+    """
+    if args.config_name or args.config_path or args.config_dir:
+        return False
+    try:
+        keys = [o.key_or_group for o in OverridesParser.create().parse_overrides(args.overrides)]
+    except HydraException:
+        return False
+    if any(k == "hydra" or k.startswith(("hydra.mode", "hydra.searchpath")) for k in keys):
+        return False
+    return not any(_MODE_KEY.search(f.read_text()) for f in _conf_files(resources.files("forage.conf")))
+
+
+@contextlib.contextmanager
+def hydra_run_mode(args):
+    """Within the block, Hydra's run-mode detection answers without composing where
+    ``run_mode_is_unset``.
+
+    ``hydra.main`` (``hydra._internal.utils._run_hydra``) calls ``Hydra.get_mode(config_name,
+    overrides)`` before a run or a sweep: it composes the whole config only to read
+    ``hydra.mode`` (None unless a config or an override sets it) and ``_run_app`` then adds
+    ``hydra.mode=RUN`` or ``hydra.mode=MULTIRUN`` as ``-m`` says and composes the config again.
+    Hydra has no public way to skip that first composition, so ``Hydra.get_mode`` is replaced for
+    the block by one that returns None, Hydra's own answer there. It still calls Hydra's where a
+    config of the ConfigStore sets a mode (looked at when Hydra asks, once every plugin has
+    stored its configs). tests/test_cli.py pins the internals this relies on (the call, its
+    signature, what ``_run_app`` does with None, Hydra's answer for forage's configs).
+    """
+    from hydra._internal.hydra import Hydra
+
+    if not run_mode_is_unset(args):
+        yield
+        return
+    real = Hydra.get_mode
+
+    def get_mode(self, config_name, overrides):
+        if _stored_mode(ConfigStore.instance().repo):
+            return real(self, config_name=config_name, overrides=overrides)
+        return None
+
+    Hydra.get_mode = get_mode
+    try:
+        yield
+    finally:
+        Hydra.get_mode = real
+
+
+# ---------------------------------------------------------------------------------------------
 # One line instead of a traceback.
 
 
@@ -235,13 +330,15 @@ def cli() -> None:
         except HydraException as e:  # a malformed override
             raise _rejected(f"invalid override: {one_line(e)}") from None
     if user_full_error:
-        main()
+        with hydra_run_mode(args):
+            main()
         return
     # Hydra prints its errors over several lines (or as a traceback) unless HYDRA_FULL_ERROR is
     # set, in which case it re-raises them: set it and print them here as one line.
     os.environ["HYDRA_FULL_ERROR"] = "1"
     try:
-        main()
+        with hydra_run_mode(args):
+            main()
     except (HydraException, OmegaConfBaseException) as e:  # composition: before any job ran
         err = composition_error(e, args.overrides)
         raise _rejected(str(err) if err is not None else f"invalid config: {one_line(e)}") from None

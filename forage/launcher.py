@@ -13,12 +13,14 @@ Hydra hands a launcher every job of a sweep at once. This one
    (``executor: submitit``, e.g. SLURM);
 3. reports every failed job with its overrides and error, and a one-line summary.
 
-Composition is the costly part of a sweep in Hydra (about 70 ms a job, against ~2 ms of
+Composition is the costly part of a sweep in Hydra (about 70-120 ms a job, against ~2 ms of
 simulation per trial of Set II), so ``compose_jobs`` composes one config per group of jobs whose
 overrides differ only in a plain ``seed=<int>`` and sets the seed on a copy for the others. Where
 the group's task config holds an interpolation (say a value interpolating a per-job Hydra field),
 the first copy is checked against a full composition of its job, and on any difference the group
-falls back to composing each job; without one, a copy is exactly the composition.
+falls back to composing each job; without one, a copy is exactly the composition. The group that
+the sweep's master config already is (a sweep whose only sweep is ``seed``, such as
+``+experiment=set2 -m 'seed=range(20)'``) is not composed at all: see ``master_cell``.
 
 It is the default (``hydra/launcher: forage`` in conf/config.yaml); ``hydra/launcher=basic``
 runs the same jobs one at a time through the task function instead. ``ForageSweeper`` (in the
@@ -114,10 +116,15 @@ def compose_jobs(loader, master: DictConfig, job_overrides: Sequence[Sequence[st
             groups.setdefault(("seed", rest), []).append((i, found[1]))
     out: list = [None] * len(job_overrides)
     compose = lambda i: _task_dict(loader.load_sweep_config(master, list(job_overrides[i])))
-    for jobs in groups.values():
-        first = loader.load_sweep_config(master, list(job_overrides[jobs[0][0]]))
-        plain = not _interpolates(first)
-        out[jobs[0][0]] = base = _task_dict(first)
+    cell = master_cell(parser, master)
+    for key, jobs in groups.items():
+        if cell is not None and key == ("seed", cell):
+            # The master config is this group's composition with the seed left at its default.
+            plain, base = True, _task_with_seed(master, jobs[0][1])
+        else:
+            first = loader.load_sweep_config(master, list(job_overrides[jobs[0][0]]))
+            plain, base = not _interpolates(first), _task_dict(first)
+        out[jobs[0][0]] = base
         if len(jobs) == 1:
             continue
         fast = {}
@@ -135,6 +142,59 @@ def compose_jobs(loader, master: DictConfig, job_overrides: Sequence[Sequence[st
             for i, _ in jobs[1:]:
                 out[i] = compose(i)
     return out
+
+
+def master_cell(parser: OverridesParser, master: DictConfig) -> Optional[tuple]:
+    """The overrides, without ``seed``, of the seed group whose configs are the master config's
+    task part with their seed set; None where no group is known to be that.
+
+    Hydra composes a sweep's master config from the command line's overrides with the sweeps
+    left out (``load_configuration`` skips a sweep override: ``seed`` keeps the config's value),
+    and each job from the same primary config and the job's overrides (``load_sweep_config``).
+    Where the master's only sweep of ``seed`` is a plain one (``seed=range(20)``, ``seed=0,1,2``,
+    on the command line or in ``hydra.sweeper.params``), a job whose overrides are, to the
+    letter and in order, the master's other task overrides and one ``seed=<int>`` has the
+    master's defaults list (``seed`` is no config group) and the master's config overrides plus
+    that seed, which no other override touches: its task config is the master's with ``seed``
+    updated as Hydra updates it. That holds as long as no task value interpolates (it might
+    read ``seed`` or a per-job Hydra field) and no config group is left mandatory (``???``: a
+    master config skips it, a job fails on it); None otherwise. A job with any other override
+    (a sweeper's extra value, another cell of the sweep) is not of this group and is composed.
+
+    Args:
+        parser: Hydra's override parser.
+        master: the sweep's master config (``hydra.overrides.task`` the task overrides it was
+            composed with, ``hydra.sweeper.params`` the sweeper's).
+    """
+    hydra_node = master.get("hydra")
+    if hydra_node is None or "seed" not in master:
+        return None
+    params = OmegaConf.select(master, "hydra.sweeper.params", default=None)
+    params = OmegaConf.to_container(params, resolve=False) if OmegaConf.is_config(params) else (params or {})
+    task = [str(o) for o in OmegaConf.to_container(hydra_node.overrides.task, resolve=False)]
+    try:
+        given = parser.parse_overrides(task)
+        swept = parser.parse_overrides([f"{k}={v}" for k, v in params.items()])
+    except HydraException:
+        return None
+    seeds = [o for o in swept + given if o.key_or_group == "seed"]
+    if len(seeds) != 1 or not seeds[0].is_discrete_sweep() or seeds[0].type.name != "CHANGE" \
+            or seeds[0].package is not None:
+        return None
+    choices = OmegaConf.to_container(hydra_node.runtime.choices, resolve=False)
+    if any(isinstance(v, str) and v.endswith("???") for v in choices.values()) or _interpolates(master):
+        return None
+    return tuple(o.input_line for o in given if o is not seeds[0])
+
+
+def _task_with_seed(master: DictConfig, seed: int) -> dict:
+    """The master config's task part with ``seed`` overridden as Hydra overrides it (``job_config``)."""
+    cfg = master.copy()
+    with open_dict(cfg):
+        cfg.pop("hydra", None)
+    cfg = copy.deepcopy(cfg)
+    OmegaConf.update(cfg, "seed", seed, merge=True)
+    return OmegaConf.to_container(cfg, resolve=True)
 
 
 def _interpolates(full: DictConfig) -> bool:

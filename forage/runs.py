@@ -192,13 +192,14 @@ def _simulate(models: list[Model], seeds: list[int], tick) -> tuple[list, float]
 
 
 def run_batch(cfgs: Sequence[ForageConfig], prov: dict, tick: Optional[Callable[[int], None]] = None) -> list[Outcome]:
-    """Simulate the configs (one shape key) as one batch and write one run each.
+    """Simulate the configs (one shape key) as one batch and write them as one batch of the
+    store (``store.write_batch``: one file per table, then the runs file).
 
     Never raises for a run: a failure is that run's Outcome (status ``failed`` and its error).
     If the simulation of a batch that mixes parameter cells fails, each cell is simulated again
-    on its own, so only the cells that fail alone fail, as when every cell was its own batch.
-    The writes stop at the first that fails (a full or read-only store); the runs after it
-    fail with the same error.
+    on its own, so only the cells that fail alone fail, as when every cell was its own batch;
+    the runs that simulated are written. If the write fails (a full or read-only store), every
+    run of the batch fails with its error and none of them is visible.
     """
     models = [Model.from_config(c) for c in cfgs]
     seeds = [c.seed for c in cfgs]
@@ -223,19 +224,22 @@ def run_batch(cfgs: Sequence[ForageConfig], prov: dict, tick: Optional[Callable[
                     got, w = [e_cell] * len(cell), 0.0
                 for i, r in zip(cell, got):
                     recs[i], wall[i] = r, w
-    out = []
-    write_error: Optional[BaseException] = None
-    for cfg, model, rec, w in zip(cfgs, models, recs, wall):
-        rid = config_hash(cfg)
-        error = write_error or (rec if isinstance(rec, BaseException) else None)
-        if error is None:
-            try:
-                store.write_run(cfg.store.root, cfg.experiment, rid, tables(cfg, model, rec, rid, w, prov),
-                                dict(prov, config=model_dict(cfg), config_hash=rid))
-            except Exception as e:
-                error = write_error = e
-        out.append(Outcome(rid, cfg.experiment, cfg.seed, "failed" if error else "done", error))
-    return out
+    rids = [config_hash(c) for c in cfgs]
+    errors: list = [r if isinstance(r, BaseException) else None for r in recs]
+    by_root: dict = {}
+    for i, cfg in enumerate(cfgs):
+        if errors[i] is None:
+            by_root.setdefault(cfg.store.root, []).append(i)
+    for root, idx in by_root.items():  # one batch per store root (a sweep has one)
+        try:
+            store.write_batch(root, [store.Run(cfgs[i].experiment, rids[i], tables(cfgs[i], models[i], recs[i], rids[i],
+                                                                                  wall[i], prov),
+                                               dict(prov, config=model_dict(cfgs[i]), config_hash=rids[i])) for i in idx])
+        except Exception as e:
+            for i in idx:
+                errors[i] = e
+    return [Outcome(rid, cfg.experiment, cfg.seed, "failed" if err else "done", err)
+            for cfg, rid, err in zip(cfgs, rids, errors)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -347,6 +351,18 @@ def _failed(cfg: ForageConfig, err: BaseException) -> Outcome:
     return Outcome(config_hash(cfg), cfg.experiment, cfg.seed, "failed", err)
 
 
+def _manifests(cfgs: Sequence[ForageConfig], unwritable: dict) -> dict:
+    """root -> store.scan of the runs the sweep asks for: each root's runs files read once, and only
+    the files of those runs checked."""
+    want: dict = {}
+    for cfg in cfgs:
+        if cfg.store.root not in unwritable:
+            exps, ids = want.setdefault(cfg.store.root, (set(), set()))
+            exps.add(cfg.experiment)
+            ids.add(config_hash(cfg))
+    return {root: store.scan(root, exps, ids, leftovers=False) for root, (exps, ids) in want.items()}
+
+
 def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[progress.Sweep] = None, *,
             n_jobs: int = 1, submitit: Optional[dict] = None, keep_going: bool = False,
             min_parallel_s: float = MIN_PARALLEL_S) -> list[Outcome]:
@@ -387,26 +403,31 @@ def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[
             unwritable[root] = e
             continue
         for orphan in store.clean_orphans(root):
-            log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
+            if orphan.name.startswith("."):
+                log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
+            else:
+                log.info("removed leftover file %s of a batch that never finished (its writer is gone)", orphan)
     prov = provenance.collect()
     bar = bar if bar is not None else progress.Sweep.off()
     out: list = [None] * len(cfgs)
     todo = []
+    found = _manifests(cfgs, unwritable)
     for i, cfg in enumerate(cfgs):
         rid = config_hash(cfg)
         if cfg.store.root in unwritable:
             out[i] = _failed(cfg, unwritable[cfg.store.root])
             bar.advance(1)
             continue
-        problems = store.run_problems(cfg.store.root, cfg.experiment, rid, rid)
-        if not problems:
+        scan = found[cfg.store.root]
+        best = scan.best((cfg.experiment, rid))
+        if best is not None and best.sound:
             log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
             out[i] = Outcome(rid, cfg.experiment, cfg.seed, "skipped")
             bar.advance(1)
             continue
-        if store.run_status(cfg.store.root, cfg.experiment, rid) != "missing":
+        if best is not None:
             log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
-                     cfg.store.root, "; ".join(problems))
+                     cfg.store.root, "; ".join(best.reasons()))
         todo.append(i)
     parallel = submitit is None and n_jobs > 1 and sum(_cost(models[i]) for i in todo) >= min_parallel_s
     batches = [[todo[j] for j in b] for b in plan([models[i] for i in todo], n_jobs if parallel else 1, max_batch)]

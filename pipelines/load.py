@@ -134,11 +134,8 @@ def experiments_in(root) -> list[str]:
 
 
 def run_ids_on_disk(root, name: str) -> list[str]:
-    """Every run id with a file of any table of experiment ``name`` (complete or not)."""
-    ids = set()
-    for t in store.TABLES:
-        ids |= {p.stem for p in (Path(root) / t / f"experiment={name}").glob("*.parquet") if not p.name.startswith((".", "_"))}
-    return sorted(ids)
+    """Every run id of experiment ``name`` the store holds any part of (complete or not)."""
+    return sorted(rid for _, rid in store.status(root, name))
 
 
 def _read(root, table: str, name: str, run_ids: list[str]) -> pd.DataFrame:
@@ -168,7 +165,7 @@ def _complete_runs(root, name: str, skip_corrupt: bool) -> pd.DataFrame:
     root = Path(root)
     if not (root / "runs").exists():
         raise MissingData(f"no results store at {root} (no {root / 'runs'} folder)")
-    status = {rid: store.run_status(root, name, rid) for rid in run_ids_on_disk(root, name)}
+    status = {rid: s for (_, rid), s in store.status(root, name).items()}
     corrupt = [f"{rid} ({store.run_problems(root, name, rid)[0]})" for rid, s in status.items() if s == "corrupt"]
     if corrupt and not skip_corrupt:
         raise MissingData(f"experiment '{name}' in {root}: {len(corrupt)} corrupt run(s): {'; '.join(corrupt[:5])}"

@@ -98,7 +98,8 @@ def load(root, experiment: str) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFram
     if runs.empty:
         raise MissingData(f"store {root} has no runs of experiment '{experiment}'; make them with: "
                           f"python -m forage +experiment={experiment} -m store.root={root}")
-    bad = [r for r in runs["run_id"] if store.run_status(root, experiment, r) != "complete"]
+    status = store.status(root, experiment)
+    bad = [r for r in runs["run_id"] if status.get((experiment, r)) != "complete"]
     if bad:
         raise MissingData(f"experiment '{experiment}' in {root}: {len(bad)} incomplete run(s) ({', '.join(bad[:5])}); "
                           f"rerun the sweep (complete runs are skipped)")

@@ -278,7 +278,7 @@ def test_a_config_that_depends_on_the_seed_is_composed_job_by_job(loader_and_mas
 
 
 SWEEP = ("+experiment=set2", "-m", "seed=range(3)", "timing.duration=20", "timing.search_time=5")
-VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"}
+VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
 
 
 def store_values(root, table: str) -> pd.DataFrame:

@@ -29,28 +29,31 @@ from forage.config import config_hash
 
 SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
 SWEEP = ("-m", "seed=range(4)")
+# Two batches of two runs, in this process: a kill can fall before, inside or after either batch.
+BATCHED = ("hydra.launcher.max_batch=2", "hydra.launcher.n_jobs=1")
 # Columns that legitimately differ between two writes of the same run.
-VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"}
+VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
 SORT = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
         "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
 
 # A child process that runs the CLI with a fault planted in the store (no test hook in forage):
-#   kill-after-runs N   SIGKILL itself right after the N-th run is written;
-#   kill-in-write N     SIGKILL itself half-way through writing the N-th Parquet file;
+#   kill-after-batches N  SIGKILL itself right after the N-th batch is written;
+#   kill-in-write N       SIGKILL itself half-way through writing the N-th Parquet file;
 #   fail-delta D,...    trial.run raises for models with algorithm.leave.delta in D.
 CHILD = r"""
 import io, os, signal, sys
 import forage.store as store
 import forage.trial as trial
 mode, arg = os.environ["FAULT"].split(" ", 1)
-if mode == "kill-after-runs":
-    real, count = store.write_run, [0]
-    def write_run(*a, **k):
-        real(*a, **k)
+if mode == "kill-after-batches":
+    real, count = store.write_batch, [0]
+    def write_batch(*a, **k):
+        out = real(*a, **k)
         count[0] += 1
         if count[0] == int(arg):
             os.kill(os.getpid(), signal.SIGKILL)
-    store.write_run = write_run
+        return out
+    store.write_batch = write_batch
 elif mode == "kill-in-write":
     real, count = store.writing.pq.write_table, [0]
     def write_table(table, where, **k):
@@ -61,8 +64,9 @@ elif mode == "kill-in-write":
         real(table, buf, **k)
         data = buf.getvalue()
         where.write(data[: len(data) // 2])
-        where.flush()
-        os.fsync(where.fileno())
+        if not isinstance(where, io.BytesIO):  # a runs file is sealed in memory first
+            where.flush()
+            os.fsync(where.fileno())
         os.kill(os.getpid(), signal.SIGKILL)
     store.writing.pq.write_table = write_table
 elif mode == "fail-delta":
@@ -106,13 +110,15 @@ def assert_same_values(a: dict, b: dict, run_ids=None) -> None:
 
 
 def assert_sound(root, n_runs: int) -> None:
-    """Every file readable, one file per run per table, no temporaries, verify clean."""
+    """Every file readable, one file per table per batch, n_runs runs, no temporaries, verify clean."""
+    batches = sorted(f.name for f in (Path(root) / "runs").glob("experiment=*/*.parquet"))
     for t in store.TABLES:
         files = list((Path(root) / t).glob("experiment=*/*.parquet"))
-        assert len(files) == n_runs, (t, files)
+        assert sorted(f.name for f in files) == batches, (t, files)
         for f in files:
             pq.read_table(f)
-    assert store.temporaries(root) == []
+    assert len(store.read(root, "runs")) == n_runs
+    assert store.temporaries(root) == [] and store.orphans(root) == []
     assert store.main(["verify", str(root)]) == 0
 
 
@@ -132,32 +138,40 @@ def reference(tmp_path_factory, forage_cli):
 
 def test_sigkill_midway_then_rerun(tmp_path, forage_cli, reference):
     root = tmp_path / "store"
-    res = _child("kill-after-runs 2", *SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    res = _child("kill-after-batches 1", *SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
     assert res.returncode == -9, res.stdout + res.stderr
     visible_files_readable(root)
     assert len(store.read(root, "runs")) == 2
-    rerun = forage_cli(*SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    rerun = forage_cli(*SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
     log = rerun.stdout + rerun.stderr
     assert log.count(") already complete in") == 2 and log.count(") written to") == 2
     assert_sound(root, 4)
     assert_same_values(tables_of(root), reference[1])
 
 
-def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference):
+# Parquet writes of a sweep of two batches: per batch robots, events, trajectories, objects, then
+# runs. A kill in write 2 tears batch 1's events; in 5, batch 1's runs file while it is sealed in
+# memory (its data files are all there, named by no runs row, and no temporary file is open yet);
+# in 7, batch 2's events (batch 1 is complete).
+@pytest.mark.parametrize("write,complete,torn", [(2, 0, "events"), (5, 0, None), (7, 2, "events")])
+def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference, write, complete, torn):
     root = tmp_path / "store"
-    # Parquet file 8 is the trajectories file of the second run (5 files per run, runs last).
-    res = _child("kill-in-write 8", *SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    res = _child(f"kill-in-write {write}", *SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
     assert res.returncode == -9, res.stdout + res.stderr
-    visible_files_readable(root)  # the torn file is only the temporary
-    [torn] = store.temporaries(root)
-    assert torn.name.startswith(".") and torn.parent.parent.name == "trajectories"
+    visible_files_readable(root)  # a torn file is only a temporary
+    temps = store.temporaries(root)
+    assert [(t.name[0], t.parent.parent.name) for t in temps] == ([(".", torn)] if torn else [])
+    assert store.leftovers(root)  # the unfinished batch's data files, named by no runs row
+    assert len(store.read(root, "runs")) == complete  # the unfinished batch shows no run
     rep = store.verify(root)
-    assert len(rep["complete"]) == 1 and len(rep["incomplete"]) == 1 and rep["orphaned"] == [str(torn)]
-    assert "no runs file" in rep["incomplete"][0]
-    assert len(store.read(root, "events").run_id.unique()) == 1
-    rerun = forage_cli(*SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
+    assert len(rep["complete"]) == complete and len(rep["incomplete"]) == 2
+    assert all("no runs file (never finished)" in e for e in rep["incomplete"])
+    assert sorted(rep["orphaned"]) == sorted(map(str, temps + store.leftovers(root)))
+    assert len(store.read(root, "events").run_id.unique()) == complete
+    rerun = forage_cli(*SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
     log = rerun.stdout + rerun.stderr
-    assert "removed orphaned temporary file" in log and "incomplete" in log and "redone" in log
+    assert "of a batch that never finished" in log and ("removed orphaned temporary file" in log) == bool(torn)
+    assert log.count(") already complete in") == complete and log.count(") written to") == 4 - complete
     assert_sound(root, 4)
     assert_same_values(tables_of(root), reference[1])
 
@@ -233,7 +247,7 @@ def test_full_disk_leaves_nothing_half_written(tmp_path, monkeypatch, cfgs, in_p
 
     def write_table(table, where, **k):
         count[0] += 1
-        if count[0] == 8:  # the second run's trajectories: half a file, then the disk is full
+        if count[0] == 3:  # the batch's trajectories: half a file, then the disk is full
             where.write(b"PAR1" + b"\0" * 100)
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real(table, where, **k)
@@ -242,15 +256,14 @@ def test_full_disk_leaves_nothing_half_written(tmp_path, monkeypatch, cfgs, in_p
     configs = cfgs(root)
     with pytest.raises(store.StoreError, match="No space left on device") as err:
         runs.execute(configs)
-    second = config_hash(configs[1])
-    assert f"trajectories/experiment=set2/{second}.parquet" in str(err.value)
-    assert store.temporaries(root) == []
-    visible_files_readable(root)
-    assert [store.run_status(root, "set2", config_hash(c)) for c in configs] == ["complete", "missing", "missing"]
+    assert "trajectories/experiment=set2/b" in str(err.value)
+    assert store.temporaries(root) == [] and store.leftovers(root) == []
+    assert not list(root.glob("*/*/*.parquet"))  # the files of the batch written before the fault are gone
+    assert [store.run_status(root, "set2", config_hash(c)) for c in configs] == ["missing"] * 3
     assert store.main(["verify", str(root)]) == 0
     monkeypatch.setattr(store.writing.pq, "write_table", real)
     outcomes = runs.execute(configs)
-    assert [o.status for o in outcomes] == ["skipped", "done", "done"]
+    assert [o.status for o in outcomes] == ["done", "done", "done"]
     assert_sound(root, 3)
     assert_same_values(tables_of(root), in_process_reference)
 

@@ -32,7 +32,8 @@ TINY = ("+experiment=set2", "timing.duration=5", "timing.search_time=2", "swarm.
 SEEDS = (0, 1)
 SORT = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
         "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
-VOLATILE = ["created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"]
+VOLATILE = ["created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version",
+            *store.STORAGE_COLUMNS]
 FLIPS_PER_TABLE = 40
 
 
@@ -56,27 +57,35 @@ def assert_same(a: dict, b: dict, drop=()) -> None:
 
 
 def as_legacy(root, experiment: str, run_id: str) -> None:
-    """Rewrite a run as forage wrote it before issue 12: no page checksums, no sha256_* columns,
-    no forage_sha256, metadata without run_id/experiment/table, schema_version 1."""
+    """Rewrite a run (a batch of its own) as forage wrote it before issue 12: one file per table
+    named by its run id, no page checksums, no sha256_* or file_* columns, no forage_sha256,
+    metadata naming only the config and its hash, schema_version 1."""
+    batch = store.run_path(root, "runs", experiment, run_id).stem
+    config = json.loads(pq.read_table(store.batch_path(root, "runs", experiment, batch)).column("config")[0].as_py())
     for t in store.TABLES:
-        f = store.run_path(root, t, experiment, run_id)
-        tbl = pq.read_table(f)
+        src = store.batch_path(root, t, experiment, batch)
+        tbl = pq.read_table(src)
         meta = json.loads(tbl.schema.metadata[store.META_KEY])
-        for k in ("run_id", "experiment", "table"):
+        for k in ("run_id", "experiment", "table", "batch", "runs"):
             meta.pop(k, None)
-        meta["schema_version"] = 1
+        meta.update(schema_version=1, config_hash=run_id, config=config)
         if t == "runs":
-            tbl = tbl.drop_columns(list(store.HASH_COLUMNS.values()))
+            tbl = tbl.drop_columns(list(store.STORAGE_COLUMNS))
             i = tbl.schema.get_field_index("schema_version")
             tbl = tbl.set_column(i, "schema_version", pa.array([1], pa.int64()))
-        pq.write_table(tbl.replace_schema_metadata({store.META_KEY: json.dumps(meta, sort_keys=True).encode()}), f)
+        pq.write_table(tbl.replace_schema_metadata({store.META_KEY: json.dumps(meta, sort_keys=True).encode()}),
+                       store.batch_path(root, t, experiment, run_id))
+        src.unlink()
 
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, compose):
     """(root, run_ids, values): the clean store, never modified."""
     root = tmp_path_factory.mktemp("integrity") / "store"
-    assert [o.status for o in runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS])] == \
+    # One batch per run (max_batch=1), so a damaged file damages one run; a shared batch file is
+    # tested on its own (test_damage_to_a_shared_batch_file_names_every_run_it_holds).
+    assert [o.status for o in runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS],
+                                           max_batch=1)] == \
         ["done"] * len(SEEDS)
     ids = [config_hash(compose(*TINY, f"seed={s}")) for s in SEEDS]
     vals = values(root)
@@ -111,14 +120,16 @@ def _reported(rep: dict, run_id: str, path: Path) -> bool:
 def test_hashes_are_those_of_the_files_and_the_runs_file_checks_itself(tiny):
     root, ids, _ = tiny
     for rid in ids:
-        row = pq.read_table(store.run_path(root, "runs", "set2", rid)).to_pylist()[0]
+        runs_file = store.run_path(root, "runs", "set2", rid)
+        [row] = [r for r in pq.read_table(runs_file).to_pylist() if r["run_id"] == rid]
         for t in store.HASHED:
             f = store.run_path(root, t, "set2", rid)
+            assert f == root / row[f"file_{t}"] and f.name == runs_file.name  # the manifest names it
             assert row[f"sha256_{t}"] == hashlib.sha256(f.read_bytes()).hexdigest()
             meta = json.loads(pq.read_metadata(f).metadata[b"forage"])
-            assert (meta["run_id"], meta["experiment"], meta["table"]) == (rid, "set2", t)
+            assert (meta["batch"], meta["experiment"], meta["table"]) == (runs_file.stem, "set2", t)
         # The documented recipe: the runs file's bytes, with its own hash read as 64 zeros.
-        data = store.run_path(root, "runs", "set2", rid).read_bytes()
+        data = runs_file.read_bytes()
         own = pq.read_metadata(pa.BufferReader(data)).metadata[b"forage_sha256"]
         assert data.count(own) == 1
         assert hashlib.sha256(data.replace(own, b"0" * 64)).hexdigest().encode() == own
@@ -143,22 +154,45 @@ def test_pages_carry_checksums(tiny, fresh):
     pq.read_table(plain, page_checksum_verification=True)  # no CRC to fail
 
 
-def test_two_writers_of_one_run_write_the_same_bytes(tiny, tmp_path):
-    """So the hashes in whichever runs file lands last hold for whichever copy of a file survives
-    two sweeps writing the same run at once (the command differs: it is kept in runs only)."""
-    root, ids, _ = tiny
+def test_a_run_written_twice_reads_once(tiny, fresh):
+    """Two sweeps writing one run (or a rerun after a repair) leave two copies in two batches:
+    ``read`` returns it once, from the first copy in the runs files' order, and the same rows."""
+    _, ids, clean = tiny
+    root = fresh()
     rid = ids[0]
     tables = {}
     for t in store.TABLES:
         df = store.read(root, t, filters=[("run_id", "==", rid)])
         tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names}
-    prov = json.loads(pq.read_metadata(store.run_path(root, "runs", "set2", rid)).metadata[b"forage"])
-    for name, command in (("a", "python -m forage -m seed=0,1"), ("b", "python -m forage seed=0")):
-        store.write_run(tmp_path / name, "set2", rid, tables, dict(prov, command=command))
-    for t in store.HASHED:
-        assert store.run_path(tmp_path / "a", t, "set2", rid).read_bytes() == \
-            store.run_path(tmp_path / "b", t, "set2", rid).read_bytes()
-    assert store.verify(tmp_path / "a")["complete"] == [f"set2/{rid}"]
+    first = store.run_path(root, "runs", "set2", rid)
+    second = store.batch_path(root, "runs", "set2", store.write_run(root, "set2", rid, tables, {"command": "again"}))
+    assert first != second and len(pd.read_parquet(root / "runs")) == len(ids) + 1  # a folder read sees both
+    assert store.run_path(root, "runs", "set2", rid) == min(first, second)
+    assert_same(values(root), clean, drop=VOLATILE)
+    assert store.verify(root)["complete"] == sorted(f"set2/{r}" for r in ids)
+    # Damage to the copy readers take: they take the other one, and verify names the damaged one.
+    taken = store.run_path(root, "events", "set2", rid)
+    _flip(taken, 8 * (taken.stat().st_size // 2))
+    assert store.run_path(root, "events", "set2", rid) != taken
+    assert_same(values(root), clean, drop=VOLATILE)
+    rep = store.verify(root)
+    assert any(e.startswith(f"set2/{rid} (events file {taken}") and "superseded by" in e for e in rep["corrupt"])
+
+
+def test_damage_to_a_shared_batch_file_names_every_run_it_holds(tiny, tmp_path, compose):
+    root = tmp_path / "store"
+    runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS])  # one batch
+    [f] = (root / "trajectories").glob("experiment=set2/*.parquet")
+    _flip(f, 8 * (f.stat().st_size // 2))
+    rep = store.verify(root)
+    assert sorted(e.split(" ")[0] for e in rep["corrupt"]) == sorted(f"set2/{r}" for r in tiny[1])
+    assert all(str(f) in e for e in rep["corrupt"])
+    assert store.read(root, "runs").empty
+    dest, moved = store.repair(root)
+    assert len(moved) == 5 and store.verify(root) == dict.fromkeys(rep, [])
+    outcomes = runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS])
+    assert [o.status for o in outcomes] == ["done", "done"]
+    assert_same(values(root), tiny[2], drop=VOLATILE)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -296,7 +330,7 @@ def test_repair_then_rerun_gives_the_clean_values(tiny, fresh, compose, kind, ta
     kept = list((root / store.QUARANTINE).glob("*/*/experiment=set2/*.parquet"))
     assert len(kept) == 5 * len(damaged)  # moved aside, never deleted
     assert store.verify(root)["complete"] == sorted(f"set2/{r}" for r in ids if r not in damaged)
-    outcomes = runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS])
+    outcomes = runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS], max_batch=1)
     assert [o.status for o in outcomes] == ["done" if o.run_id in damaged else "skipped" for o in outcomes]
     assert store.main(["verify", str(root)]) == 0
     assert_same(values(root), clean, drop=VOLATILE)
@@ -307,9 +341,13 @@ def test_a_rerun_without_repair_redoes_a_corrupt_run(tiny, fresh, compose):
     root = fresh()
     f = store.run_path(root, "events", "set2", ids[0])
     _flip(f, 8 * (f.stat().st_size // 2))
-    outcomes = runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS])
+    outcomes = runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS], max_batch=1)
     assert [o.status for o in outcomes] == ["done", "skipped"]
-    assert store.main(["verify", str(root)]) == 0
+    assert_same(values(root), clean, drop=VOLATILE)
+    # The damaged copy stays (nothing is deleted) and is named until it is moved aside.
+    [entry] = store.verify(root)["corrupt"]
+    assert entry.startswith(f"set2/{ids[0]} (events file {f}") and "superseded by" in entry
+    assert store.main(["verify", "--repair", str(root)]) == 0
     assert_same(values(root), clean, drop=VOLATILE)
 
 
@@ -350,7 +388,7 @@ def test_older_store_reads_verifies_unchecked_and_upgrades(tiny, fresh, capsys):
     assert store.main(["verify", str(root)]) == 0
     assert f"`python -m forage.store upgrade {root}`" in capsys.readouterr().out
     assert all(store.run_status(root, "set2", r) == "complete" for r in ids)
-    legacy_cols = ["schema_version"] + list(store.HASH_COLUMNS.values())
+    legacy_cols = ["schema_version"] + list(store.STORAGE_COLUMNS)
     assert_same(values(root), clean, drop=legacy_cols)
     assert values(root)["runs"][list(store.HASH_COLUMNS.values())].isna().all().all()
 

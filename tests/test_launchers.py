@@ -22,7 +22,7 @@ from forage import progress, store
 
 SWEEP = ("+experiment=set2", "-m", "seed=range(4)", "timing.duration=20", "timing.search_time=5")
 # When, how fast and by what a run was made: differs between any two executions.
-VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"}
+VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
 
 
 def sweep_store(forage_cli, cwd: Path, launcher: str | None) -> Path:

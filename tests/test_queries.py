@@ -7,8 +7,10 @@ totals and the paper's forager rule (pipelines.classify).
 from __future__ import annotations
 
 import re
+import shutil
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from forage import runs as forage_runs
@@ -89,7 +91,7 @@ def sql(namespace, repo):
     readme = (repo / "README.md").read_text()
     text = readme.split("\n## Query guide", 1)[1].split("\n## ", 1)[0]
     blocks = sql_blocks(text.replace("'outputs/store/", f"'{namespace['_root']}/"))
-    assert len(blocks) == 4
+    assert len(blocks) == 5
     con = duckdb.connect()
     return [con.sql(b).df() for b in blocks]
 
@@ -123,3 +125,26 @@ def test_sql_pickup_rates_equal_pandas(namespace, sql):
     assert int(got["robot_types"]) == len(enough)
     np.testing.assert_allclose(got["mean_abs_gap"], (enough["mean"] - enough["capability"]).abs().mean())
     np.testing.assert_allclose(got["pearson"], enough[["mean", "capability"]].corr().iloc[0, 1])
+
+
+def test_sql_of_a_run_stored_twice_reads_it_once(namespace, repo, tmp_path):
+    import duckdb
+
+    root = tmp_path / "store"
+    shutil.copytree(namespace["_root"], root)
+    rid = store.read(root, "runs", filters=[("experiment", "==", "set2"), ("seed", "==", 0)])["run_id"][0]
+    tables = {}
+    for t in store.TABLES:
+        df = store.read(root, t, filters=[("run_id", "==", rid)])
+        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names}
+    store.write_run(root, "set2", rid, tables, {"command": "a second sweep"})   # a second copy, in its own batch
+    want = store.read(root, "robots", filters=[("experiment", "==", "set2")]).sort_values(["seed", "robot"])
+    plain = pd.read_parquet(root / "robots", filters=[("experiment", "==", "set2")])
+    assert len(plain) == len(want) + (want.run_id == rid).sum()       # the folder read sees it twice
+    text = (repo / "README.md").read_text().split("\n## Query guide", 1)[1]
+    block = sql_blocks(text.replace("'outputs/store/", f"'{root}/"))[4]
+    got = duckdb.connect().sql(block).df()
+    assert len(got) == len(want)
+    pd.testing.assert_frame_equal(got[list(store.SCHEMAS["robots"].names)].reset_index(drop=True),
+                                  want[list(store.SCHEMAS["robots"].names)].reset_index(drop=True),
+                                  check_dtype=False)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 
 from forage import runs, store
@@ -31,7 +32,7 @@ REQUIRED = {
                      "p1", "pobj1", "pobj2"],
 }
 # Columns that legitimately differ between two executions of the same config.
-VOLATILE = {"created_at", "wall_s", "git_revision", "git_dirty", "versions", "command", "forage_version"}
+VOLATILE = {"created_at", "wall_s", "git_revision", "git_dirty", "versions", "command", "forage_version"} | set(store.STORAGE_COLUMNS)
 # Row order of each table for comparisons.
 KEYS = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
         "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
@@ -51,12 +52,23 @@ def test_tables_have_the_promised_columns(root, table):
     assert len(df) > 0
 
 
-def test_layout_is_one_file_per_run_per_table(root):
-    run_ids = pd.read_parquet(f"{root}/runs")[["experiment", "run_id"]].astype(str)
-    for table in store.TABLES:
+def test_layout_is_one_file_per_table_per_batch(root):
+    """Each experiment of STORE_RUNS was written by one runs.execute of two seeds: one batch, so
+    one file per table, named like its runs file; the runs rows name the files that hold them."""
+    runs_df = pd.read_parquet(f"{root}/runs")
+    batches = sorted((f.parent.name.removeprefix("experiment="), f.stem) for f in (root / "runs").glob("experiment=*/*.parquet"))
+    assert len(batches) == len(STORE_RUNS) < len(runs_df)
+    for table in store.HASHED:
         files = sorted((root / table).glob("experiment=*/*.parquet"))
-        found = sorted((f.parent.name.removeprefix("experiment="), f.stem) for f in files)
-        assert found == sorted(map(tuple, run_ids.to_numpy().tolist())), table
+        assert sorted((f.parent.name.removeprefix("experiment="), f.stem) for f in files) == batches, table
+        named = {(str(e), rel) for e, rel in zip(runs_df.experiment, runs_df[f"file_{table}"])}
+        assert named == {(f.parent.name.removeprefix("experiment="), f.relative_to(root).as_posix()) for f in files}
+        for f in files:  # rows sorted by run id, every row group with run_id statistics
+            md = pq.read_metadata(f)
+            ids = pq.read_table(f, columns=["run_id"]).column("run_id").to_pylist()
+            assert ids == sorted(ids)
+            i = md.schema.names.index("run_id")
+            assert all(md.row_group(g).column(i).statistics.has_min_max for g in range(md.num_row_groups))
 
 
 @pytest.mark.parametrize("table", list(REQUIRED))

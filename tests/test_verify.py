@@ -35,7 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 def built(tmp_path_factory, compose):
     root = tmp_path_factory.mktemp("verify") / "store"
     cfgs = [compose(*SMALL, f"seed={s}", f"store.root={root}") for s in SEEDS]
-    runs.execute(cfgs)
+    runs.execute(cfgs, max_batch=1)  # one batch per run: damage to a file is damage to one run
     return root, [config_hash(c) for c in cfgs]
 
 
@@ -61,15 +61,19 @@ def _rewrite(path: Path, change) -> None:
 
 def _write_again(root, rid, change) -> None:
     """Write run ``rid`` again through ``store.write_run`` after ``change(tables, provenance)``:
-    hashes and metadata consistent, whatever ``change`` did to the values."""
+    hashes and metadata consistent, whatever ``change`` did to the values. Its old batch (of this
+    run alone) is removed first, so the new one is its only copy."""
     tables = {}
     for t in store.TABLES:
         df = store.read(root, t, filters=[("run_id", "==", rid)])
         tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names}
-    prov = json.loads(pq.read_metadata(_file(root, "runs", rid)).metadata[b"forage"])
-    for k in ("run_id", "experiment", "table", "schema_version"):
-        prov.pop(k)
+    old = _file(root, "runs", rid)
+    prov = json.loads(pq.read_metadata(old).metadata[b"forage"])
+    for k in ("run_id", "experiment", "table", "schema_version", "batch", "runs"):
+        prov.pop(k, None)
     change(tables, prov)
+    for t in store.TABLES:
+        store.batch_path(root, t, "set2", old.stem).unlink()
     store.write_run(root, "set2", rid, tables, prov)
 
 
@@ -135,7 +139,6 @@ def _runs_value(col, val):
     ("short", "robots has 4 rows, runs says 5", "incomplete"),
     ("hash", "config hash 000000000000 !=", "incomplete"),
     ("newer", "schema_version 99 is newer", "incomplete"),
-    ("meta-hash", "its metadata has config hash ffffffffffff", "corrupt"),
     ("edited", "robots file", "corrupt"),
 ])
 def test_incomplete_runs(damaged, damage, reason, category, caplog):
@@ -151,8 +154,6 @@ def test_incomplete_runs(damaged, damage, reason, category, caplog):
         _write_again(root, rid, _runs_value("config_hash", "0" * 12))
     elif damage == "newer":
         _write_again(root, rid, _runs_value("schema_version", 99))
-    elif damage == "meta-hash":
-        _write_again(root, rid, lambda tables, prov: prov.update(config_hash="f" * 12))
     elif damage == "edited":  # by hand: the row count problem is found, and the hash mismatch
         _rewrite(_file(root, "robots", rid), lambda t: t.slice(0, 4))
     problems = store.run_problems(root, "set2", rid)
@@ -167,7 +168,7 @@ def test_incomplete_runs(damaged, damage, reason, category, caplog):
     with caplog.at_level(logging.WARNING, logger="forage.store"):
         assert rid not in set(store.read(root, "runs").run_id)
         assert rid not in set(store.read(root, "events").run_id)
-    assert f"{rid}.parquet" in caplog.text
+    assert f"set2/{rid}" in caplog.text
     assert store.run_status(root, "set2", "0123456789ab") == "missing"
 
 
@@ -258,21 +259,23 @@ def test_provenance_in_every_file_and_in_runs(built):
     head = git.stdout.strip() if git.returncode == 0 else "unknown"
     for rid in ids:
         row = runs_df.loc[rid]
+        assert config_hash(from_dict(dict(json.loads(row.config), store={"root": str(root)}))) == rid
+        assert row.config_hash == rid and row.schema_version == store.SCHEMA_VERSION
         for table in store.TABLES:
-            meta = json.loads(pq.read_metadata(_file(root, table, rid)).metadata[b"forage"])
-            assert meta["config_hash"] == rid
-            assert config_hash(from_dict(dict(meta["config"], store={"root": str(root)}))) == rid
+            f = _file(root, table, rid)
+            if table != "runs":
+                assert row[store.FILE_COLUMNS[table]] == f.relative_to(root).as_posix()
+            meta = json.loads(pq.read_metadata(f).metadata[b"forage"])
+            assert (meta["batch"], meta["experiment"], meta["table"]) == (f.stem, "set2", table)
             assert meta["schema_version"] == store.SCHEMA_VERSION
             assert meta["git_revision"] == head == row.git_revision
             assert meta["git_dirty"] == bool(row.git_dirty)
             assert set(meta["versions"]) >= {"numpy", "pandas", "pyarrow", "hydra-core", "python"}
             assert meta["versions"] == json.loads(row.versions)
             assert meta["forage_version"] == row.forage_version != "unknown"
-            assert (meta["run_id"], meta["experiment"], meta["table"]) == (rid, "set2", table)
-            # The command only in runs: the other files are the same whichever sweep writes them.
+            # A batch file holds many runs: their configs are in the runs rows, not in its metadata.
+            assert "config" not in meta and "run_id" not in meta
             assert meta.get("command") == (row.command if table == "runs" else None)
-        assert json.loads(row.config) == meta["config"]
-        assert row.schema_version == store.SCHEMA_VERSION
 
 
 def test_command_line_is_retypeable():

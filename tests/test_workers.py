@@ -26,7 +26,7 @@ SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swar
 CELLS = {"slow": ("robot.speed=0.05", "algorithm.leave.delta=0.0003"),
          "fast": ("robot.speed=0.2", "algorithm.leave.delta=0.001"),
          "wide": ("swarm.robots=7",)}
-VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"}
+VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
 
 
 @pytest.fixture(scope="module")

@@ -1,25 +1,31 @@
 """The results store: the only Parquet reader and writer of forage.
 
-Layout under ``root``: five hive-partitioned datasets, one file per run per table::
+Layout under ``root``: five hive-partitioned datasets, one file per table per batch::
 
-    <root>/<table>/experiment=<name>/<run_id>.parquet     table in runs, robots, events,
+    <root>/<table>/experiment=<name>/<batch>.parquet      table in runs, robots, events,
                                                            trajectories, objects
 
-A run is written atomically, every file hashed and the ``runs`` file last (``write_run``), so it
-is complete, incomplete or corrupt (``run_status``, ``run_problems``); ``read`` returns complete
-runs only; ``python -m forage.store verify|upgrade|clean <root>`` checks, repairs and upgrades a
-store. One module per duty, each importing only the ones listed before it:
+A batch (the runs of one ``trial.run`` call) is written with every file hashed and its ``runs``
+file, the manifest naming each run's files and their SHA-256, last (``write_batch``), so each
+run is complete, incomplete or corrupt (``run_status``, ``run_problems``, ``status``); ``read``
+returns complete runs only, each once; ``python -m forage.store verify|upgrade|compact|clean
+<root>`` checks, repairs, upgrades and compacts a store. Stores of the per-run layout (schema
+version 2 and older: one batch per run, named by its run id) read, verify and compact the same
+way. One module per duty, each importing only the ones listed before it:
 
-    schema       the tables' columns (SCHEMAS, STORED), SCHEMA_VERSION, TABLES, HASHED and
-                 HASH_COLUMNS, the metadata keys, the layout on disk (run_path, the run files),
-                 StoreError
-    writing      atomic files (temporary dot-name, fsync, rename), hashed as written; the runs file
-                 sealed with its own SHA-256 and written last (write_run); check_writable; the
-                 temporary files of dead writers (temporaries, orphans, clean_orphans)
-    checks       checking one run: corrupt, incomplete, missing, unchecked or complete
-                 (run_problems, run_status) and the per-process cache of the runs found complete
-    reading      read: the explicit schema, the filters, complete runs only
-    maintenance  verify, repair (moves into the quarantine), upgrade (records an older store's hashes)
+    schema       the tables' columns (SCHEMAS, STORED), SCHEMA_VERSION, TABLES, HASHED,
+                 HASH_COLUMNS and FILE_COLUMNS, the metadata keys, the layout on disk
+                 (batch_path, files), StoreError
+    writing      atomic files (temporary dot-name, fsync, rename), hashed as written; a batch's
+                 data files, then its runs file sealed with its own SHA-256 (write_batch,
+                 write_run); check_writable; the temporary files of dead writers (temporaries,
+                 orphans, clean_orphans)
+    checks       checking batches, their files and the copies of runs they hold: corrupt,
+                 missing, incomplete, unchecked or complete (scan, run_problems, run_status,
+                 status), each file checked once per process
+    reading      read: the manifest, the explicit schema, the filters, one copy of each complete run
+    maintenance  verify, repair (moves into the quarantine), upgrade (records an older store's
+                 hashes), compact (small batches into large ones)
     cli          the command line, ``python -m forage.store`` (``__main__`` runs ``cli.main``)
 
 Everything public is re-exported here, so callers write ``from forage import store`` and
@@ -32,15 +38,16 @@ from __future__ import annotations
 
 import importlib
 
-from .schema import (HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SCHEMAS, SELF_HASH_KEY, STORED, TABLES,
-                     StoreError, run_path)
-from .writing import STALE_AFTER, check_writable, clean_orphans, orphans, temporaries, write_atomic, write_run
+from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SCHEMAS, SELF_HASH_KEY, STORAGE_COLUMNS,
+                     STORED, TABLES, StoreError, batch_path, files)
+from .writing import (STALE_AFTER, Run, check_writable, clean_orphans, leftovers, orphans, temporaries, write_atomic,
+                      write_batch, write_run)
 from .writing import _HOST  # noqa: F401  (tests name a temporary file's writer by it)
-from .checks import run_problems, run_status
+from .checks import run_path, run_problems, run_status, scan, status
 
 # name -> submodule, imported by ``__getattr__`` at the first use of the name.
 _LAZY = {"read": "reading", "PARTITIONING": "reading", "QUARANTINE": "maintenance", "repair": "maintenance",
-         "upgrade": "maintenance", "verify": "maintenance", "main": "cli"}
+         "upgrade": "maintenance", "verify": "maintenance", "compact": "maintenance", "main": "cli"}
 
 
 def __getattr__(name: str):
@@ -50,7 +57,8 @@ def __getattr__(name: str):
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-__all__ = ["HASH_COLUMNS", "HASHED", "META_KEY", "PARTITIONING", "QUARANTINE", "SCHEMA_VERSION", "SCHEMAS",
-           "SELF_HASH_KEY", "STALE_AFTER", "STORED", "TABLES", "StoreError", "check_writable", "clean_orphans",
-           "main", "orphans", "read", "repair", "run_path", "run_problems", "run_status", "temporaries", "upgrade",
-           "verify", "write_atomic", "write_run"]
+__all__ = ["FILE_COLUMNS", "HASH_COLUMNS", "HASHED", "META_KEY", "PARTITIONING", "QUARANTINE", "SCHEMA_VERSION",
+           "SCHEMAS", "SELF_HASH_KEY", "STALE_AFTER", "STORAGE_COLUMNS", "STORED", "TABLES", "Run", "StoreError", "batch_path",
+           "check_writable", "clean_orphans", "compact", "files", "leftovers", "main", "orphans", "read", "repair", "run_path",
+           "run_problems", "run_status", "scan", "status", "temporaries", "upgrade", "verify", "write_atomic",
+           "write_batch", "write_run"]

@@ -1,12 +1,21 @@
-"""Checking a run: integrity of its files (corrupt) and agreement of its parts (incomplete).
+"""Checking the store: batches, their files, and the runs they hold.
 
-A run is **corrupt** when a file fails one of the checks its writing makes possible (page
-checksums, the SHA-256 of each file recorded in the ``runs`` row, the ``runs`` file's own SHA-256
-in its footer, the run named in every file's metadata), **incomplete** when it is not finished or
-its parts disagree (row counts, config hash), **complete** otherwise (``run_problems``); a run
-written before the hashes were recorded is complete but **unchecked**, and
-forage.store.maintenance's ``upgrade`` records them. ``run_status`` remembers, per process, the
-runs found complete, and re-checks a run only when one of its files changed.
+A batch's ``runs`` file is its manifest (forage.store.schema). A **copy** of a run is its row in
+one runs file together with the data files that row names; a run written twice (two sweeps, a
+rerun after a repair) has two copies, and readers take the first complete one in the order of
+the runs files' paths, so a run reads once, the same way every time.
+
+A copy is **corrupt** when a file fails one of the checks its writing makes possible (page
+checksums, the SHA-256 of each data file recorded in the runs row, the runs file's own SHA-256
+in its footer, the batch named in every file's metadata), **missing** when a file its row names
+is gone, **incomplete** when its parts disagree (row counts, config hash), **complete** otherwise;
+a copy written before the hashes were recorded is complete but **unchecked**, and
+forage.store.maintenance's ``upgrade`` records them. Data files that no runs file names are
+**leftovers** of a batch that never finished (killed before its runs file): no run of theirs is
+visible. A run's status is that of its best copy (``run_status``, ``run_problems``, ``status``).
+
+Every file is checked once per process: a batch's runs file and each data file are remembered
+with the signature (inode, size, mtime) they had when checked, and re-checked only when it changes.
 """
 from __future__ import annotations
 
@@ -15,13 +24,15 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Iterable, Optional
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .schema import HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, TABLES, run_path
-from .writing import _self_hash_problem
+from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, batch_path,
+                     experiment_of, experiments, files)
+from .writing import _self_hash_problem, batch_alive, batch_writer
 
 
 def _err(e: BaseException) -> str:
@@ -56,35 +67,6 @@ def _schema_problem(table: str, schema: pa.Schema) -> Optional[str]:
     return None
 
 
-@dataclass
-class _Checked:
-    """What checking one run found."""
-
-    corrupt: dict = field(default_factory=dict)    # table -> "<table> file <path>: <what failed>"
-    problems: list = field(default_factory=list)   # why the run is not complete, its files being sound
-    finished: bool = False                         # the runs file exists
-    checked: bool = False                          # every file's SHA-256 is recorded
-    sha256: dict = field(default_factory=dict)     # table -> SHA-256 of the bytes checked
-    runs_table: Optional[pa.Table] = None
-
-    def bad(self, table: str, path: Path, what: str) -> None:
-        prev = self.corrupt.get(table)
-        self.corrupt[table] = f"{prev}; {what}" if prev else f"{table} file {path}: {what}"
-
-    def reasons(self) -> list[str]:
-        return list(self.corrupt.values()) + self.problems
-
-    @property
-    def kind(self) -> str:
-        """corrupt, missing (finished, then lost files), incomplete, unchecked or complete."""
-        if self.corrupt:
-            return "corrupt"
-        if self.problems:
-            lost = self.finished and any(p.endswith(" missing") for p in self.problems)
-            return "missing" if lost else "incomplete"
-        return "complete" if self.checked else "unchecked"
-
-
 def _parquet(data: bytes) -> pq.ParquetFile:
     """The Parquet file in ``data`` (its footer parsed), read with page checksum verification."""
     return pq.ParquetFile(pa.BufferReader(data), page_checksum_verification=True)
@@ -100,167 +82,497 @@ def _bytes(path: Path):
         return None, f"unreadable ({_err(e)})"
 
 
-def _check(root, experiment: str, run_id: str, expect: Optional[str] = None, full: bool = False) -> _Checked:
-    """Check one run's files: see ``run_problems``; ``full`` also decodes every page of every
-    file and re-hashes the stored config (``verify``)."""
-    expect = expect or run_id
-    c = _Checked()
-    path = run_path(root, "runs", experiment, run_id)
-    data, why = _bytes(path)
-    row = None
-    if why:
-        c.finished = True
-        c.bad("runs", path, why)
-    elif data is None:
-        c.problems.append("no runs file (never finished)")
-    else:
-        c.finished = True
-        row = _check_runs_file(c, path, data, experiment, run_id, expect, full)
-    for t in HASHED:
-        f = run_path(root, t, experiment, run_id)
-        data, why = _bytes(f)
-        if why:
-            c.bad(t, f, why)
-            continue
-        if data is None:
-            if row is not None:
-                c.problems.append(f"{t} missing")
-            continue
-        c.sha256[t] = sha = hashlib.sha256(data).hexdigest()
-        recorded = row.get(HASH_COLUMNS[t]) if row is not None else None
-        if recorded is not None and sha != recorded:
-            c.bad(t, f, f"SHA-256 {sha[:12]} differs from the one in the runs row ({recorded[:12]})")
-        try:
-            pf = _parquet(data)
-        except Exception as e:  # truncated, not Parquet
-            c.bad(t, f, f"footer unreadable ({_err(e)})")
-            continue
-        md = pf.metadata
-        if row is not None and md.num_rows != row.get(f"rows_{t}"):
-            c.problems.append(f"{t} has {md.num_rows} rows, runs says {row.get(f'rows_{t}')}")
-        _check_identity(c, t, f, _file_meta(md), experiment, run_id, expect)
-        if full:
-            try:
-                tbl = pf.read(use_threads=False)
-            except Exception as e:
-                c.bad(t, f, f"pages fail to decode ({_err(e)})")
-                continue
-            what = _schema_problem(t, tbl.schema)
-            if what:
-                c.bad(t, f, what)
-    c.checked = row is not None and all(row.get(col) for col in HASH_COLUMNS.values())
-    return c
+def _signature(path: Path):
+    try:
+        s = os.stat(path)
+    except OSError:
+        return None
+    return s.st_ino, s.st_size, s.st_mtime_ns
 
 
-def _check_identity(c: _Checked, table: str, path: Path, meta: dict, experiment: str, run_id: str, expect: str) -> None:
-    """A file's metadata must name its own run (files of older stores name only the config hash)."""
-    got = meta.get("config_hash", expect)
-    if got != expect:
-        c.bad(table, path, f"its metadata has config hash {got}, not {expect} (a file of another run)")
-    for key, want in (("run_id", run_id), ("experiment", experiment), ("table", table)):
+def _identity(meta: dict, table: str, experiment: str, batch: str, run_ids: list) -> Optional[str]:
+    """What in a file's metadata names another batch, run or table (None: its own)."""
+    single = run_ids[0] if len(run_ids) == 1 else None
+    got = meta.get("config_hash")
+    if got is not None and got != single:  # the per-run layout: the file of one run
+        return f"its metadata has config hash {got}, not {single} (a file of another run)"
+    for key, want in (("batch", batch), ("run_id", single), ("experiment", experiment), ("table", table)):
         if key in meta and meta[key] != want:
-            c.bad(table, path, f"its metadata says {key} {meta[key]}, not {want} (a file of another run or table)")
+            return f"its metadata says {key} {meta[key]}, not {want} (a file of another run, batch or table)"
+    return None
 
 
-def _check_runs_file(c: _Checked, path: Path, data: bytes, experiment: str, run_id: str, expect: str,
-                     full: bool) -> Optional[dict]:
-    """Check the runs file's bytes; its row if the file is sound, else None."""
+# ---------------------------------------------------------------------------------------------
+# A batch: its runs file.
+
+
+@dataclass
+class Batch:
+    """A batch's runs file, checked: its rows if it is sound, else what failed."""
+
+    path: Path
+    experiment: str
+    name: str
+    table: Optional[pa.Table] = None             # the runs rows; None if the file is damaged
+    corrupt: Optional[str] = None                # "runs file <path>: <what failed>"
+    problems: list = field(default_factory=list)  # sound, but not a manifest this code can use
+    run_ids: list = field(default_factory=list)   # the runs it names (recovered from its files if damaged)
+    layouts: dict = field(default_factory=dict)   # (root, table) -> _layout, computed once
+    _rows: Optional[list] = None
+    _row_checks: Optional[tuple] = None
+    copies: dict = field(default_factory=dict)    # (root, tables) -> (data files' signatures, [Copy])
+
+    @property
+    def rows(self) -> list:
+        """The runs rows as dicts (built at the first use: reads work on the columns)."""
+        if self.table is None:
+            return []
+        if self._rows is None:
+            self._rows = self.table.to_pylist()
+        return self._rows
+
+    def row_checks(self) -> tuple[list, list]:
+        """Per row: the problems of the row itself (config hash, schema version), and whether it
+        records every file's SHA-256; computed once, on the columns."""
+        if self._row_checks is None:
+            t, n = self.table, self.table.num_rows
+            col = lambda c: t.column(c).to_pylist() if c in t.schema.names else [None] * n
+            hashes, versions = col("config_hash"), col("schema_version")
+            problems = [[] for _ in range(n)]
+            for i, (rid, h, v) in enumerate(zip(self.run_ids, hashes, versions)):
+                if h != rid:
+                    problems[i].append(f"config hash {h} != {rid}")
+                if (v or 0) > SCHEMA_VERSION:
+                    problems[i].append(f"schema_version {v} is newer than this forage's ({SCHEMA_VERSION}): upgrade forage")
+            recorded = [True] * n
+            for c in HASH_COLUMNS.values():
+                recorded = [r and bool(x) for r, x in zip(recorded, col(c))]
+            self._row_checks = (problems, recorded)
+        return self._row_checks
+
+    @property
+    def per_run(self) -> bool:
+        """A batch of the per-run layout: named by its one run's id."""
+        return batch_writer(self.name) is None
+
+
+def _load_batch(path: Path, full: bool) -> Batch:
+    exp, name = experiment_of(path), path.stem
+    b = Batch(path, exp, name)
+    data, why = _bytes(path)
+    if data is None:
+        b.corrupt = f"runs file {path}: {why or 'gone'}"
+        return _recover_ids(b)
+    what = []
+    try:
+        pf = _parquet(data)
+        md = pf.metadata
+        recorded = (md.metadata or {}).get(SELF_HASH_KEY)
+        if recorded is not None:
+            w = _self_hash_problem(data, recorded)
+            if w:
+                what.append(w)
+        elif any(col in md.schema.names for col in HASH_COLUMNS.values()):
+            what.append("no forage_sha256 entry in its footer")
+        tbl = pf.read(use_threads=False)
+    except Exception as e:  # truncated, not Parquet, pages that fail to decode
+        what.append(f"unreadable ({_err(e)})")
+        tbl = None
+    if tbl is not None:
+        w = _schema_problem("runs", tbl.schema)
+        if w:
+            what.append(w)
+        ids = tbl.column("run_id").to_pylist() if "run_id" in tbl.schema.names else []
+        w = _identity(_file_meta(md), "runs", exp, name, ids if b.per_run else [])
+        if w:
+            what.append(w)
+        if b.per_run and ids != [name]:
+            what.append(f"it holds run(s) {', '.join(map(str, ids[:3]))}, not {name}")
+    if what:
+        b.corrupt = f"runs file {path}: {'; '.join(what)}"
+        return _recover_ids(b)
+    b.table = tbl
+    b.run_ids = tbl.column("run_id").to_pylist()
+    return b
+
+
+def _recover_ids(b: Batch) -> Batch:
+    """The runs a damaged runs file named, as far as they can be known: the run id of a per-run
+    batch, else the run ids in the batch's readable data files."""
+    if b.per_run:
+        b.run_ids = [b.name]
+        return b
+    root = b.path.parents[2]
+    for t in HASHED:
+        try:
+            b.run_ids = sorted(set(pq.read_table(batch_path(root, t, b.experiment, b.name), columns=["run_id"])
+                                   .column("run_id").to_pylist()))
+            return b
+        except Exception:
+            continue
+    return b
+
+
+_batches: dict = {}   # str(path) -> (signature, Batch)
+
+
+def batch(path: Path, full: bool = False) -> Batch:
+    """The batch whose runs file is ``path``, checked once per process while the file is unchanged."""
+    if full:
+        return _load_batch(path, True)
+    key, sig = str(path), _signature(path)
+    hit = _batches.get(key)
+    if hit is not None and sig is not None and hit[0] == sig:
+        return hit[1]
+    b = _load_batch(path, False)
+    if sig is not None and sig == _signature(path):
+        if len(_batches) > 200_000:
+            _batches.clear()
+        _batches[key] = (sig, b)
+    return b
+
+
+# ---------------------------------------------------------------------------------------------
+# A data file, checked against the rows that name it.
+
+
+@dataclass
+class FileCheck:
+    missing: bool = False
+    corrupt: list = field(default_factory=list)    # what failed (the file is damaged)
+    problems: list = field(default_factory=list)   # sound, but disagreeing with its rows
+    sha256: Optional[str] = None
+
+
+_data: dict = {}   # (str(path), signature, sha, rows, batch, runs) -> FileCheck
+
+
+def _check_data(path: Path, table: str, experiment: str, name: str, sha: Optional[str], rows: int,
+                run_ids: list, full: bool) -> FileCheck:
+    data, why = _bytes(path)
+    if why:
+        return FileCheck(corrupt=[why])
+    if data is None:
+        return FileCheck(missing=True, problems=[f"{table} missing"])
+    fc = FileCheck(sha256=hashlib.sha256(data).hexdigest())
+    if sha is not None and fc.sha256 != sha:
+        fc.corrupt.append(f"SHA-256 {fc.sha256[:12]} differs from the one in the runs row ({sha[:12]})")
     try:
         pf = _parquet(data)
     except Exception as e:  # truncated, not Parquet
-        c.bad("runs", path, f"footer unreadable ({_err(e)})")
-        return None
+        fc.corrupt.append(f"footer unreadable ({_err(e)})")
+        return fc
     md = pf.metadata
-    recorded = (md.metadata or {}).get(SELF_HASH_KEY)
-    if recorded is not None:
-        what = _self_hash_problem(data, recorded)
-        if what:
-            c.bad("runs", path, what)
-    elif any(col in md.schema.names for col in HASH_COLUMNS.values()):
-        c.bad("runs", path, "no forage_sha256 entry in its footer")
-    try:
-        tbl = pf.read(use_threads=False)
-    except Exception as e:
-        c.bad("runs", path, f"pages fail to decode ({_err(e)})")
-        return None
-    what = _schema_problem("runs", tbl.schema)
-    if what:
-        c.bad("runs", path, what)
-    _check_identity(c, "runs", path, _file_meta(md), experiment, run_id, expect)
-    if "runs" in c.corrupt:
-        return None  # its row, and the hashes in it, cannot be trusted
-    if tbl.num_rows != 1:
-        c.problems.append(f"runs file has {tbl.num_rows} rows, not 1")
-        return None
-    c.runs_table = tbl
-    row = tbl.to_pylist()[0]
-    if row.get("config_hash") != expect:
-        c.problems.append(f"config hash {row.get('config_hash')} != {expect}")
-    version = row.get("schema_version") or 0
-    if version > SCHEMA_VERSION:
-        c.problems.append(f"schema_version {version} is newer than this forage's ({SCHEMA_VERSION}): upgrade forage")
+    w = _identity(_file_meta(md), table, experiment, name, run_ids)
+    if w:
+        fc.corrupt.append(w)
     if full:
         try:
-            matches = _hash_config(row["config"]) == run_id
-        except (KeyError, TypeError, ValueError):
-            matches = False
-        if not matches:
-            c.problems.append("stored config does not hash to the run id")
-    return row
+            w = _schema_problem(table, pf.read(use_threads=False).schema)
+        except Exception as e:
+            w = f"pages fail to decode ({_err(e)})"
+        if w:
+            fc.corrupt.append(w)
+    if md.num_rows != rows:
+        fc.problems.append(f"{table} has {md.num_rows} rows, runs says {rows}")
+    return fc
+
+
+def check_data(path: Path, table: str, experiment: str, name: str, sha: Optional[str], rows: int, run_ids: list,
+               full: bool = False) -> FileCheck:
+    """Check a data file against its batch's runs rows, once per process while it is unchanged."""
+    if full:
+        return _check_data(path, table, experiment, name, sha, rows, run_ids, True)
+    sig = _signature(path)
+    key = (str(path), sig, sha, rows, name, tuple(run_ids) if len(run_ids) == 1 else len(run_ids))
+    hit = _data.get(key)
+    if hit is not None:
+        return hit
+    c = _check_data(path, table, experiment, name, sha, rows, run_ids, False)
+    if sig is not None and sig == _signature(path):
+        if len(_data) > 200_000:
+            _data.clear()
+        _data[key] = c
+    return c
+
+
+# ---------------------------------------------------------------------------------------------
+# Copies of runs.
+
+
+@dataclass
+class Copy:
+    """One copy of a run: its row in a batch's runs file and the data files the row names."""
+
+    experiment: str
+    run_id: str
+    batch: Batch
+    index: int = -1                                 # of its row in its batch's runs table (-1: none)
+    files: dict = field(default_factory=dict)       # table -> Path
+    corrupt: dict = field(default_factory=dict)     # table -> "<table> file <path>: <what failed>"
+    problems: list = field(default_factory=list)    # why the copy is not complete, its files being sound
+    sha256: dict = field(default_factory=dict)      # table -> SHA-256 of the bytes checked
+    checked: bool = False                           # every file's SHA-256 is recorded
+
+    @property
+    def row(self) -> Optional[dict]:
+        """Its runs row as a dict (None when its runs file is damaged)."""
+        return self.batch.rows[self.index] if self.index >= 0 else None
+
+    def reasons(self) -> list[str]:
+        return list(self.corrupt.values()) + self.problems
+
+    @property
+    def kind(self) -> str:
+        """corrupt, missing (finished, then lost files), incomplete, unchecked or complete."""
+        if self.corrupt:
+            return "corrupt"
+        if self.problems:
+            return "missing" if any(p.endswith(" missing") for p in self.problems) else "incomplete"
+        return "complete" if self.checked else "unchecked"
+
+    @property
+    def sound(self) -> bool:
+        return self.kind in ("complete", "unchecked")
+
+
+def file_of(root, b: Batch, row: dict, table: str) -> Path:
+    """The data file of ``table`` a runs row names (per-run layout: the batch's own file)."""
+    rel = row.get(FILE_COLUMNS[table])
+    return Path(root) / rel if rel else batch_path(root, table, b.experiment, b.name)
+
+
+@dataclass
+class _Named:
+    """A data file as the rows of its batch's runs file name it."""
+
+    sha256: Optional[str]   # the one SHA-256 they record (None: none, or they disagree)
+    shas: int               # how many different SHA-256s they record
+    rows: int               # the rows they say it holds
+    run_ids: list
+
+
+def _layout(root, b: Batch, table: str) -> tuple[list, dict]:
+    """(the file of ``table`` each row of ``b`` names, file -> _Named), computed once per batch, on
+    the columns (a batch written by forage names one file per table)."""
+    key = (str(root), table)
+    hit = b.layouts.get(key)
+    if hit is not None:
+        return hit
+    t, n = b.table, b.table.num_rows
+    col = lambda c: t.column(c) if c in t.schema.names else pa.nulls(n, pa.string() if c != f"rows_{table}" else pa.int64())
+    rels, shas, rows = col(FILE_COLUMNS[table]), col(HASH_COLUMNS[table]), col(f"rows_{table}")
+    if len(pc.unique(rels)) == 1:
+        rel = rels[0].as_py() if n else None
+        f = Path(root) / rel if rel else batch_path(root, table, b.experiment, b.name)
+        found = pc.unique(shas).to_pylist()
+        total = pc.sum(pc.fill_null(rows, 0)).as_py() or 0
+        per_row, out = [f] * n, {f: _Named(found[0] if len(found) == 1 else None, len(found), total, b.run_ids)}
+    else:
+        paths: dict = {}
+        per_row, named = [], {}
+        for rid, rel, sha, k in zip(b.run_ids, rels.to_pylist(), shas.to_pylist(), rows.to_pylist()):
+            f = paths.get(rel)
+            if f is None:
+                f = paths[rel] = Path(root) / rel if rel else batch_path(root, table, b.experiment, b.name)
+            per_row.append(f)
+            got = named.setdefault(f, [set(), 0, []])
+            got[0].add(sha)
+            got[1] += int(k or 0)
+            got[2].append(rid)
+        out = {f: _Named(next(iter(sh)) if len(sh) == 1 else None, len(sh), k, ids) for f, (sh, k, ids) in named.items()}
+    b.layouts[key] = (per_row, out)
+    return per_row, out
+
+
+def _copies(root, b: Batch, want: Optional[set], full: bool, tables: Iterable[str] = HASHED) -> list[Copy]:
+    """The copies of ``want`` (None: all) ``b`` holds, checked. Without ``full``, the copies of the
+    whole batch are kept with the signatures of its data files and reused while they are unchanged."""
+    tables = tuple(tables)
+    if full or b.table is None:
+        return _check_copies(root, b, want, full, tables)
+    sig = tuple(_signature(f) for t in tables for f in _layout(root, b, t)[1])
+    key = (str(root), tables)
+    hit = b.copies.get(key)
+    if hit is None or hit[0] != sig or None in sig:
+        hit = b.copies[key] = (sig, _check_copies(root, b, None, False, tables))
+    return hit[1] if want is None else [c for c in hit[1] if c.run_id in want]
+
+
+def _check_copies(root, b: Batch, want: Optional[set], full: bool, tables: tuple) -> list[Copy]:
+    if b.corrupt:
+        return [Copy(b.experiment, rid, b, corrupt={"runs": b.corrupt}) for rid in b.run_ids
+                if want is None or rid in want]
+    picked = [i for i, rid in enumerate(b.run_ids) if want is None or rid in want]
+    if not picked:
+        return []
+    out = [Copy(b.experiment, b.run_ids[i], b, index=i) for i in picked]
+    for t in tables:
+        per_row, named = _layout(root, b, t)
+        checked: dict = {}
+        for c in out:
+            f = c.files[t] = per_row[c.index]
+            fc = checked.get(f)
+            if fc is None:
+                n = named[f]
+                fc = check_data(f, t, b.experiment, b.name, n.sha256, n.rows, n.run_ids, full)
+                if n.shas > 1:
+                    fc = FileCheck(problems=[f"the runs rows naming {f} record {n.shas} SHA-256s"])
+                checked[f] = fc
+            if fc.sha256:
+                c.sha256[t] = fc.sha256
+            if fc.corrupt:
+                c.corrupt[t] = f"{t} file {f}: {'; '.join(fc.corrupt)}"
+            if fc.problems:
+                c.problems += fc.problems
+    problems, recorded = b.row_checks()
+    for c in out:
+        if problems[c.index]:
+            c.problems += problems[c.index]
+        if full:
+            _check_config(c)
+        c.checked = recorded[c.index]
+    return out
+
+
+def _check_config(c: Copy) -> None:
+    """``verify``: the stored config must hash to the run id."""
+    try:
+        matches = _hash_config(c.row["config"]) == c.run_id
+    except (KeyError, TypeError, ValueError):
+        matches = False
+    if not matches:
+        c.problems.append("stored config does not hash to the run id")
+
+
+@dataclass
+class Leftover:
+    """A data file no runs file names: the rest of a batch that never finished."""
+
+    path: Path
+    table: str
+    experiment: str
+    alive: bool            # its writer may still be running (its runs file may yet come)
+    run_ids: list          # the runs it holds (per-run layout: its name)
+
+
+@dataclass
+class Scan:
+    """What the store holds: every copy of every run found, and the leftovers."""
+
+    copies: dict = field(default_factory=dict)      # (experiment, run_id) -> [Copy], in runs-file order
+    leftovers: list = field(default_factory=list)
+    batches: list = field(default_factory=list)     # every Batch, in runs-file order
+
+    def best(self, key) -> Optional[Copy]:
+        """The copy readers take: the first sound one, else the first damaged, else the first."""
+        cps = self.copies.get(key) or []
+        for rank in (("complete", "unchecked"), ("corrupt",), ("missing",), ("incomplete",)):
+            for c in cps:
+                if c.kind in rank:
+                    return c
+        return None
+
+    def status(self, key) -> str:
+        """complete, corrupt, incomplete (or missing files), or absent (nothing of the run)."""
+        c = self.best(key)
+        if c is None:
+            return "incomplete" if any(key[1] in lo.run_ids and key[0] == lo.experiment and not lo.alive
+                                       for lo in self.leftovers) else "absent"
+        return "complete" if c.sound else ("corrupt" if c.kind == "corrupt" else "incomplete")
+
+
+def scan(root, experiment: Optional[Iterable[str]] = None, run_ids: Optional[Iterable[str]] = None,
+         full: bool = False, tables: Iterable[str] = HASHED, leftovers: bool = True) -> Scan:
+    """Every batch of the experiments (default all) and the copies of ``run_ids`` (default all)
+    they hold, each file checked (``full``: every page decoded and every config re-hashed)."""
+    root = Path(root)
+    exps = experiments(root) if experiment is None else sorted(set(experiment))
+    want = set(run_ids) if run_ids is not None else None
+    out = Scan()
+    for exp in exps:
+        named: set = set()
+        for f in files(root, "runs", exp):
+            b = batch(f, full)
+            out.batches.append(b)
+            named |= {batch_path(root, t, exp, b.name) for t in HASHED}
+            named |= {f for t in HASHED for f in _layout(root, b, t)[1]} if b.table is not None else set()
+            for c in _copies(root, b, want, full, tables):
+                out.copies.setdefault((exp, c.run_id), []).append(c)
+        if not leftovers:
+            continue
+        for t in HASHED:
+            for f in files(root, t, exp):
+                if f not in named:
+                    ids = [f.stem] if batch_writer(f.stem) is None else _ids_in(f)
+                    if want is None or want & set(ids):
+                        out.leftovers.append(Leftover(f, t, exp, batch_alive(f), ids))
+    return out
+
+
+def _ids_in(f: Path) -> list:
+    try:
+        return sorted(set(pq.read_table(f, columns=["run_id"]).column("run_id").to_pylist()))
+    except Exception:
+        return []
+
+
+def run_path(root, table: str, experiment: str, run_id: str) -> Path:
+    """The file holding a run's rows of ``table``: the one its best copy's runs row names (for
+    ``runs``, its batch's runs file); for a run the store does not hold, where a batch of its own
+    in the per-run layout would put it."""
+    c = scan(root, [experiment], [run_id]).best((experiment, run_id))
+    if c is None:
+        return batch_path(root, table, experiment, run_id)
+    if table == "runs":
+        return c.batch.path
+    return c.files.get(table) or (file_of(root, c.batch, c.row, table) if c.row is not None
+                                  else batch_path(root, table, experiment, c.batch.name))
 
 
 def run_problems(root, experiment: str, run_id: str, config_hash: Optional[str] = None) -> list[str]:
     """Why a run is not complete; an empty list when it is.
 
-    Complete: the ``runs`` file is sound (its footer's SHA-256 of its own bytes, its page
-    checksums) with one row whose ``config_hash`` is ``config_hash`` (default: ``run_id``, which
-    runs.execute makes the config hash) and whose schema_version this code can read, and every
-    other table has a file whose bytes have the SHA-256 the row records, whose row count is the
-    one the row records and whose metadata names this run. A run of an older store (no hashes
-    recorded) is checked on everything else. ``verify`` also decodes every page and re-hashes the
-    stored config. Damaged files are named as ``<table> file <path>: <what failed>``.
+    Complete: some runs file of the experiment is sound (its footer's SHA-256 of its own bytes, its
+    page checksums, its metadata naming its batch) with a row for the run whose ``config_hash`` is
+    ``config_hash`` (default: ``run_id``, which runs.execute makes the config hash) and whose
+    schema_version this code can read, and every data file that row names has the SHA-256 the row
+    records, the row count its rows record and metadata naming its batch. A run of an older store
+    (no hashes recorded) is checked on everything else. ``verify`` also decodes every page and
+    re-hashes the stored config. Damaged files are named as ``<table> file <path>: <what failed>``.
     """
-    return _check(root, experiment, run_id, config_hash).reasons()
-
-
-# (root, experiment, run_id) -> stat signature of the run's files when it was last found complete;
-# an unchanged signature (inode, size, mtime of every file) means still complete.
-_complete: dict = {}
-
-
-def _signature(root, experiment: str, run_id: str):
-    try:
-        st = [os.stat(run_path(root, t, experiment, run_id)) for t in TABLES]
-    except OSError:
-        return None
-    return tuple((s.st_ino, s.st_size, s.st_mtime_ns) for s in st)
-
-
-def _cached(root, experiment: str, run_id: str) -> Optional[_Checked]:
-    """_check with a cache of the runs found complete: None if the run is complete and unchanged
-    since then (read re-checks only changed files)."""
-    key = (str(Path(root).resolve()), experiment, run_id)
-    sig = _signature(root, experiment, run_id)
-    if sig is not None and _complete.get(key) == sig:
-        return None
-    c = _check(root, experiment, run_id)
-    if c.reasons():
-        _complete.pop(key, None)
-        return c
-    if sig is not None and sig == _signature(root, experiment, run_id):
-        if len(_complete) > 100_000:
-            _complete.clear()
-        _complete[key] = sig
-    return None
+    s = scan(root, [experiment], [run_id])
+    key = (experiment, run_id)
+    c = s.best(key)
+    if c is not None and config_hash not in (None, run_id) and c.row is not None \
+            and c.row.get("config_hash") != config_hash:
+        return [f"config hash {c.row.get('config_hash')} != {config_hash}"]
+    if c is None:
+        lost = [lo for lo in s.leftovers if not lo.alive]
+        return [f"no runs file (never finished): {lost[0].path}"] if lost else ["no runs file (never finished)"]
+    return c.reasons()
 
 
 def run_status(root, experiment: str, run_id: str, config_hash: Optional[str] = None) -> str:
-    """'complete', 'missing' (no file of the run), 'corrupt' (a file fails its checks) or
-    'incomplete' (see ``run_problems``). A sound run of an older store is 'complete'."""
-    if not any(run_path(root, t, experiment, run_id).exists() for t in TABLES):
-        return "missing"
-    c = _check(root, experiment, run_id, config_hash) if config_hash not in (None, run_id) else \
-        _cached(root, experiment, run_id)
-    if c is None or not c.reasons():
-        return "complete"
-    return "corrupt" if c.corrupt else "incomplete"
+    """'complete', 'missing' (nothing of the run in the store), 'corrupt' (a file of its best copy
+    fails its checks) or 'incomplete' (see ``run_problems``). A sound run of an older store is
+    'complete'."""
+    s = scan(root, [experiment], [run_id])
+    got = s.status((experiment, run_id))
+    if got == "absent":
+        return "incomplete" if s.leftovers else "missing"
+    if got == "complete" and config_hash not in (None, run_id):
+        return "complete" if not run_problems(root, experiment, run_id, config_hash) else "incomplete"
+    return got
+
+
+def status(root, experiment: Optional[Iterable[str]] = None) -> dict:
+    """(experiment, run_id) -> 'complete', 'corrupt' or 'incomplete' for every run the store holds
+    any part of (leftovers of live writers left out): one scan of the manifest."""
+    s = scan(root, [experiment] if isinstance(experiment, str) else experiment)
+    out = {key: s.status(key) for key in s.copies}
+    for lo in s.leftovers:
+        for rid in lo.run_ids:
+            if not lo.alive and (lo.experiment, rid) not in out:
+                out[lo.experiment, rid] = "incomplete"
+    return dict(sorted(out.items()))

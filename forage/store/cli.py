@@ -1,8 +1,9 @@
-"""The command line of the store: ``python -m forage.store verify|upgrade|clean <root>``.
+"""The command line of the store: ``python -m forage.store verify|upgrade|compact|clean <root>``.
 
 ``verify <root>`` reports incomplete, missing, corrupt and orphaned runs and exits 1 if there are
-any; ``verify --repair`` moves their files into ``<root>/_quarantine/``; ``upgrade`` records the
-hashes of an older store; ``clean`` removes orphaned temporary files.
+any; ``verify --repair`` moves their batches into ``<root>/_quarantine/``; ``upgrade`` records the
+hashes of an older store; ``compact`` rewrites small batches into large ones; ``clean`` removes
+orphaned temporary files.
 """
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import sys
 from pathlib import Path
 from typing import Iterable, Optional
 
-from .maintenance import QUARANTINE, _repair, _verify, upgrade, verify
+from .maintenance import QUARANTINE, RUNS_PER_FILE, _repair, _verify, compact, upgrade, verify
+from .schema import StoreError
 from .writing import clean_orphans
 
 
@@ -27,6 +29,11 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
     c.add_argument("root")
     u = sub.add_parser("upgrade", help="record the SHA-256 of the files of runs written before forage recorded them")
     u.add_argument("root")
+    k = sub.add_parser("compact", help="rewrite small batches (one file per run, small batches, reruns) into large ones")
+    k.add_argument("root")
+    k.add_argument("--experiment", default=None, help="only this experiment (default: every one)")
+    k.add_argument("--runs-per-file", type=int, default=RUNS_PER_FILE,
+                   help=f"runs per batch written (default {RUNS_PER_FILE}); batches this large are left as they are")
     args = ap.parse_args(list(argv) if argv is not None else None)
     if not Path(args.root).is_dir():
         print(f"no store at {args.root}", file=sys.stderr)
@@ -36,6 +43,18 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
         print(f"removed {len(removed)} orphaned temporary files")
         for p in removed:
             print(f"removed: {p}")
+        return 0
+    if args.cmd == "compact":
+        if args.runs_per_file < 1:
+            print(f"--runs-per-file {args.runs_per_file}: must be at least 1", file=sys.stderr)
+            return 2
+        try:
+            res = compact(args.root, args.experiment, args.runs_per_file)
+        except StoreError as e:
+            print(str(e), file=sys.stderr)
+            return 1
+        print(f"compacted {res['runs']} run(s): {res['batches_before']} batches ({res['files_before']} files) into "
+              f"{res['batches_after']} ({res['files_after']} files); removed {res['leftovers']} leftover file(s)")
         return 0
     if args.cmd == "upgrade":
         res = upgrade(args.root)
@@ -61,8 +80,8 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
     for src, dst in moved:
         print(f"moved: {src} -> {dst}")
     if moved:
-        runs_moved = {(s.parent.name, s.stem) for s, _ in moved if s.suffix == ".parquet"}
-        print(f"moved {len(moved)} file(s) of {len(runs_moved)} run(s) to {dest}; rerun the sweep to redo them")
+        batches = {(s.parent.name, s.stem) for s, _ in moved if s.suffix == ".parquet"}
+        print(f"moved {len(moved)} file(s) of {len(batches)} batch(es) to {dest}; rerun the sweep to redo their runs")
     after = verify(args.root)
     left = [f"{k}: {item}" for k in ("incomplete", "missing", "corrupt", "orphaned") for item in after[k]]
     for line in left:

@@ -1,9 +1,13 @@
 """Reading the store: ``read`` and its filters.
 
-``read`` uses the explicit schema (a file written before a column existed reads it as nulls),
-verifies page checksums and by default returns only complete runs, warning about the rest (or
-raising with ``strict=True``), so one damaged file neither breaks a read of the whole dataset
-nor slips into it.
+``read`` takes its runs from the manifest (the runs files, forage.store.checks): it chooses one
+copy of each run (the first complete one), then opens only the data files that hold the chosen
+runs, and in them only the row groups whose ``run_id`` statistics admit them. Filters on the
+runs table's columns (``n_robots``, ``dt``, ``config_hash`` ...) select runs for every table.
+The explicit schema is used (a file written before a column existed reads it as nulls), page
+checksums are verified, and by default only complete runs are returned, the rest named in a
+warning (or raising with ``strict=True``), so one damaged file neither breaks a read of the whole
+dataset nor slips into it. Rows come in the order of experiment, run id and the run's own order.
 """
 from __future__ import annotations
 
@@ -12,19 +16,22 @@ from pathlib import Path
 from typing import Optional
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
-from .checks import _cached, _check, _err
-from .schema import SCHEMAS, STORED, TABLES, StoreError, _key, _run_files
+from .checks import Copy, _err, scan
+from .schema import SCHEMAS, STORED, TABLES, StoreError
 
-# The experiment column of every table comes from the folder names (hive partitioning).
+# Kept for callers that read the folders themselves: the experiment column of every table is in
+# the folder names (hive partitioning).
 PARTITIONING = ds.partitioning(pa.schema([("experiment", pa.string())]), flavor="hive")
 
 log = logging.getLogger(__package__)  # "forage.store": one logger for the whole store
 
 _FORMAT = ds.ParquetFileFormat(
     default_fragment_scan_options=ds.ParquetFragmentScanOptions(page_checksum_verification=True))
+_RUNS = STORED["runs"].append(pa.field("experiment", pa.string()))
 
 
 def read(root, table: str, filters=None, columns: Optional[list] = None, complete_only: bool = True,
@@ -33,17 +40,20 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
 
     Files written under an older, narrower schema read with the missing columns as nulls
     instead of silently dropping columns that newer files have. Page checksums are verified.
+    A run stored twice (two sweeps, a rerun after a repair) is read once, from its first
+    complete copy in the order of the runs files' paths.
 
     Args:
         root: the store root.
         table: one of TABLES.
         filters: [(column, op, value)] with op in ==, =, !=, <, <=, >, >=, in, not in; all must
-            hold (or a list of such lists, any of which must hold: pyarrow's DNF form). Filters
-            on ``experiment`` and ``run_id`` also skip the other files unopened.
+            hold (or a list of such lists, any of which must hold: pyarrow's DNF form). A column
+            is one of the table's, ``experiment``, or one of the runs table's (it then selects
+            runs). Filters on ``experiment`` and ``run_id`` leave the other files unopened, and
+            a ``run_id`` filter skips the row groups of other runs.
         columns: columns to return (default all, plus ``experiment``).
         complete_only: return only complete runs (``run_problems``); the runs left out are named
-            in a warning. With False, every sound file is read (a file failing its own checks is
-            left out and warned about).
+            in a warning. With False, every run whose file of this table is sound is read.
         strict: raise instead of leaving anything out (a publication run).
     Raises:
         StoreError: a bad table, column or filter; with ``strict``, a run left out; a file that
@@ -51,44 +61,188 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
     """
     if table not in SCHEMAS:
         raise StoreError(f"unknown table {table!r}; tables: {', '.join(TABLES)}")
-    path = Path(root) / table
     schema = STORED[table].append(pa.field("experiment", pa.string()))
-    dnf = _dnf(filters, schema.names)
+    names = list(dict.fromkeys(schema.names + _RUNS.names))
+    dnf = _dnf(filters, names)
     unknown = [c for c in columns or () if c not in schema.names]
     if unknown:
         raise StoreError(f"table {table} has no column {', '.join(map(repr, unknown))}; columns: {', '.join(schema.names)}")
-    keep, left_out = [], []
-    by_name = _by_name(dnf)
-    for f in _run_files(root, table):
-        if not _selected(_key(f), by_name):
-            continue
-        if complete_only:
-            c = _cached(root, *_key(f))
-            why = c.reasons() if c is not None else []
-        else:
-            why = [r for t, r in _check(root, *_key(f)).corrupt.items() if t == table]
-        (left_out.append(f"{f} ({'; '.join(why)})") if why else keep.append(f))
+    exps, ids = _names(dnf)
+    found = scan(root, exps, ids)
+    chosen: dict = {}
+    left_out = []
+    for key, cps in found.copies.items():
+        c = next((c for c in cps if (c.sound if complete_only else _table_sound(c, table))), None)
+        if c is not None:
+            chosen[key] = c
+        elif _maybe_selected(found.best(key), dnf):
+            best = found.best(key)
+            left_out.append(f"{key[0]}/{key[1]} ({'; '.join(best.reasons())})")
+    unfinished: dict = {}  # runs of batches that never finished (a writer gone), named by no runs row
+    for lo in found.leftovers:
+        for rid in lo.run_ids:
+            if not lo.alive and (lo.experiment, rid) not in found.copies and (ids is None or rid in ids):
+                unfinished.setdefault((lo.experiment, rid), lo.path)
+    left_out += [f"{e}/{r} (no runs file (never finished): {p})" for (e, r), p in sorted(unfinished.items())]
+    if table == "runs":
+        runs = _runs_table(chosen)
+        if dnf:
+            runs = runs.filter(_disjunction(dnf, _RUNS))
+        _leave_out(root, table, left_out, strict, complete_only)
+        return (runs if columns is None else runs.select(columns)).to_pandas()
+    selected = _select(chosen, dnf, schema.names)   # conjunction -> set of (experiment, run_id)
     _leave_out(root, table, left_out, strict, complete_only)
-    tbl = None
+    keys = set().union(*selected) if selected else set(chosen)
+    parts = []
+    for exp in sorted({k[0] for k in keys}):
+        got = _read_experiment(root, table, exp, {k: chosen[k] for k in keys if k[0] == exp}, found, dnf, selected,
+                               schema, columns, strict)
+        if got is not None:
+            parts.append(got)
+    if not parts:
+        empty = schema.empty_table()
+        return (empty if columns is None else empty.select(columns)).to_pandas()
+    return (pa.concat_tables(parts) if len(parts) > 1 else parts[0]).to_pandas()
+
+
+def _table_sound(c: Copy, table: str) -> bool:
+    return c.index >= 0 and table not in c.corrupt and not any(p.startswith(f"{table} ") for p in c.problems) \
+        and "runs" not in c.corrupt
+
+
+def _maybe_selected(c: Optional[Copy], dnf) -> bool:
+    """Whether a run left out would have passed the filters (unknowable columns count as passing)."""
+    if dnf is None or c is None:
+        return True
+    row = dict(c.row or {}, experiment=c.experiment, run_id=c.run_id)
+    return any(all(_holds(row.get(col), op, val) for col, op, val in conj if col in row) for conj in dnf)
+
+
+def _holds(x, op: str, val) -> bool:
+    try:
+        return {"==": lambda: x == val, "=": lambda: x == val, "!=": lambda: x != val, "<": lambda: x < val,
+                "<=": lambda: x <= val, ">": lambda: x > val, ">=": lambda: x >= val, "in": lambda: x in val,
+                "not in": lambda: x not in val}[op]()
+    except TypeError:
+        return True
+
+
+def _runs_table(chosen: dict) -> pa.Table:
+    """The chosen copies' runs rows, taken from their batches' tables, in experiment and run id order."""
+    by_batch: dict = {}
+    for c in chosen.values():
+        by_batch.setdefault(id(c.batch), (c.batch, []))[1].append(c.index)
+    parts = []
+    for b, idx in by_batch.values():
+        t = b.table.take(idx)
+        cols = [t.column(f.name) if f.name in t.schema.names else pa.nulls(len(idx), f.type) for f in STORED["runs"]]
+        parts.append(pa.Table.from_arrays(cols + [pa.array([b.experiment] * len(idx), pa.string())], schema=_RUNS))
+    if not parts:
+        return _RUNS.empty_table()
+    tbl = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
+    return tbl.sort_by([("experiment", "ascending"), ("run_id", "ascending")])
+
+
+def _select(chosen: dict, dnf, table_names: list) -> Optional[list]:
+    """Per conjunction of ``dnf``, the runs its conditions on the runs table select (None: every
+    chosen run, for each)."""
+    if dnf is None:
+        return None
+    runs, out = None, []
+    for conj in dnf:
+        on_runs = [(c, o, v) for c, o, v in conj if c in ("experiment", "run_id") or c not in table_names]
+        if len(dnf) == 1:  # ==/in on experiment and run_id chose the runs files and runs scanned
+            on_runs = [(c, o, v) for c, o, v in on_runs if not (c in ("experiment", "run_id") and o in ("==", "=", "in"))]
+        if not on_runs:
+            out.append(set(chosen))
+            continue
+        runs = _runs_table(chosen) if runs is None else runs
+        sel = runs.filter(_expression(on_runs, _RUNS))
+        out.append(set(zip(sel.column("experiment").to_pylist(), sel.column("run_id").to_pylist())))
+    return out
+
+
+def _row_expression(dnf, selected, exp: str, ids: set, tschema: pa.Schema, whole: bool):
+    """The filter of rows of experiment ``exp`` among runs ``ids``: per conjunction, its conditions
+    on the table's own columns and the runs it selects (``whole``: the files hold no other runs)."""
+    terms = []
+    conjs = dnf if dnf is not None else [[]]
+    for i, conj in enumerate(conjs):
+        mine = {k[1] for k in selected[i] if k[0] == exp} & ids if selected is not None else ids
+        if not mine:
+            continue
+        on_rows = [(c, o, v) for c, o, v in conj if c in tschema.names and c != "experiment"]
+        e = _expression(on_rows, tschema) if on_rows else None
+        if not (whole and mine == ids):
+            lo, hi = min(mine), max(mine)  # a range the row-group statistics can prune by
+            span = (ds.field("run_id") >= lo) & (ds.field("run_id") <= hi) & ds.field("run_id").isin(sorted(mine))
+            e = span if e is None else e & span
+        if e is None:
+            return None  # every row of these files
+        terms.append(e)
+    if not terms:
+        return pc.scalar(False)
+    out = terms[0]
+    for t in terms[1:]:
+        out = out | t
+    return out
+
+
+def _read_experiment(root, table: str, exp: str, chosen: dict, found, dnf, selected, schema, columns, strict):
+    """The rows of the chosen runs of one experiment, in run id order."""
+    table_names = STORED[table].names
+    tschema = STORED[table]
+    by_file: dict = {}
+    held: dict = {}   # file -> every run its batch holds
+    for (_, rid), c in chosen.items():
+        f = c.files[table]
+        by_file.setdefault(f, set()).add(rid)
+        if f not in held:
+            held[f] = set(c.batch.run_ids)
+    # A file holding a run whose chosen copy is elsewhere is read with its own run ids; the others together.
+    wanted = set().union(*by_file.values()) if by_file else set()
+    shared = sorted(f for f, rids in by_file.items() if (held[f] & wanted) - rids)
+    together = sorted(f for f in by_file if f not in shared)
+    cols = None if columns is None else [c for c in columns if c != "experiment"]
+    sort = len(by_file) > 1
+    if cols is not None and sort and "run_id" not in cols:
+        cols = cols + ["run_id"]
+    groups = ([(together, set().union(*(by_file[f] for f in together)))] if together else []) + \
+        [([f], by_file[f]) for f in shared]
+    parts = []
+    for fs, ids in groups:
+        whole = all(held[f] <= ids for f in fs)
+        expr = _row_expression(dnf, selected, exp, ids, tschema, whole)
+        tbl = _scan(root, table, fs, expr, cols, strict)
+        if tbl is not None:
+            parts.append(tbl)
+    if not parts:
+        return None
+    tbl = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
+    if sort:
+        tbl = tbl.take(pc.sort_indices(tbl, sort_keys=[("run_id", "ascending")]))
+        if columns is not None and "run_id" not in columns:
+            tbl = tbl.drop_columns(["run_id"])
+    if columns is None or "experiment" in columns:
+        tbl = tbl.append_column("experiment", pa.array([exp] * tbl.num_rows, pa.string()))
+        if columns is not None:
+            tbl = tbl.select(columns)
+    return tbl
+
+
+def _scan(root, table: str, fs: list, expr, cols, strict) -> Optional[pa.Table]:
+    keep = list(fs)
     while keep:
-        dataset = ds.dataset([str(f) for f in keep], format=_FORMAT, schema=schema,
-                             partitioning=PARTITIONING, partition_base_dir=str(path))
+        dataset = ds.dataset([str(f) for f in keep], format=_FORMAT, schema=STORED[table])
         try:
-            # A file holds one run of one experiment (its name says which, its checks make sure), so
-            # conditions on experiment and run_id alone were applied in choosing the files.
-            rows = dnf if dnf and any(c not in ("experiment", "run_id") for conj in dnf for c, _, _ in conj) else None
-            tbl = dataset.to_table(columns=columns, filter=pq.filters_to_expression(rows) if rows else None)
-            break
+            return dataset.to_table(columns=cols, filter=expr)
         except (pa.ArrowException, OSError) as e:
             bad = {f: why for f in keep if (why := _undecodable(f))}
             if not bad:
-                raise StoreError(f"cannot read {path}: {_err(e)}") from e
+                raise StoreError(f"cannot read {Path(root) / table}: {_err(e)}") from e
             _leave_out(root, table, [f"{f} ({table} file {f}: {why})" for f, why in bad.items()], strict, False)
             keep = [f for f in keep if f not in bad]
-    if tbl is None:
-        empty = schema.empty_table()
-        return (empty if columns is None else empty.select(columns)).to_pandas()
-    return tbl.to_pandas()
+    return None
 
 
 def _leave_out(root, table: str, left_out: list, strict: bool, complete_only: bool) -> None:
@@ -114,8 +268,34 @@ def _undecodable(f: Path) -> Optional[str]:
 _FILTER_OPS = ("==", "=", "!=", "<", "<=", ">", ">=", "in", "not in")
 
 
+_OPS = {"==": lambda f, v: f == v, "=": lambda f, v: f == v, "!=": lambda f, v: f != v, "<": lambda f, v: f < v,
+        "<=": lambda f, v: f <= v, ">": lambda f, v: f > v, ">=": lambda f, v: f >= v}
+
+
+def _expression(conj: list, schema: pa.Schema):
+    """A conjunction as a dataset expression (``in`` lists typed by the column, so an empty list works)."""
+    out = None
+    for col, op, val in conj:
+        f = ds.field(col)
+        if op in ("in", "not in"):
+            e = f.isin(pa.array(val, type=schema.field(col).type))
+            e = ~e if op == "not in" else e
+        else:
+            e = _OPS[op](f, val)
+        out = e if out is None else out & e
+    return out
+
+
+def _disjunction(dnf, schema: pa.Schema):
+    out = None
+    for conj in dnf:
+        e = _expression(conj, schema)
+        out = e if out is None else out | e
+    return out
+
+
 def _dnf(filters, names: list[str]) -> Optional[list[list[tuple]]]:
-    """``filters`` as checked conjunctions for ``pyarrow.parquet.filters_to_expression``.
+    """``filters`` as checked conjunctions (pyarrow's DNF form, as ``pyarrow.parquet`` takes it).
 
     A scalar (or string) value of ``in`` / ``not in`` is taken as a one-element list.
     """
@@ -142,26 +322,17 @@ def _dnf(filters, names: list[str]) -> Optional[list[list[tuple]]]:
     return out
 
 
-def _by_name(dnf):
-    """The ``experiment`` and ``run_id`` conditions of ``dnf``, ``in`` lists as sets (a file's name is
-    tested against them once per file: a list of thousands of run ids would be scanned each time)."""
+def _names(dnf):
+    """The experiments and run ids the filters can select (None: any), so the other runs files
+    are not opened and the other runs' files not checked."""
     if dnf is None:
-        return None
-    return [[(c, o, frozenset(v) if o in ("in", "not in") else v) for c, o, v in conj if c in ("experiment", "run_id")]
-            for conj in dnf]
-
-
-def _selected(key: tuple[str, str], dnf) -> bool:
-    """False if the ``experiment`` and ``run_id`` filters rule the file out by its name."""
-    return dnf is None or any(_allowed(key, conj) for conj in dnf)
-
-
-def _allowed(key: tuple[str, str], conj: list[tuple]) -> bool:
-    for col, op, val in conj:
-        if col not in ("experiment", "run_id"):
-            continue
-        mine = key[0] if col == "experiment" else key[1]
-        if ((op in ("==", "=") and mine != val) or (op == "!=" and mine == val)
-                or (op == "in" and mine not in val) or (op == "not in" and mine in val)):
-            return False
-    return True
+        return None, None
+    exps, ids = set(), set()
+    for conj in dnf:
+        e = [v if o == "in" else [v] for c, o, v in conj if c == "experiment" and o in ("==", "=", "in")]
+        r = [v if o == "in" else [v] for c, o, v in conj if c == "run_id" and o in ("==", "=", "in")]
+        if exps is not None:
+            exps = exps | set.intersection(*map(set, e)) if e else None
+        if ids is not None:
+            ids = ids | set.intersection(*map(set, r)) if r else None
+    return (sorted(exps) if exps is not None else None), ids

@@ -1,8 +1,17 @@
 """What the store holds and where: the tables' schemas, the metadata keys, the layout on disk.
 
-Layout under ``root``: five hive-partitioned datasets, one file per run per table::
+Layout under ``root``: five hive-partitioned datasets, one file per table per batch::
 
-    <root>/<table>/experiment=<name>/<run_id>.parquet     table in TABLES
+    <root>/<table>/experiment=<name>/<batch>.parquet      table in TABLES
+
+A batch is the runs one ``trial.run`` call simulated (in this process, a worker or a submitit
+job), or the runs ``compact`` rewrote together. Its data files (robots, events, trajectories,
+objects) hold all of its runs' rows, sorted by run id; its ``runs`` file, written last, is the
+manifest: one row per run, naming the file of each table that holds its rows (``file_<table>``,
+relative to the root) and that file's SHA-256 (``sha256_<table>``). A batch is named
+``b<UTC time>-<host>-<pid>-<random>``; a store written before batches (schema version 2 or
+older) has one batch per run, named by its run id, and its runs rows name no files (the file is
+then ``<table>/experiment=<name>/<run_id>.parquet``).
 
 ``experiment`` lives in the folder names only (pyarrow refuses to merge a field that is both a
 partition key and a file column), so ``pandas.read_parquet(f"{root}/robots")`` returns every run
@@ -12,15 +21,20 @@ hive_partitioning=true)`` reads the same rows.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import pyarrow as pa
 
 # Bump when a column is added to STORED; readers fill the columns an older file lacks with nulls.
-# 2: the sha256_* columns of runs.
-SCHEMA_VERSION = 2
+# 2: the sha256_* columns of runs; 3: the file_* columns of runs (batch files).
+SCHEMA_VERSION = 3
 TABLES = ("runs", "robots", "events", "trajectories", "objects")
 HASHED = TABLES[1:]  # the tables whose SHA-256 the runs row records
 HASH_COLUMNS = {t: f"sha256_{t}" for t in HASHED}
+FILE_COLUMNS = {t: f"file_{t}" for t in HASHED}
+# Where a run's rows are stored (which batch files, their hashes): two stores holding the same
+# values differ here.
+STORAGE_COLUMNS = tuple(HASH_COLUMNS.values()) + tuple(FILE_COLUMNS.values())
 
 _f, _i, _s, _b = pa.float64(), pa.int64(), pa.string(), pa.bool_()
 SCHEMAS = {
@@ -51,9 +65,11 @@ SCHEMAS = {
         ("x", _f), ("y", _f), ("kind", _s),
     ]),
 }
-# SCHEMAS holds the columns a caller of write_run supplies; write_run appends to the runs row the
-# SHA-256 of each other table's file as written, so a stored runs file has STORED["runs"].
-STORED = dict(SCHEMAS, runs=pa.schema(list(SCHEMAS["runs"]) + [pa.field(c, _s) for c in HASH_COLUMNS.values()]))
+# SCHEMAS holds the columns a caller of write_batch supplies; write_batch appends to each runs row
+# the SHA-256 of each other table's file as written and the file's path, so a stored runs file has
+# STORED["runs"].
+STORED = dict(SCHEMAS, runs=pa.schema(list(SCHEMAS["runs"]) + [pa.field(c, _s) for c in HASH_COLUMNS.values()]
+                                      + [pa.field(c, _s) for c in FILE_COLUMNS.values()]))
 META_KEY = b"forage"
 SELF_HASH_KEY = b"forage_sha256"
 _ZEROS = b"0" * 64
@@ -63,18 +79,29 @@ class StoreError(RuntimeError):
     """The store cannot be written or read; the message names the path and the cause."""
 
 
-def run_path(root, table: str, experiment: str, run_id: str) -> Path:
-    return Path(root) / table / f"experiment={experiment}" / f"{run_id}.parquet"
+def batch_path(root, table: str, experiment: str, batch: str) -> Path:
+    """The file of ``table`` of a batch (for a store of one batch per run, ``batch`` is the run id)."""
+    return Path(root) / table / f"experiment={experiment}" / f"{batch}.parquet"
 
 
-def _run_files(root, table: str) -> list[Path]:
+def relative(root, path: Path) -> str:
+    """``path`` relative to the store root, with '/' (as the runs rows name files)."""
+    return Path(path).relative_to(root).as_posix()
+
+
+def files(root, table: str, experiment: Optional[str] = None) -> list[Path]:
+    """The (visible) files of ``table``, of every experiment or of one, sorted by experiment and name."""
     base = Path(root) / table
-    return sorted(base.glob("experiment=*/*.parquet")) if base.is_dir() else []
+    if not base.is_dir():
+        return []
+    folders = [base / f"experiment={experiment}"] if experiment is not None else sorted(base.glob("experiment=*"))
+    return [f for d in folders if d.is_dir() for f in sorted(d.glob("*.parquet")) if not f.name.startswith((".", "_"))]
 
 
-def _key(f: Path) -> tuple[str, str]:
-    return f.parent.name.split("=", 1)[1], f.stem
+def experiment_of(f: Path) -> str:
+    return f.parent.name.split("=", 1)[1]
 
 
-def _run_ids(root) -> list[tuple[str, str]]:
-    return sorted({_key(f) for t in TABLES for f in _run_files(root, t)})
+def experiments(root) -> list[str]:
+    """Every experiment with a file of any table."""
+    return sorted({experiment_of(f) for t in TABLES for f in files(root, t)})

@@ -1,18 +1,23 @@
-"""Writing the store: atomic files, hashed as written, the runs file sealed and written last.
+"""Writing the store: atomic files, hashed as written, a batch's runs file sealed and written last.
 
 Writes are atomic: each file goes to a dot-prefixed temporary name in its folder (readers skip
 names starting with '.' or '_'), ``.<file>.<host>.<pid>.<random>.tmp``, is fsynced, then
-``os.replace``d. ``write_run`` first removes the run's ``runs`` file, writes the other tables,
-and writes ``runs`` last; it holds the expected row count of every other table. A temporary
-file whose writer is gone (dead process on this host, or older than ``STALE_AFTER`` seconds) is
-an orphan; ``clean_orphans`` removes it, and never the file of a writer still running, so two
-sweeps can write into one store at once.
+``os.replace``d. ``write_batch`` writes, per experiment of the batch, one file per data table
+holding every run's rows (sorted by run id, in row groups of ``ROW_GROUP`` rows whose run_id
+statistics let a filter skip them), then the ``runs`` file: the manifest, one row per run with
+its row counts and the path and SHA-256 of each file. Until that file is in place, no run of the
+batch exists for a reader; a batch killed before it leaves data files that no runs row names
+(leftovers, which ``verify`` reports and ``repair`` or ``compact`` moves away). A batch's files
+are new names (``b<UTC time>-<host>-<pid>-<random>``), so two sweeps writing into one store, or
+one run written twice, never touch each other's files. A temporary file whose writer is gone
+(dead process on this host, or older than ``STALE_AFTER`` seconds) is an orphan;
+``clean_orphans`` removes it, and never the file of a writer still running.
 
 Integrity: every file is written with Parquet page checksums (CRC32 per page). The SHA-256 of
-the bytes of each other table's file, computed while they are written, is kept in the run's
-``runs`` row (``sha256_robots`` ...), and the ``runs`` file holds the SHA-256 of its own bytes
-in its footer (key ``forage_sha256``, computed with those 64 hex digits set to '0'). Every file's
-metadata names its run, experiment and table. forage.store.checks checks all of this.
+the bytes of each data file, computed while it is written, is kept in the runs rows
+(``sha256_robots`` ...), and the ``runs`` file holds the SHA-256 of its own bytes in its footer
+(key ``forage_sha256``, computed with those 64 hex digits set to '0'). Every file's metadata
+names its batch, experiment and table. forage.store.checks checks all of this.
 """
 from __future__ import annotations
 
@@ -26,19 +31,25 @@ import uuid
 from pathlib import Path
 from typing import Optional
 
+from datetime import datetime, timezone
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .schema import (HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, TABLES, _ZEROS,
-                     StoreError, run_path)
+from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, TABLES,
+                     _ZEROS, StoreError, batch_path, relative)
 
-# Provenance kept in the runs file only: the other files of a run are then a function of the
-# config, the code and the libraries, so two sweeps writing one run write the same bytes and
-# the hashes in whichever runs file lands last hold for whichever copy of a file survives.
+# Provenance kept in the runs file only (the command that wrote the batch).
 _RUNS_ONLY = ("command",)
+# Provenance of one run, kept in its runs row (the config) and not in a batch file's metadata.
+_PER_RUN = ("config", "config_hash", "run_id")
 STALE_AFTER = 3600.0  # s: a temporary file this old has no live writer, wherever it was written
-_HOST = socket.gethostname().replace(".", "-") or "host"
+_HOST = socket.gethostname().replace(".", "-").replace("_", "-") or "host"
+# Rows per row group of a data file: a run_id filter reads the groups whose statistics admit it
+# (a Set II trajectory of 20 robots is 3,620 rows; 65,536 rows are 2-4 MB of columns).
+ROW_GROUP = 65_536
+_WRITING: set = set()  # the batches this process is writing now
 
 
 def _table(name: str, columns: dict, metadata: dict) -> pa.Table:
@@ -124,7 +135,7 @@ def write_atomic(table: pa.Table, path: Path) -> str:
 
     def write(fh):
         sink = _HashingFile(fh)
-        pq.write_table(table, sink, write_page_checksum=True)
+        pq.write_table(table, sink, write_page_checksum=True, row_group_size=ROW_GROUP)
         digest.append(sink.sha256.hexdigest())
 
     _write_file(path, write)
@@ -201,43 +212,127 @@ def _metadata(provenance: dict, table: str) -> dict:
     return meta
 
 
-def write_run(root, experiment: str, run_id: str, tables: dict, provenance: dict) -> None:
-    """Write one run: remove its ``runs`` file, write every other table, then ``runs``.
+def new_batch_name() -> str:
+    """``b<UTC time>-<host>-<pid>-<random>``: unique, sortable by time, naming its writer."""
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+    return f"b{stamp}-{_HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
-    Every file gets page checksums and the run's identity in its metadata (``forage`` key:
-    ``provenance`` with run_id, experiment, table, schema_version); the ``runs`` row gets the
-    SHA-256 of each other file as written (``sha256_<table>``, whatever ``tables`` holds there)
-    and the ``runs`` file the SHA-256 of its own bytes. On failure the files this call wrote are
-    removed again, so the run is left absent or incomplete (never complete with a mix of old and
-    new files).
 
-    Args:
-        tables: table name -> dict of columns (numpy arrays or lists), all five tables.
-        provenance: JSON-able mapping stored in every file's metadata under ``forage``
-            (``command`` in the runs file's only).
+def batch_writer(name: str):
+    """(host, pid) of a batch's writer from its name, or None (a run id: the per-run layout)."""
+    parts = name.rsplit("-", 2)
+    if len(parts) != 3 or not name.startswith("b") or not parts[1].isdigit():
+        return None
+    host = parts[0].split("-", 1)
+    return (host[1], int(parts[1])) if len(host) == 2 else None
+
+
+class Run:
+    """One run to write: its experiment, run id, five tables (column dicts) and provenance (the
+    runs row's ``config`` is the run's; the rest is the batch's)."""
+
+    __slots__ = ("experiment", "run_id", "tables", "provenance")
+
+    def __init__(self, experiment: str, run_id: str, tables: dict, provenance: dict):
+        self.experiment, self.run_id, self.tables, self.provenance = experiment, run_id, tables, provenance
+
+
+def write_batch(root, runs: list, name: Optional[str] = None) -> str:
+    """Write ``runs`` (``Run``) as one batch: per experiment, one file per data table, then the runs
+    file (the manifest). Returns the batch name.
+
+    Rows are sorted by run id (a run id given twice is written once, the first). Every file gets page
+    checksums and its batch, experiment, table and the batch's provenance (``forage`` key, without
+    the per-run config) in its metadata; each runs row gets the path and the SHA-256 of each data
+    file as written, and the runs file the SHA-256 of its own bytes. On failure the files this call
+    wrote are removed again, and whatever was left (a kill) is named by no runs row: no run of the
+    batch is then visible.
+
     Raises:
         StoreError: the file system refused a write; names the file and the cause.
     """
-    prov = dict(provenance, schema_version=SCHEMA_VERSION, run_id=run_id, experiment=experiment)
-    built = {name: _table(name, tables[name], _metadata(prov, name)) for name in HASHED}
-    runs_columns = dict(tables["runs"], **{c: [None] for c in HASH_COLUMNS.values()})
-    _table("runs", runs_columns, {})  # a bad runs row fails here, before anything is touched
-    written: list[Path] = []
-    path = run_path(root, "runs", experiment, run_id)
+    name = name or new_batch_name()
+    by_exp: dict = {}
+    for r in runs:
+        by_exp.setdefault(r.experiment, {}).setdefault(r.run_id, r)
+    planned = []
+    for experiment in sorted(by_exp):
+        group = [by_exp[experiment][rid] for rid in sorted(by_exp[experiment])]
+        prov = {k: v for k, v in group[0].provenance.items() if k not in _PER_RUN}
+        prov.update(schema_version=SCHEMA_VERSION, batch=name, experiment=experiment, runs=len(group))
+        built = {t: pa.concat_tables([_table(t, r.tables[t], {}) for r in group]).replace_schema_metadata(
+            _metadata(prov, t)) for t in HASHED}
+        rows = {c: [] for c in STORED["runs"].names}
+        for r in group:
+            for c in SCHEMAS_RUNS:
+                rows[c].append(r.tables["runs"][c][0])
+        for t in HASHED:
+            rows[FILE_COLUMNS[t]] = [relative(root, batch_path(root, t, experiment, name))] * len(group)
+            rows[HASH_COLUMNS[t]] = ["0" * 64] * len(group)
+        _table("runs", rows, {})  # a bad runs row fails here, before anything is touched
+        planned.append((experiment, prov, built, rows))
+    _WRITING.add(name)
     try:
-        path.unlink(missing_ok=True)  # the run is incomplete until its runs file is back
-        for name in HASHED:
-            path = run_path(root, name, experiment, run_id)
-            runs_columns[HASH_COLUMNS[name]] = [write_atomic(built[name], path)]
+        for experiment, prov, built, rows in planned:
+            write_tables(root, experiment, name, built, rows, prov)
+    except BaseException:
+        for experiment, *_ in planned:  # an earlier experiment's runs vanish too: all of the batch or none
+            remove_batch(root, experiment, name)
+        raise
+    finally:
+        _WRITING.discard(name)
+    return name
+
+
+def write_tables(root, experiment: str, name: str, built: dict, rows: dict, prov: dict) -> None:
+    """Write the data files of one batch of one experiment (``built``: table -> pa.Table, rows sorted
+    by run id), then its runs file from the column dict ``rows`` (file paths and hashes filled in).
+    On failure the files this call wrote are removed.
+
+    Raises:
+        StoreError: the file system refused a write; names the file and the cause.
+    """
+    written: list[Path] = []
+    path = Path(root)
+    n = len(rows["run_id"])
+    try:
+        for t in HASHED:
+            path = batch_path(root, t, experiment, name)
+            rows[FILE_COLUMNS[t]] = [relative(root, path)] * n
+            rows[HASH_COLUMNS[t]] = [write_atomic(built[t], path)] * n
             written.append(path)
-        path = run_path(root, "runs", experiment, run_id)
-        _write_runs(_table("runs", runs_columns, _metadata(prov, "runs")), path)
+        path = batch_path(root, "runs", experiment, name)
+        _write_runs(_table("runs", rows, _metadata(prov, "runs")), path)
     except BaseException as e:
         for p in written:
             p.unlink(missing_ok=True)
         if isinstance(e, OSError):
             raise StoreError(f"cannot write {path}: {e.strerror or e} ({type(e).__name__})") from e
         raise
+
+
+def remove_batch(root, experiment: str, name: str) -> list[Path]:
+    """Remove a batch's files, its runs file first (its runs vanish before their rows do); the
+    removed paths."""
+    gone = []
+    for t in TABLES:
+        p = batch_path(root, t, experiment, name)
+        try:
+            p.unlink()
+            gone.append(p)
+        except OSError:  # not there (or its folder is not a folder): nothing to remove
+            pass
+        if t == "runs":
+            _fsync_dir(p.parent)
+    return gone
+
+
+SCHEMAS_RUNS = [c for c in STORED["runs"].names if c not in HASH_COLUMNS.values() and c not in FILE_COLUMNS.values()]
+
+
+def write_run(root, experiment: str, run_id: str, tables: dict, provenance: dict) -> str:
+    """Write one run as a batch of its own (``write_batch``); returns the batch name."""
+    return write_batch(root, [Run(experiment, run_id, tables, provenance)])
 
 
 def _parse_tmp(p: Path):
@@ -248,6 +343,17 @@ def _parse_tmp(p: Path):
     return parts[1], int(parts[2])
 
 
+def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host is running."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def _writer_alive(p: Path, now: float) -> bool:
     try:
         age = now - p.stat().st_mtime
@@ -255,16 +361,23 @@ def _writer_alive(p: Path, now: float) -> bool:
         return True  # gone meanwhile: renamed by its writer or removed by another cleaner
     who = _parse_tmp(p)
     if who is not None and who[0] == _HOST:
-        if who[1] == os.getpid():
-            return True
-        try:
-            os.kill(who[1], 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
+        return who[1] == os.getpid() or _pid_alive(who[1])
     return age < STALE_AFTER
+
+
+def batch_alive(path: Path, now: Optional[float] = None) -> bool:
+    """Whether the writer of the batch file ``path`` may still be running (its pid on this host is
+    alive, or, elsewhere, the file is younger than ``STALE_AFTER``): its runs file may yet come."""
+    now = time.time() if now is None else now
+    who = batch_writer(path.stem)
+    if who is None:
+        return False
+    if who[0] == _HOST:
+        return path.stem in _WRITING if who[1] == os.getpid() else _pid_alive(who[1])
+    try:
+        return now - path.stat().st_mtime < STALE_AFTER
+    except FileNotFoundError:
+        return False
 
 
 def temporaries(root) -> list[Path]:
@@ -276,14 +389,28 @@ def temporaries(root) -> list[Path]:
     return sorted(found + list(root.glob(".probe.*.tmp")))
 
 
+def leftovers(root) -> list[Path]:
+    """Data files of batches that never finished (no runs file of their name in their experiment)
+    whose writer is no longer running: a kill between a batch's data files and its runs file."""
+    root, now = Path(root), time.time()
+    out = []
+    for folder in sorted({d.name for t in TABLES if (root / t).is_dir() for d in (root / t).glob("experiment=*")}):
+        finished = {f.stem for f in (root / "runs" / folder).glob("*.parquet")}
+        for t in HASHED:
+            out += [f for f in sorted((root / t / folder).glob("*.parquet"))
+                    if not f.name.startswith((".", "_")) and f.stem not in finished and not batch_alive(f, now)]
+    return out
+
+
 def orphans(root) -> list[Path]:
-    """Temporary files left by interrupted writes (their writer is no longer running)."""
+    """Temporary files left by interrupted writes and leftovers of batches that never finished
+    (their writer is no longer running); no visible run has a row in them."""
     now = time.time()
-    return [p for p in temporaries(root) if not _writer_alive(p, now)]
+    return [p for p in temporaries(root) if not _writer_alive(p, now)] + leftovers(root)
 
 
 def clean_orphans(root) -> list[Path]:
-    """Remove the orphaned temporary files; return them."""
+    """Remove the orphaned temporary files and leftovers; return them."""
     found = orphans(root)
     for p in found:
         p.unlink(missing_ok=True)
