@@ -281,3 +281,22 @@ def test_provenance_in_every_file_and_in_runs(built):
 def test_command_line_is_retypeable():
     line = provenance.command_line(["/x/forage/__main__.py", "--multirun", "seed=range(3)", "store.root=/a b"])
     assert line == "python -m forage --multirun 'seed=range(3)' 'store.root=/a b'"
+
+
+def test_read_filters_on_runs_columns_and_config_values(built):
+    """A filter on a column of runs, or on a value of the stored config, selects runs of any table."""
+    root, ids = built
+    runs_df = store.read(root, "runs")
+    seed1 = runs_df.loc[runs_df.seed == 1, "run_id"].item()
+    by_config = store.read(root, "robots", filters=[("config.seed", "==", 1)])
+    assert set(by_config.run_id) == {seed1} and len(by_config) == 5
+    assert set(store.read(root, "events", filters=[("config.swarm.robots", "==", 5), ("config.seed", "in", [0, 2])])
+               .run_id) == set(ids) - {seed1}
+    assert store.read(root, "robots", filters=[("config.swarm.robots", ">", 5)]).empty
+    assert store.read(root, "robots", filters=[("config.no.such.key", ">", 5)]).empty   # missing: no match
+    assert set(store.read(root, "trajectories", filters=[("n_robots", "==", 5), ("config_hash", "!=", seed1)],
+                          columns=["run_id"]).run_id) == set(ids) - {seed1}
+    assert list(store.read(root, "runs", filters=[("config.seed", "==", 2)]).run_id) == \
+        list(runs_df.loc[runs_df.seed == 2, "run_id"])
+    with pytest.raises(store.StoreError, match="config.<key>"):
+        store.read(root, "robots", filters=[("no_such_column", "==", 1)])

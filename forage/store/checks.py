@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Optional
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
@@ -120,7 +121,14 @@ class Batch:
     layouts: dict = field(default_factory=dict)   # (root, table) -> _layout, computed once
     _rows: Optional[list] = None
     _row_checks: Optional[tuple] = None
-    copies: dict = field(default_factory=dict)    # (root, tables) -> (data files' signatures, [Copy])
+    copies: dict = field(default_factory=dict)    # (root, tables) -> (data files' signatures, [Copy], all sound)
+    _ids: Optional[frozenset] = None
+
+    @property
+    def id_set(self) -> frozenset:
+        if self._ids is None:
+            self._ids = frozenset(self.run_ids)
+        return self._ids
 
     @property
     def rows(self) -> list:
@@ -136,18 +144,21 @@ class Batch:
         records every file's SHA-256; computed once, on the columns."""
         if self._row_checks is None:
             t, n = self.table, self.table.num_rows
-            col = lambda c: t.column(c).to_pylist() if c in t.schema.names else [None] * n
-            hashes, versions = col("config_hash"), col("schema_version")
+            col = lambda c, typ: t.column(c) if c in t.schema.names else pa.nulls(n, typ)
+            hashes, versions = col("config_hash", pa.string()), col("schema_version", pa.int64())
             problems = [[] for _ in range(n)]
-            for i, (rid, h, v) in enumerate(zip(self.run_ids, hashes, versions)):
-                if h != rid:
-                    problems[i].append(f"config hash {h} != {rid}")
-                if (v or 0) > SCHEMA_VERSION:
-                    problems[i].append(f"schema_version {v} is newer than this forage's ({SCHEMA_VERSION}): upgrade forage")
-            recorded = [True] * n
+            bad_hash = pc.fill_null(pc.not_equal(hashes, t.column("run_id")), True)
+            for i in np.flatnonzero(bad_hash.to_numpy(zero_copy_only=False)):
+                problems[i].append(f"config hash {hashes[i].as_py()} != {self.run_ids[i]}")
+            newer = pc.fill_null(pc.greater(versions, SCHEMA_VERSION), False)
+            for i in np.flatnonzero(newer.to_numpy(zero_copy_only=False)):
+                problems[i].append(f"schema_version {versions[i].as_py()} is newer than this forage's "
+                                   f"({SCHEMA_VERSION}): upgrade forage")
+            recorded = np.ones(n, bool)
             for c in HASH_COLUMNS.values():
-                recorded = [r and bool(x) for r, x in zip(recorded, col(c))]
-            self._row_checks = (problems, recorded)
+                h = col(c, pa.string())
+                recorded &= pc.fill_null(pc.greater(pc.utf8_length(h), 0), False).to_numpy(zero_copy_only=False)
+            self._row_checks = (problems, recorded.tolist())
         return self._row_checks
 
     @property
@@ -385,18 +396,24 @@ def _layout(root, b: Batch, table: str) -> tuple[list, dict]:
     return per_row, out
 
 
-def _copies(root, b: Batch, want: Optional[set], full: bool, tables: Iterable[str] = HASHED) -> list[Copy]:
-    """The copies of ``want`` (None: all) ``b`` holds, checked. Without ``full``, the copies of the
-    whole batch are kept with the signatures of its data files and reused while they are unchanged."""
+def _copies(root, b: Batch, want: Optional[set], full: bool, tables: Iterable[str] = HASHED) -> tuple[list, bool]:
+    """The copies of ``want`` (None: all) ``b`` holds, checked, and whether all are sound. Without
+    ``full``, the copies of the whole batch are kept with the signatures of its data files and
+    reused while they are unchanged."""
     tables = tuple(tables)
     if full or b.table is None:
-        return _check_copies(root, b, want, full, tables)
+        cps = _check_copies(root, b, want, full, tables)
+        return cps, all(c.sound for c in cps)
     sig = tuple(_signature(f) for t in tables for f in _layout(root, b, t)[1])
     key = (str(root), tables)
     hit = b.copies.get(key)
     if hit is None or hit[0] != sig or None in sig:
-        hit = b.copies[key] = (sig, _check_copies(root, b, None, False, tables))
-    return hit[1] if want is None else [c for c in hit[1] if c.run_id in want]
+        cps = _check_copies(root, b, None, False, tables)
+        hit = b.copies[key] = (sig, cps, all(c.sound for c in cps))
+    if want is None:
+        return hit[1], hit[2]
+    cps = [c for c in hit[1] if c.run_id in want]
+    return cps, hit[2] or all(c.sound for c in cps)
 
 
 def _check_copies(root, b: Batch, want: Optional[set], full: bool, tables: tuple) -> list[Copy]:
@@ -460,9 +477,20 @@ class Leftover:
 class Scan:
     """What the store holds: every copy of every run found, and the leftovers."""
 
-    copies: dict = field(default_factory=dict)      # (experiment, run_id) -> [Copy], in runs-file order
+    groups: list = field(default_factory=list)      # (Batch, its copies found, all of them sound), in runs-file order
     leftovers: list = field(default_factory=list)
     batches: list = field(default_factory=list)     # every Batch, in runs-file order
+    _by_key: Optional[dict] = None
+
+    @property
+    def copies(self) -> dict:
+        """(experiment, run_id) -> [Copy], in runs-file order (built at the first use)."""
+        if self._by_key is None:
+            self._by_key = {}
+            for b, cps, _ in self.groups:
+                for c in cps:
+                    self._by_key.setdefault((b.experiment, c.run_id), []).append(c)
+        return self._by_key
 
     def best(self, key) -> Optional[Copy]:
         """The copy readers take: the first sound one, else the first damaged, else the first."""
@@ -497,8 +525,9 @@ def scan(root, experiment: Optional[Iterable[str]] = None, run_ids: Optional[Ite
             out.batches.append(b)
             named |= {batch_path(root, t, exp, b.name) for t in HASHED}
             named |= {f for t in HASHED for f in _layout(root, b, t)[1]} if b.table is not None else set()
-            for c in _copies(root, b, want, full, tables):
-                out.copies.setdefault((exp, c.run_id), []).append(c)
+            cps, sound = _copies(root, b, want, full, tables)
+            if cps:
+                out.groups.append((b, cps, sound))
         if not leftovers:
             continue
         for t in HASHED:

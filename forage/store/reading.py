@@ -11,16 +11,19 @@ dataset nor slips into it. Rows come in the order of experiment, run id and the 
 """
 from __future__ import annotations
 
+import json
 import logging
+from collections import Counter
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
-from .checks import Copy, _err, scan
+from .checks import Copy, _err, _layout, scan
 from .schema import SCHEMAS, STORED, TABLES, StoreError
 
 # Kept for callers that read the folders themselves: the experiment column of every table is in
@@ -48,8 +51,9 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
         table: one of TABLES.
         filters: [(column, op, value)] with op in ==, =, !=, <, <=, >, >=, in, not in; all must
             hold (or a list of such lists, any of which must hold: pyarrow's DNF form). A column
-            is one of the table's, ``experiment``, or one of the runs table's (it then selects
-            runs). Filters on ``experiment`` and ``run_id`` leave the other files unopened, and
+            is one of the table's, ``experiment``, one of the runs table's, or ``config.<key>``
+            (a value of the stored config, e.g. ``config.robot.speed``); the last two select
+            runs. Filters on ``experiment`` and ``run_id`` leave the other files unopened, and
             a ``run_id`` filter skips the row groups of other runs.
         columns: columns to return (default all, plus ``experiment``).
         complete_only: return only complete runs (``run_problems``); the runs left out are named
@@ -69,15 +73,7 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
         raise StoreError(f"table {table} has no column {', '.join(map(repr, unknown))}; columns: {', '.join(schema.names)}")
     exps, ids = _names(dnf)
     found = scan(root, exps, ids)
-    chosen: dict = {}
-    left_out = []
-    for key, cps in found.copies.items():
-        c = next((c for c in cps if (c.sound if complete_only else _table_sound(c, table))), None)
-        if c is not None:
-            chosen[key] = c
-        elif _maybe_selected(found.best(key), dnf):
-            best = found.best(key)
-            left_out.append(f"{key[0]}/{key[1]} ({'; '.join(best.reasons())})")
+    picks, left_out = _choose(found, table, dnf, complete_only)
     unfinished: dict = {}  # runs of batches that never finished (a writer gone), named by no runs row
     for lo in found.leftovers:
         for rid in lo.run_ids:
@@ -85,24 +81,57 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
                 unfinished.setdefault((lo.experiment, rid), lo.path)
     left_out += [f"{e}/{r} (no runs file (never finished): {p})" for (e, r), p in sorted(unfinished.items())]
     if table == "runs":
-        runs = _runs_table(chosen)
+        runs = _runs_table(picks)
         if dnf:
-            runs = runs.filter(_disjunction(dnf, _RUNS))
+            keep = np.zeros(runs.num_rows, bool)
+            for conj in dnf:
+                keep |= _matching(runs, conj)
+            runs = runs.filter(pa.array(keep))
         _leave_out(root, table, left_out, strict, complete_only)
         return (runs if columns is None else runs.select(columns)).to_pandas()
-    selected = _select(chosen, dnf, schema.names)   # conjunction -> set of (experiment, run_id)
+    selected = _select(picks, dnf, schema.names)   # conjunction -> set of (experiment, run_id)
     _leave_out(root, table, left_out, strict, complete_only)
-    keys = set().union(*selected) if selected else set(chosen)
     parts = []
-    for exp in sorted({k[0] for k in keys}):
-        got = _read_experiment(root, table, exp, {k: chosen[k] for k in keys if k[0] == exp}, found, dnf, selected,
-                               schema, columns, strict)
+    for exp in sorted({b.experiment for b, _ in picks}):
+        got = _read_experiment(root, table, exp, [pk for pk in picks if pk[0].experiment == exp], dnf, selected,
+                               columns, strict)
         if got is not None:
             parts.append(got)
     if not parts:
         empty = schema.empty_table()
         return (empty if columns is None else empty.select(columns)).to_pandas()
     return (pa.concat_tables(parts) if len(parts) > 1 else parts[0]).to_pandas()
+
+
+def _choose(found, table: str, dnf, complete_only: bool) -> tuple[list, list]:
+    """The copies to read, as (batch, None: all its runs | [Copy]) in runs-file order, and the runs
+    left out (with why). A batch whose runs are all sound and stored nowhere else is taken whole,
+    without a look at its runs one by one; a run stored twice is taken from its first copy."""
+    seen: Counter = Counter()
+    for b, cps, _ in found.groups:
+        seen.update((b.experiment, rid) for rid in (b.run_ids if len(cps) == len(b.run_ids) else (c.run_id for c in cps)))
+    twice = {k for k, n in seen.items() if n > 1}
+    picks, slow = [], []
+    for b, cps, sound in found.groups:
+        whole = sound and complete_only and len(cps) == len(b.run_ids) and b.table is not None
+        if whole and not (twice and any((b.experiment, rid) in twice for rid in b.run_ids)):
+            picks.append((b, None))
+        else:
+            slow.append(b)
+    left_out = []
+    if slow:
+        mine: dict = {}
+        for key in dict.fromkeys((b.experiment, c.run_id) for b, cps, _ in found.groups if b in slow for c in cps):
+            cps = found.copies[key]
+            c = next((c for c in cps if (c.sound if complete_only else _table_sound(c, table))), None)
+            if c is not None:
+                mine.setdefault(id(c.batch), (c.batch, []))[1].append(c)
+            elif _maybe_selected(found.best(key), dnf):
+                left_out.append(f"{key[0]}/{key[1]} ({'; '.join(found.best(key).reasons())})")
+        picks += [(b, cps) for b, cps in mine.values()]
+        order = {id(b): i for i, (b, _, _) in enumerate(found.groups)}
+        picks.sort(key=lambda pk: order[id(pk[0])])
+    return picks, left_out
 
 
 def _table_sound(c: Copy, table: str) -> bool:
@@ -127,25 +156,27 @@ def _holds(x, op: str, val) -> bool:
         return True
 
 
-def _runs_table(chosen: dict) -> pa.Table:
-    """The chosen copies' runs rows, taken from their batches' tables, in experiment and run id order."""
-    by_batch: dict = {}
-    for c in chosen.values():
-        by_batch.setdefault(id(c.batch), (c.batch, []))[1].append(c.index)
+def _runs_table(picks: list) -> pa.Table:
+    """The picked copies' runs rows, taken from their batches' tables, in experiment and run id order."""
     parts = []
-    for b, idx in by_batch.values():
-        t = b.table.take(idx)
-        cols = [t.column(f.name) if f.name in t.schema.names else pa.nulls(len(idx), f.type) for f in STORED["runs"]]
-        parts.append(pa.Table.from_arrays(cols + [pa.array([b.experiment] * len(idx), pa.string())], schema=_RUNS))
+    for b, cps in picks:
+        t = b.table if cps is None else b.table.take([c.index for c in cps])
+        n = t.num_rows
+        cols = [t.column(f.name) if f.name in t.schema.names else pa.nulls(n, f.type) for f in STORED["runs"]]
+        parts.append(pa.Table.from_arrays(cols + [pa.array([b.experiment] * n, pa.string())], schema=_RUNS))
     if not parts:
         return _RUNS.empty_table()
     tbl = pa.concat_tables(parts) if len(parts) > 1 else parts[0]
     return tbl.sort_by([("experiment", "ascending"), ("run_id", "ascending")])
 
 
-def _select(chosen: dict, dnf, table_names: list) -> Optional[list]:
-    """Per conjunction of ``dnf``, the runs its conditions on the runs table select (None: every
-    chosen run, for each)."""
+def _keys(picks: list) -> set:
+    return {(b.experiment, rid) for b, cps in picks for rid in (b.run_ids if cps is None else (c.run_id for c in cps))}
+
+
+def _select(picks: list, dnf, table_names: list) -> Optional[list]:
+    """Per conjunction of ``dnf``, the runs its conditions on the runs table select (None: no
+    conjunction has any, so every picked run for each)."""
     if dnf is None:
         return None
     runs, out = None, []
@@ -154,12 +185,50 @@ def _select(chosen: dict, dnf, table_names: list) -> Optional[list]:
         if len(dnf) == 1:  # ==/in on experiment and run_id chose the runs files and runs scanned
             on_runs = [(c, o, v) for c, o, v in on_runs if not (c in ("experiment", "run_id") and o in ("==", "=", "in"))]
         if not on_runs:
-            out.append(set(chosen))
+            if len(dnf) == 1:
+                return None
+            out.append(_keys(picks))
             continue
-        runs = _runs_table(chosen) if runs is None else runs
-        sel = runs.filter(_expression(on_runs, _RUNS))
+        runs = _runs_table(picks) if runs is None else runs
+        sel = runs.filter(pa.array(_matching(runs, on_runs)))
         out.append(set(zip(sel.column("experiment").to_pylist(), sel.column("run_id").to_pylist())))
     return out
+
+
+def _matching(runs: pa.Table, conj: list) -> np.ndarray:
+    """Which rows of ``runs`` satisfy every condition of ``conj``: on its columns, and on the
+    config's values (``config.<key>.<key>``, compared in Python with the stored JSON's value;
+    a missing key is None)."""
+    plain = [p for p in conj if not p[0].startswith("config.")]
+    keep = np.ones(runs.num_rows, bool)
+    if plain:
+        marked = runs.append_column("_row", pa.array(np.arange(runs.num_rows)))
+        keep[:] = False
+        keep[marked.filter(_expression(plain, marked.schema)).column("_row").to_numpy()] = True
+    on_config = [p for p in conj if p[0].startswith("config.")]
+    if on_config:
+        configs = runs.column("config").to_pylist()
+        for i in np.flatnonzero(keep):
+            cfg = json.loads(configs[i]) if configs[i] else {}
+            keep[i] = all(_compare(_value(cfg, col[len("config."):]), op, val) for col, op, val in on_config)
+    return keep
+
+
+def _value(cfg: dict, path: str):
+    for k in path.split("."):
+        if not isinstance(cfg, dict) or k not in cfg:
+            return None
+        cfg = cfg[k]
+    return cfg
+
+
+def _compare(x, op: str, val) -> bool:
+    if op in ("in", "not in"):
+        return (x in val) == (op == "in")
+    try:
+        return bool(_OPS[op](x, val))
+    except TypeError:  # None or another type against an ordering: no match
+        return False
 
 
 def _row_expression(dnf, selected, exp: str, ids: set, tschema: pa.Schema, whole: bool):
@@ -188,17 +257,25 @@ def _row_expression(dnf, selected, exp: str, ids: set, tschema: pa.Schema, whole
     return out
 
 
-def _read_experiment(root, table: str, exp: str, chosen: dict, found, dnf, selected, schema, columns, strict):
-    """The rows of the chosen runs of one experiment, in run id order."""
-    table_names = STORED[table].names
+def _read_experiment(root, table: str, exp: str, picks: list, dnf, selected, columns, strict):
+    """The rows of the picked runs of one experiment, in run id order."""
     tschema = STORED[table]
     by_file: dict = {}
     held: dict = {}   # file -> every run its batch holds
-    for (_, rid), c in chosen.items():
-        f = c.files[table]
-        by_file.setdefault(f, set()).add(rid)
-        if f not in held:
-            held[f] = set(c.batch.run_ids)
+    for b, cps in picks:
+        per_row, named = _layout(root, b, table)
+        if cps is None and len(named) == 1:
+            [f] = named
+            by_file[f] = set(b.id_set) if f not in by_file else by_file[f] | b.id_set
+            held.setdefault(f, b.id_set)
+            continue
+        pairs = zip(b.run_ids, per_row) if cps is None else ((c.run_id, c.files[table]) for c in cps)
+        for rid, f in pairs:
+            by_file.setdefault(f, set()).add(rid)
+            held.setdefault(f, b.id_set)
+    if selected is not None:
+        wanted = {k[1] for conj in selected for k in conj if k[0] == exp}
+        by_file = {f: rids & wanted for f, rids in by_file.items() if rids & wanted}
     # A file holding a run whose chosen copy is elsewhere is read with its own run ids; the others together.
     wanted = set().union(*by_file.values()) if by_file else set()
     shared = sorted(f for f, rids in by_file.items() if (held[f] & wanted) - rids)
@@ -313,8 +390,9 @@ def _dnf(filters, names: list[str]) -> Optional[list[list[tuple]]]:
             col, op, val = pred
             if op not in _FILTER_OPS:
                 raise StoreError(f"filter ({col!r}, {op!r}, {val!r}): unknown operator; valid: {', '.join(_FILTER_OPS)}")
-            if col not in names:
-                raise StoreError(f"filter ({col!r}, {op!r}, {val!r}): unknown column; columns: {', '.join(names)}")
+            if col not in names and not (isinstance(col, str) and col.startswith("config.") and len(col) > 7):
+                raise StoreError(f"filter ({col!r}, {op!r}, {val!r}): unknown column; columns: {', '.join(names)}, "
+                                 f"or config.<key> (a value of the stored config, e.g. config.swarm.robots)")
             if op in ("in", "not in"):
                 val = [val] if isinstance(val, str) or not hasattr(val, "__iter__") else list(val)
             checked.append((col, op, val))
