@@ -336,9 +336,14 @@ def model_dict(cfg: ForageConfig) -> dict:
     """
     d = to_dict(cfg)
     d.pop("store")
-    if d["supply"] == to_dict(ForageConfig())["supply"]:
+    if d["supply"] == _default_supply():
         d.pop("supply")
     return d
+
+
+@functools.lru_cache(maxsize=1)
+def _default_supply() -> dict:
+    return to_dict(ForageConfig())["supply"]
 
 
 def config_hash(cfg: ForageConfig, n: int = 12) -> str:

@@ -234,7 +234,7 @@ def run_batch(cfgs: Sequence[ForageConfig], prov: dict, tick: Optional[Callable[
         try:
             store.write_batch(root, [store.Run(cfgs[i].experiment, rids[i], tables(cfgs[i], models[i], recs[i], rids[i],
                                                                                   wall[i], prov),
-                                               dict(prov, config=model_dict(cfgs[i]), config_hash=rids[i])) for i in idx])
+                                               prov) for i in idx])
         except Exception as e:
             for i in idx:
                 errors[i] = e
@@ -351,15 +351,15 @@ def _failed(cfg: ForageConfig, err: BaseException) -> Outcome:
     return Outcome(config_hash(cfg), cfg.experiment, cfg.seed, "failed", err)
 
 
-def _manifests(cfgs: Sequence[ForageConfig], unwritable: dict) -> dict:
+def _manifests(cfgs: Sequence[ForageConfig], rids: list, unwritable: dict) -> dict:
     """root -> store.scan of the runs the sweep asks for: each root's runs files read once, and only
     the files of those runs checked."""
     want: dict = {}
-    for cfg in cfgs:
+    for cfg, rid in zip(cfgs, rids):
         if cfg.store.root not in unwritable:
             exps, ids = want.setdefault(cfg.store.root, (set(), set()))
             exps.add(cfg.experiment)
-            ids.add(config_hash(cfg))
+            ids.add(rid)
     return {root: store.scan(root, exps, ids, leftovers=False) for root, (exps, ids) in want.items()}
 
 
@@ -411,9 +411,9 @@ def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[
     bar = bar if bar is not None else progress.Sweep.off()
     out: list = [None] * len(cfgs)
     todo = []
-    found = _manifests(cfgs, unwritable)
-    for i, cfg in enumerate(cfgs):
-        rid = config_hash(cfg)
+    rids = [config_hash(c) for c in cfgs]
+    found = _manifests(cfgs, rids, unwritable)
+    for i, (cfg, rid) in enumerate(zip(cfgs, rids)):
         if cfg.store.root in unwritable:
             out[i] = _failed(cfg, unwritable[cfg.store.root])
             bar.advance(1)

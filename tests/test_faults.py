@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import errno
 import os
+import resource
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -150,28 +152,62 @@ def test_sigkill_midway_then_rerun(tmp_path, forage_cli, reference):
 
 
 # Parquet writes of a sweep of two batches: per batch robots, events, trajectories, objects, then
-# runs. A kill in write 2 tears batch 1's events; in 5, batch 1's runs file while it is sealed in
-# memory (its data files are all there, named by no runs row, and no temporary file is open yet);
-# in 7, batch 2's events (batch 1 is complete).
-@pytest.mark.parametrize("write,complete,torn", [(2, 0, "events"), (5, 0, None), (7, 2, "events")])
-def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference, write, complete, torn):
+# runs (sealed in memory first, so a kill there leaves no temporary file). A kill in write k tears
+# that file; the batches before it are complete, the data files of its own batch written before it
+# are leftovers named by no runs row. Every point of the two batches; 2, 5 and 7 (inside a batch,
+# in its manifest, inside the second batch) also run in a reduced suite (-m 'not slow').
+WRITES = ["robots", "events", "trajectories", "objects", None]
+
+
+@pytest.mark.parametrize("write", [pytest.param(k, marks=() if k in (2, 5, 7) else pytest.mark.slow) for k in range(1, 11)])
+def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference, write):
+    complete, torn, before = (0 if write <= 5 else 2), WRITES[(write - 1) % 5], (write - 1) % 5
     root = tmp_path / "store"
     res = _child(f"kill-in-write {write}", *SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
     assert res.returncode == -9, res.stdout + res.stderr
     visible_files_readable(root)  # a torn file is only a temporary
     temps = store.temporaries(root)
     assert [(t.name[0], t.parent.parent.name) for t in temps] == ([(".", torn)] if torn else [])
-    assert store.leftovers(root)  # the unfinished batch's data files, named by no runs row
+    assert len(store.leftovers(root)) == before  # the unfinished batch's data files, named by no runs row
     assert len(store.read(root, "runs")) == complete  # the unfinished batch shows no run
     rep = store.verify(root)
-    assert len(rep["complete"]) == complete and len(rep["incomplete"]) == 2
+    assert len(rep["complete"]) == complete and len(rep["incomplete"]) == (2 if before else 0)
     assert all("no runs file (never finished)" in e for e in rep["incomplete"])
     assert sorted(rep["orphaned"]) == sorted(map(str, temps + store.leftovers(root)))
     assert len(store.read(root, "events").run_id.unique()) == complete
     rerun = forage_cli(*SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
     log = rerun.stdout + rerun.stderr
-    assert "of a batch that never finished" in log and ("removed orphaned temporary file" in log) == bool(torn)
+    assert ("of a batch that never finished" in log) == bool(before)
+    assert ("removed orphaned temporary file" in log) == bool(torn)
     assert log.count(") already complete in") == complete and log.count(") written to") == 4 - complete
+    assert_sound(root, 4)
+    assert_same_values(tables_of(root), reference[1])
+
+
+def test_a_file_size_limit_leaves_nothing_visible(tmp_path, forage_cli, reference):
+    """A real write fault: the sweep runs under a file-size limit (RLIMIT_FSIZE, SIGXFSZ ignored, so
+    the write fails with EFBIG) that the batch's runs file (its manifest, written last) exceeds and
+    its data files do not: they are written, then the manifest fails. The sweep fails in one line,
+    and no run, temporary or leftover file is visible; the rerun without the limit writes the same
+    values as a clean sweep."""
+    sizes = {t: max(f.stat().st_size for f in (reference[0] / t).glob("experiment=*/*.parquet")) for t in store.TABLES}
+    limit = max(v for t, v in sizes.items() if t != "runs") + 1
+    assert sizes["runs"] > limit, sizes
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+    root = tmp_path / "store"
+    res = subprocess.run([sys.executable, "-m", "forage", *SMALL, *SWEEP, f"store.root={root}"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600, preexec_fn=limited)
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "File too large" in res.stderr and "Traceback" not in res.stderr
+    visible_files_readable(root)
+    assert store.read(root, "runs").empty and store.temporaries(root) == [] and store.leftovers(root) == []
+    assert not list(root.glob("*/experiment=*/*.parquet"))
+    assert store.main(["verify", str(root)]) == 0
+    forage_cli(*SMALL, *SWEEP, f"store.root={root}", cwd=tmp_path)
     assert_sound(root, 4)
     assert_same_values(tables_of(root), reference[1])
 

@@ -397,45 +397,74 @@ def _layout(root, b: Batch, table: str) -> tuple[list, dict]:
 
 
 def _copies(root, b: Batch, want: Optional[set], full: bool, tables: Iterable[str] = HASHED) -> tuple[list, bool]:
-    """The copies of ``want`` (None: all) ``b`` holds, checked, and whether all are sound. Without
-    ``full``, the copies of the whole batch are kept with the signatures of its data files and
-    reused while they are unchanged."""
+    """The copies of ``want`` (None: all) ``b`` holds, checked, and whether all are sound. Each file
+    is checked once (for the batch, not for each run); the copies of a batch are built only when
+    asked for (a ``_Lazy`` list: a read of a sound batch needs none). Without ``full``, the checks
+    of a batch are kept with the signatures of its data files and reused while they are unchanged."""
     tables = tuple(tables)
     if full or b.table is None:
-        cps = _check_copies(root, b, want, full, tables)
+        checks = _file_checks(root, b, full, tables)
+        cps = _build(root, b, want, full, tables, checks)
         return cps, all(c.sound for c in cps)
     sig = tuple(_signature(f) for t in tables for f in _layout(root, b, t)[1])
     key = (str(root), tables)
     hit = b.copies.get(key)
     if hit is None or hit[0] != sig or None in sig:
-        cps = _check_copies(root, b, None, False, tables)
-        hit = b.copies[key] = (sig, cps, all(c.sound for c in cps))
+        checks = _file_checks(root, b, False, tables)
+        problems, _ = b.row_checks()
+        sound = not any(fc.corrupt or fc.problems for by in checks.values() for fc in by.values()) and not any(problems)
+        hit = b.copies[key] = (sig, _Lazy(len(b.run_ids), lambda: _build(root, b, None, False, tables, checks)), sound)
     if want is None:
         return hit[1], hit[2]
     cps = [c for c in hit[1] if c.run_id in want]
     return cps, hit[2] or all(c.sound for c in cps)
 
 
-def _check_copies(root, b: Batch, want: Optional[set], full: bool, tables: tuple) -> list[Copy]:
+class _Lazy:
+    """A list built at its first use, whose length is known before."""
+
+    def __init__(self, n: int, build):
+        self._n, self._build, self._items = n, build, None
+
+    def _list(self) -> list:
+        if self._items is None:
+            self._items = self._build()
+        return self._items
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __iter__(self):
+        return iter(self._list())
+
+    def __getitem__(self, i):
+        return self._list()[i]
+
+
+def _file_checks(root, b: Batch, full: bool, tables: tuple) -> dict:
+    """table -> file -> FileCheck, each data file of the batch checked once."""
+    out: dict = {}
+    if b.corrupt:
+        return out
+    for t in tables:
+        _, named = _layout(root, b, t)
+        out[t] = {}
+        for f, n in named.items():
+            fc = check_data(f, t, b.experiment, b.name, n.sha256, n.rows, n.run_ids, full)
+            out[t][f] = FileCheck(problems=[f"the runs rows naming {f} record {n.shas} SHA-256s"]) if n.shas > 1 else fc
+    return out
+
+
+def _build(root, b: Batch, want: Optional[set], full: bool, tables: tuple, checks: dict) -> list[Copy]:
     if b.corrupt:
         return [Copy(b.experiment, rid, b, corrupt={"runs": b.corrupt}) for rid in b.run_ids
                 if want is None or rid in want]
-    picked = [i for i, rid in enumerate(b.run_ids) if want is None or rid in want]
-    if not picked:
-        return []
-    out = [Copy(b.experiment, b.run_ids[i], b, index=i) for i in picked]
+    out = [Copy(b.experiment, rid, b, index=i) for i, rid in enumerate(b.run_ids) if want is None or rid in want]
     for t in tables:
-        per_row, named = _layout(root, b, t)
-        checked: dict = {}
+        per_row, _ = _layout(root, b, t)
         for c in out:
             f = c.files[t] = per_row[c.index]
-            fc = checked.get(f)
-            if fc is None:
-                n = named[f]
-                fc = check_data(f, t, b.experiment, b.name, n.sha256, n.rows, n.run_ids, full)
-                if n.shas > 1:
-                    fc = FileCheck(problems=[f"the runs rows naming {f} record {n.shas} SHA-256s"])
-                checked[f] = fc
+            fc = checks[t][f]
             if fc.sha256:
                 c.sha256[t] = fc.sha256
             if fc.corrupt:
