@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from . import check, figures, layout, report, summary
-from .load import MissingData, load
+from .base import cli, paths
+from .base.load import MissingData, load
+from .report import check, figures, page, summary
 
 log = logging.getLogger("pipelines.cli")
 DEFAULT_EXPERIMENTS = ("set1", "set2")
@@ -34,7 +34,7 @@ def run(store, out, experiments: Sequence[str] = DEFAULT_EXPERIMENTS, seed: int 
     """
     experiments = list(experiments)
     loaded = {e: load(store, e, skip_corrupt=skip_corrupt) for e in experiments}
-    env = layout.environment_source(experiments)
+    env = paths.environment_source(experiments)
     written = {}
     for e, exp in loaded.items():
         log.info("analysing %s (%d runs)", e, exp.n_runs)
@@ -42,17 +42,17 @@ def run(store, out, experiments: Sequence[str] = DEFAULT_EXPERIMENTS, seed: int 
         written[e] = summary.write(s, out)
         for kind, path in figures.draw(exp, s, out).items():
             log.info("figure %s: %s", kind, path)
-    for path in report.write(out, experiments):
+    for path in page.write(out, experiments):
         log.info("report: %s", path)
     return written
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines", description=__doc__.split("\n")[0].strip("`: "))
-    ap.add_argument("--store", type=Path, help="results store root (forage's store.root); not needed with --check")
+    ap.add_argument("--store", type=Path, help=f"{cli.STORE_HELP}; not needed with --check")
     ap.add_argument("--out", type=Path, default=Path("outputs"), help="output root (figures/, analysis/, report/)")
     ap.add_argument("--experiments", nargs="+", default=list(DEFAULT_EXPERIMENTS), help="experiment names (default: set1 set2)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the analysis' Monte-Carlo tests and jitters")
+    cli.add_seed(ap, help="seed of the analysis' Monte-Carlo tests and jitters")
     ap.add_argument("--check", action="store_true", help="only verify that every output exists; exit 1 if not")
     ap.add_argument("--regime", action="store_true",
                     help="with --check: also require the regime study's outputs (regime/, the report section)")
@@ -60,8 +60,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     help="leave out runs whose files fail their checksums (warned about) instead of failing")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s",
-                        stream=sys.stderr)
+    cli.setup_logging(logging.INFO if args.verbose else logging.WARNING, "%(name)s: %(message)s")
     log.setLevel(logging.INFO)
     if args.check:
         found = check.problems(args.out, args.experiments, regime=args.regime)
