@@ -8,7 +8,10 @@ import pytest
 
 from forage import store
 from forage.config import config_hash, from_dict
-from pipelines import adaptation, configs, report, stats
+from pipelines.base import compose
+from pipelines.report import page
+from pipelines.studies.adaptation import cli, design, gain, section
+from pipelines.stats import pvalues
 
 UNIT = 20.0         # read-out unit of the reduced runs (s): they last 5 x UNIT
 REDUCED = ["--n-robots", "2", "10", "--speeds", "0.1", "--supplies", "respawn", "rate:0.1",
@@ -16,25 +19,25 @@ REDUCED = ["--n-robots", "2", "10", "--speeds", "0.1", "--supplies", "respawn", 
 
 
 def test_design_holds_the_arena_fixed_and_scores_on_other_seeds_than_it_selects_on():
-    d = adaptation.Design("unused")
-    set1 = configs.compose("set1")
+    d = design.Design("unused")
+    set1 = compose.compose("set1")
     runs = d.stage1()
-    cells = len(adaptation.N_ROBOTS) * len(adaptation.SPEEDS) * len(adaptation.SUPPLIES)
-    per_cell = 3 * adaptation.SEEDS + len(adaptation.P1_GRID) * adaptation.SELECTION_SEEDS
+    cells = len(design.N_ROBOTS) * len(design.SPEEDS) * len(design.SUPPLIES)
+    per_cell = 3 * design.SEEDS + len(design.P1_GRID) * design.SELECTION_SEEDS
     assert len(runs) == cells * per_cell
     assert {c["arena"]["side"] for c in runs} == {3.0} and {tuple(c["swarm"]["objects"]) for c in runs} == {(30, 35)}
-    assert {c["swarm"]["robots"] for c in runs} == set(adaptation.N_ROBOTS)
+    assert {c["swarm"]["robots"] for c in runs} == set(design.N_ROBOTS)
     assert {c["timing"]["duration"] for c in runs} == {5 * set1["timing"]["duration"]}
     fixed = [c for c in runs if c["algorithm"]["leave"]["rule"] == "fixed"]
-    grid = {c["algorithm"]["leave"]["p_initial"] for c in fixed if c["seed"] >= adaptation.SELECTION_SEED}
-    assert grid == set(adaptation.P1_GRID) and min(grid) == 0.0 and max(grid) == 1.0   # both bounds
-    scored_fixed = [c for c in fixed if c["seed"] < adaptation.SELECTION_SEED]
+    grid = {c["algorithm"]["leave"]["p_initial"] for c in fixed if c["seed"] >= design.SELECTION_SEED}
+    assert grid == set(design.P1_GRID) and min(grid) == 0.0 and max(grid) == 1.0   # both bounds
+    scored_fixed = [c for c in fixed if c["seed"] < design.SELECTION_SEED]
     assert {c["algorithm"]["leave"]["p_initial"] for c in scored_fixed} == {set1["algorithm"]["leave"]["p_initial"]}
     adaptive = [c for c in runs if c["algorithm"]["leave"]["rule"] != "fixed"]
-    assert max(c["seed"] for c in adaptive) < adaptation.SELECTION_SEED
+    assert max(c["seed"] for c in adaptive) < design.SELECTION_SEED
     # Fixed P1 = p_initial is Set I's config with rule=fixed (5 x its duration), bounds untouched.
     c = next(c for c in scored_fixed if c["swarm"]["robots"] == 15 and c["robot"]["speed"] == 0.1 and c["supply"]["name"] == "respawn")
-    ref = configs.copy(configs.compose("adaptation"))
+    ref = compose.copy(compose.compose("adaptation"))
     ref["algorithm"]["leave"]["rule"] = "fixed"
     ref["seed"], ref["store"]["root"] = c["seed"], "unused"
     assert config_hash(from_dict(c)) == config_hash(from_dict(ref))
@@ -49,9 +52,9 @@ def test_the_best_fixed_p1_is_chosen_on_the_held_out_seeds_only():
             rows.append({"supply": "respawn", "supply_rate": None, "n_robots": 5, "speed": 0.1, "duration": 100.0,
                          "factor": 5, "t": 100.0, "rule": "fixed", "p1_fixed": p1, "seed": seed,
                          "role": "selection" if seed >= 1000 else "scored", "net_energy": value, "efficiency": 0.01})
-    best = adaptation.select(pd.DataFrame(rows))
+    best = gain.select(pd.DataFrame(rows))
     assert best["best_p1"].tolist() == [0.04] and best["best_at_edge"].tolist() == [""]
-    low = adaptation.select(pd.DataFrame(rows).assign(net_energy=lambda d: np.where(d["p1_fixed"] == 0.001, 99.0, 0.0)))
+    low = gain.select(pd.DataFrame(rows).assign(net_energy=lambda d: np.where(d["p1_fixed"] == 0.001, 99.0, 0.0)))
     assert low["best_at_edge"].tolist() == ["lowest"]
 
 
@@ -59,8 +62,8 @@ def test_the_best_fixed_p1_is_chosen_on_the_held_out_seeds_only():
 def reduced(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("adaptation")
     root, out = tmp / "store", tmp / "out"
-    assert adaptation.main(["run", "--store", str(root), *REDUCED]) == 0
-    assert adaptation.main(["analyse", "--store", str(root), "--out", str(out)]) == 0
+    assert cli.main(["run", "--store", str(root), *REDUCED]) == 0
+    assert cli.main(["analyse", "--store", str(root), "--out", str(out)]) == 0
     return root, out
 
 
@@ -93,7 +96,7 @@ def _loop(events: pd.DataFrame, T: int):
 def test_efficiency_table_recomputed_from_the_event_log(reduced):
     root, out = reduced
     eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
-    assert list(eff.columns) == adaptation.COLUMNS
+    assert list(eff.columns) == design.COLUMNS
     runs = store.read(root, "runs", filters=[("experiment", "==", "adaptation")])
     assert set(eff["run_id"]) == set(runs["run_id"]) and len(eff) == 2 * len(runs)
     assert set(eff["t"]) == {UNIT, 5 * UNIT} and set(eff["factor"]) == {1, 5}
@@ -141,8 +144,8 @@ def test_gain_table_is_computed_from_the_efficiency_table(reduced):
             assert r.vdr_vs_best_fixed_efficiency_low <= got <= r.vdr_vs_best_fixed_efficiency_high
     for f, gf in g.groupby("factor"):
         np.testing.assert_allclose(gf["vdr_vs_best_fixed_net_energy_p_holm"],
-                                   stats.holm(gf["vdr_vs_best_fixed_net_energy_p"].to_numpy()))
-    sig = g["vdr_vs_best_fixed_net_energy_p_holm"] < adaptation.ALPHA
+                                   pvalues.holm(gf["vdr_vs_best_fixed_net_energy_p"].to_numpy()))
+    sig = g["vdr_vs_best_fixed_net_energy_p_holm"] < pvalues.ALPHA
     assert (g.loc[~sig, "vdr_vs_best_fixed_net_energy_verdict"] == "no difference").all()
     assert set(g["vdr_vs_best_fixed_net_energy_verdict"]) <= {"higher", "lower", "no difference"}
 
@@ -152,15 +155,15 @@ def test_section_and_report_show_the_study(reduced, tmp_path):
     root, out = reduced
     md = (out / "adaptation" / "section.md").read_text()
     assert md.startswith("## When adaptation pays")
-    for a, b in adaptation.COMPARISONS:
-        assert f"{adaptation.NAMES[a]} against {adaptation.NAMES[b]}, net energy" in md
+    for a, b in design.COMPARISONS:
+        assert f"{section.NAMES[a]} against {section.NAMES[b]}, net energy" in md
     for f in ("efficiency.png", "net_energy.png", "map.png"):
         assert (out / "adaptation" / f).stat().st_size > 10_000
     g = pd.read_parquet(out / "adaptation" / "gain.parquet")
     n_hi = int((g[g["factor"] == 5]["vdr_vs_best_fixed_net_energy_verdict"] == "higher").sum())
     assert f"the VDR against the best fixed P1, net energy: higher in {n_hi} of 4 cells" in md
-    assert report.adaptation_section(out) == md
-    assert report.adaptation_section(tmp_path) == report.NO_ADAPTATION
+    assert page.adaptation_section(out) == md
+    assert page.adaptation_section(tmp_path) == page.NO_ADAPTATION
 
 
 def test_verdicts_find_a_real_difference_and_none_where_there_is_none():
@@ -177,7 +180,7 @@ def test_verdicts_find_a_real_difference_and_none_where_there_is_none():
             rows.append({"supply": "respawn", "supply_rate": None, "n_robots": n, "speed": 0.1, "duration": 100.0,
                          "factor": 5, "t": 100.0, "rule": "fixed", "p1_fixed": 0.04, "seed": seed,
                          "role": "selection", "net_energy": 1.0, "efficiency": 1.0})
-    g = adaptation.gain(pd.DataFrame(rows), 0.04).set_index("n_robots")
+    g = gain.gain(pd.DataFrame(rows), 0.04).set_index("n_robots")
     assert g.loc[5, "vdr_vs_best_fixed_net_energy_verdict"] == "higher"
     assert g.loc[10, "vdr_vs_best_fixed_net_energy_verdict"] == "no difference"
     assert g.loc[5, "fixed_p_initial_vs_best_fixed_net_energy_difference"] == 0.0
@@ -186,20 +189,20 @@ def test_verdicts_find_a_real_difference_and_none_where_there_is_none():
 
 def test_a_rejected_config_writes_nothing(tmp_path, capsys):
     root = tmp_path / "store"
-    assert adaptation.main(["run", "--store", str(root), "--speeds", "5.0", "--n-robots", "2", "--seeds", "1",
+    assert cli.main(["run", "--store", str(root), "--speeds", "5.0", "--n-robots", "2", "--seeds", "1",
                             "--selection-seeds", "1", "--paper-duration", "20"]) == 2
     assert "robot.speed" in capsys.readouterr().err
     assert not root.exists() or not any(root.rglob("*.parquet"))
-    assert adaptation.main(["analyse", "--store", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
+    assert cli.main(["analyse", "--store", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
 
 
 def test_settle_time_is_the_first_sample_after_which_p1_stays_near_its_final_level():
     t = np.arange(0.0, 100.0, 10.0)
     p = np.array([0.04, 0.03, 0.02, 0.012, 0.011, 0.0101, 0.01, 0.01, 0.01, 0.01])
-    settle, start, end = adaptation.settle_time(t, p)
+    settle, start, end = gain.settle_time(t, p)
     assert (start, end) == (0.04, 0.01) and settle == 30.0       # within 0.003 of 0.01 from t = 30 on
-    assert adaptation.settle_time(t, np.full(10, 0.04))[0] == 0.0
+    assert gain.settle_time(t, np.full(10, 0.04))[0] == 0.0
     fine = np.arange(100.0)
     drift = np.where(fine < 95, 0.01, 0.03)                       # still moving in the last samples
     drift[0] = 0.04
-    assert math.isnan(adaptation.settle_time(fine, drift)[0])
+    assert math.isnan(gain.settle_time(fine, drift)[0])

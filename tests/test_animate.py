@@ -1,17 +1,18 @@
-"""The animation of a stored run (pipelines/animate.py): frames rebuilt from the store, drawn in
+"""The animation of a stored run (pipelines/studies/animation.py): frames rebuilt from the store, drawn in
 the paper's Figure 1 colours, written as a GIF with one image per frame."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from matplotlib import animation
+from matplotlib import animation as mpl_animation
 from matplotlib.colors import to_rgb
 from PIL import Image
 
 from forage import runs as forage_runs
 from forage import store
-from pipelines import animate, classify
-from pipelines.plotting import OBJECT_COLOURS, ROBOT_COLOURS
+from pipelines.analyses import classify
+from pipelines.base.plotting import OBJECT_COLOURS, ROBOT_COLOURS
+from pipelines.studies import animation
 
 DURATION = 60
 
@@ -26,19 +27,19 @@ def root(compose, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run(root):
-    return animate.load(root, "set2", 3)
+    return animation.load(root, "set2", 3)
 
 
 @pytest.fixture(scope="module")
 def frames(run):
-    return animate.summarise(run, every=2.0)
+    return animation.summarise(run, every=2.0)
 
 
 def test_frames_are_the_samples_every_two_seconds(run, frames):
     np.testing.assert_array_equal(frames.t, np.arange(0, DURATION + 1, 2.0))
     tr = run.trajectories
     at = tr[tr["t"] == 20.0].sort_values("robot")
-    i = animate.frame_index(frames, 20.0)
+    i = animation.frame_index(frames, 20.0)
     np.testing.assert_array_equal(frames.robot_xy[i], at[["x", "y"]].to_numpy())
     np.testing.assert_array_equal(frames.carrying[i], at["carrying"].to_numpy())
 
@@ -63,7 +64,7 @@ def test_last_frame_counts_agree_with_the_stored_totals(root, run, frames):
 
 def test_still_frame_shows_the_papers_colours(run, frames, tmp_path):
     i = int(np.argmax((frames.carrying > 0).sum(axis=1)))
-    png = animate.still(frames, run, frames.t[i], tmp_path / "frame.png")
+    png = animation.still(frames, run, frames.t[i], tmp_path / "frame.png")
     px = np.asarray(Image.open(png).convert("RGB")).reshape(-1, 3).astype(int)
 
     def present(colour) -> bool:
@@ -76,27 +77,27 @@ def test_still_frame_shows_the_papers_colours(run, frames, tmp_path):
 
 
 def test_gif_has_one_image_per_frame(run, tmp_path):
-    frames = animate.summarise(run, every=10.0)
-    out = animate.render(frames, run, tmp_path / "run.gif", fps=5)
+    frames = animation.summarise(run, every=10.0)
+    out = animation.render(frames, run, tmp_path / "run.gif", fps=5)
     with Image.open(out) as im:
         assert im.format == "GIF" and im.n_frames == len(frames.t) == DURATION // 10 + 1
 
 
 def test_bad_requests_fail_with_a_message(root, run, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="multiple of the run's record.every"):
-        animate.summarise(run, every=1.5)
+        animation.summarise(run, every=1.5)
     with pytest.raises(ValueError, match="unknown animation format"):
-        animate.render(animate.summarise(run, every=30.0), run, tmp_path / "x.avi")
-    monkeypatch.setattr(animation.writers, "is_available", lambda name: False)
+        animation.render(animation.summarise(run, every=30.0), run, tmp_path / "x.avi")
+    monkeypatch.setattr(mpl_animation.writers, "is_available", lambda name: False)
     with pytest.raises(ValueError, match="needs ffmpeg"):
-        animate.render(animate.summarise(run, every=30.0), run, tmp_path / "x.mp4")
-    assert animate.main(["--store", str(root), "--experiment", "set2", "--seed", "99", "--out", str(tmp_path / "y.gif")]) == 2
+        animation.render(animation.summarise(run, every=30.0), run, tmp_path / "x.mp4")
+    assert animation.main(["--store", str(root), "--experiment", "set2", "--seed", "99", "--out", str(tmp_path / "y.gif")]) == 2
     assert not (tmp_path / "y.gif").exists()
 
 
 def test_cli_writes_the_gif_and_a_still(root, tmp_path):
     out = tmp_path / "anim" / "set2.gif"
-    assert animate.main(["--store", str(root), "--experiment", "set2", "--seed", "3", "--every", "10",
+    assert animation.main(["--store", str(root), "--experiment", "set2", "--seed", "3", "--every", "10",
                          "--out", str(out), "--still", str(tmp_path / "t30.png"), "--at", "30"]) == 0
     with Image.open(out) as im:
         assert im.n_frames == DURATION // 10 + 1

@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 from forage import store
-from pipelines import baselines, efficiency
+from pipelines.analyses import efficiency
+from pipelines.studies import baselines
 
 
 def _loop_seconds_out(events: pd.DataFrame, n_steps: int, dt: float) -> float:

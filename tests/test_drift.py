@@ -10,8 +10,9 @@ import pytest
 
 from forage import rules
 from forage import runs as forage_runs
-from pipelines import drift, stats
-from pipelines.load import Experiment, load
+from pipelines.base.load import Experiment, load
+from pipelines.studies import drift
+from pipelines.stats import rule_replay
 
 RULE = {"p_initial": 0.04, "p_min": 0.002, "p_max": 0.08, "delta": 0.0015}
 
@@ -37,7 +38,7 @@ def test_bounded_paths_are_the_scalar_rule():
     rng = np.random.default_rng(4)
     outcomes = rng.random((3, 5, 40)) < np.array([0.1, 0.4, 0.5, 0.8, 0.95])[None, :, None]
     trips = np.array([40, 12, 0, 33, 40])
-    got = stats.replay_final(outcomes, trips, *RULE.values())
+    got = rule_replay.replay_final(outcomes, trips, *RULE.values())
     for r in range(3):
         for i in range(5):
             seq = rules.replay(list(outcomes[r, i, :trips[i]]), *RULE.values())

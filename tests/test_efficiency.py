@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 from forage import runs, store
-from pipelines import efficiency
-from pipelines.load import MissingData
+from pipelines.analyses import efficiency
+from pipelines.base.load import MissingData
 
 
 def _events(rows):

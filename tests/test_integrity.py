@@ -439,7 +439,7 @@ def test_older_file_with_damaged_pages_is_left_out_by_read(tiny, fresh, caplog):
 
 def test_pipelines_refuse_a_corrupt_run_unless_told_to_skip_it(tiny, fresh, caplog):
     from pipelines.__main__ import main as pipelines_main
-    from pipelines.load import MissingData, load
+    from pipelines.base.load import MissingData, load
 
     _, ids, clean = tiny
     root = fresh()
@@ -451,7 +451,7 @@ def test_pipelines_refuse_a_corrupt_run_unless_told_to_skip_it(tiny, fresh, capl
     assert pipelines_main(["--store", str(root), "--out", str(root.parent / "out"), "--experiments", "set2"]) == 2
     assert f"{ids[0]} (trajectories file {f}" in caplog.text and not (root.parent / "out").exists()
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="pipelines.load"):
+    with caplog.at_level(logging.WARNING, logger="pipelines.base.load"):
         exp = load(root, "set2", skip_corrupt=True)
     assert f"{ids[0]} (trajectories file {f}" in caplog.text
     assert exp.seeds == [1] and set(exp.trajectories.run_id) == {ids[1]}

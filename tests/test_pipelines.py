@@ -14,9 +14,11 @@ import pytest
 
 from forage import store
 from forage.config import AlgorithmConfig, ForageConfig, PickupRule, SwarmConfig, TimingConfig, config_hash, model_dict
-from pipelines import allocation, check, classify, environment, layout, report, summary
+from pipelines.analyses import allocation, classify, environment
+from pipelines.base import paths
+from pipelines.base.load import MissingData, load
+from pipelines.report import check, page, summary
 from pipelines.__main__ import main, run
-from pipelines.load import MissingData, load
 
 # --- the rules on hand-made tables ------------------------------------------------------------
 
@@ -163,14 +165,14 @@ def hand_out(hand_store, tmp_path_factory):
 
 
 def _summary(out, exp):
-    return json.loads(layout.summary_path(out, exp).read_text())
+    return json.loads(paths.summary_path(out, exp).read_text())
 
 
 def test_every_output_is_written(hand_out):
     assert check.problems(hand_out, ["set1", "set2"]) == []
     for stem in ("fig1_environment", "fig2_p1_set1", "fig3_foragers_set1", "fig4_p1_set2", "fig5_pobj1_set2",
                  "fig6_pobj2_set2", "fig7_foragers_set2", "fig8_preference_set2"):
-        assert layout.figure_path(hand_out, stem).read_bytes()[:8] == check.PNG_SIGNATURE
+        assert paths.figure_path(hand_out, stem).read_bytes()[:8] == check.PNG_SIGNATURE
 
 
 def test_summary_has_the_hand_computed_numbers(hand_out):
@@ -200,7 +202,7 @@ def test_summary_has_the_hand_computed_numbers(hand_out):
 
 
 def test_tables_repeat_the_summary(hand_out):
-    d = layout.analysis_dir(hand_out, "set2")
+    d = paths.analysis_dir(hand_out, "set2")
     per_run = pd.read_csv(d / "foragers_per_run.csv")
     assert per_run["seed"].tolist() == [0, 1] and per_run["foragers"].tolist() == [2, 1]
     conf = pd.read_csv(d / "confusion.csv").set_index("expected")
@@ -218,14 +220,14 @@ def test_report_numbers_come_from_summary_json(hand_out, tmp_path):
 
     out = tmp_path / "out"
     shutil.copytree(hand_out, out)
-    path = layout.summary_path(out, "set1")
+    path = paths.summary_path(out, "set1")
     s = json.loads(path.read_text())
     s["foragers"]["p_hat"] = 0.123456789
     s["verdicts"][0]["verdict"] = "edited-verdict"
     path.write_text(json.dumps(s))
-    report.write(out, ["set1", "set2"])
+    page.write(out, ["set1", "set2"])
     for name in ("index.md", "index.html"):
-        text = (layout.report_dir(out) / name).read_text()
+        text = (paths.report_dir(out) / name).read_text()
         assert "0.1235" in text and "edited-verdict" in text
         assert "../figures/fig8_preference_set2.png" in text and "Paper Fig. 8" in text
 
@@ -236,8 +238,8 @@ def test_check_names_what_is_missing(hand_out, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(hand_out, out)
     assert main(["--out", str(out), "--check"]) == 0
-    layout.figure_path(out, "fig6_pobj2_set2").unlink()
-    path = layout.summary_path(out, "set2")
+    paths.figure_path(out, "fig6_pobj2_set2").unlink()
+    path = paths.summary_path(out, "set2")
     s = json.loads(path.read_text())
     del s["preference"]["kappa"]
     del s["foragers"]["gof_pvalue"]
@@ -288,9 +290,9 @@ def test_incomplete_and_mixed_stores_are_refused(tmp_path):
 def test_pipelines_do_not_import_the_simulator():
     # The pipelines may use the learning rules (forage.rules, numpy only), never the simulator.
     code = ("import sys, pipelines, pipelines.__main__\n"
-            "import pipelines.allocation, pipelines.foragers, pipelines.preference, pipelines.environment\n"
-            "import pipelines.dynamics, pipelines.streaks, pipelines.report, pipelines.check\n"
-            "import pipelines.drift, pipelines.sensitivity, pipelines.stats\n"
+            "import pkgutil, importlib\n"
+            "for m in pkgutil.walk_packages(pipelines.__path__, 'pipelines.'):\n"
+            "    importlib.import_module(m.name)\n"
             "bad = [m for m in ('forage.trial', 'forage.state', 'forage.phases', 'forage.arena', 'forage.neighbours',\n"
             "                   'forage.runs', 'forage.launcher', 'hydra') if m in sys.modules]\n"
             "assert not bad, bad\n"

@@ -10,7 +10,8 @@ import pytest
 
 from forage import runs
 from forage.config import AlgorithmConfig, ForageConfig, PickupRule, StoreConfig, TimingConfig
-from pipelines import check, layout
+from pipelines.base import paths
+from pipelines.report import check
 from pipelines.__main__ import main
 
 SEEDS = (0, 1, 2)
@@ -37,7 +38,7 @@ def real(tmp_path_factory):
 
 
 def _summary(out, exp):
-    return json.loads(layout.summary_path(out, exp).read_text())
+    return json.loads(paths.summary_path(out, exp).read_text())
 
 
 def test_cli_writes_everything_and_check_passes(real):
@@ -64,7 +65,7 @@ def test_trip_update_mode_replays_and_gets_generic_names(tmp_path):
     runs.execute([_cfg("trip", s, root, update="trip") for s in SEEDS[:2]])
     assert main(["--store", str(root), "--out", str(out), "--experiments", "trip"]) == 0
     _assert_replays(_summary(out, "trip"), ["p1", "pobj1", "pobj2"])
-    assert layout.figure_path(out, "pobj1_trip").is_file()   # non-paper experiments get generic names
+    assert paths.figure_path(out, "pobj1_trip").is_file()   # non-paper experiments get generic names
 
 
 @pytest.mark.parametrize("exp", ["set1", "set2"])

@@ -15,7 +15,7 @@ import pytest
 
 from forage import runs as forage_runs
 from forage import store
-from pipelines import classify
+from pipelines.analyses import classify
 
 SEEDS = (0, 1, 2)
 

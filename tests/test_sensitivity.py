@@ -1,4 +1,4 @@
-"""The sensitivity map (pipelines/sensitivity.py, conf/experiment/sensitivity.yaml).
+"""The sensitivity map (pipelines/sensitivity_map.py, conf/experiment/sensitivity_map.yaml).
 
 The map reads the duration axis inside longer runs, which is right only if P1 at time t of a
 run equals the final P1 of the same run stopped at t: checked on real runs. The statistics are
@@ -14,7 +14,8 @@ import pandas as pd
 import pytest
 
 from forage import runs as forage_runs
-from pipelines import classify, sensitivity
+from pipelines.analyses import classify
+from pipelines.studies import sensitivity_map
 
 SHORT = ("timing.search_time=5",)
 
@@ -38,9 +39,9 @@ def grid_store(compose, tmp_path_factory):
 def test_p1_at_time_t_is_the_final_p1_of_a_run_stopped_at_t(compose, tmp_path):
     write_runs(compose, tmp_path / "long", [("timing.duration=30",)])
     write_runs(compose, tmp_path / "short", [("timing.duration=12",)])
-    runs, robots, samples = sensitivity.load(tmp_path / "long", "set2")
-    at = sensitivity.p1_at(runs, robots, samples, [12.0]).drop(columns="duration")
-    s_runs, s_robots, _ = sensitivity.load(tmp_path / "short", "set2")
+    runs, robots, samples = sensitivity_map.load(tmp_path / "long", "set2")
+    at = sensitivity_map.p1_at(runs, robots, samples, [12.0]).drop(columns="duration")
+    s_runs, s_robots, _ = sensitivity_map.load(tmp_path / "short", "set2")
     short = s_robots.merge(s_runs[["run_id", "seed"]], on="run_id")
     long_ = at.merge(runs[["run_id", "seed"]], on="run_id")
     a = long_.sort_values(["seed", "robot"])["p1"].to_numpy()
@@ -51,23 +52,23 @@ def test_p1_at_time_t_is_the_final_p1_of_a_run_stopped_at_t(compose, tmp_path):
 
 
 def test_cells_are_the_swept_configurations(grid_store):
-    runs, robots, samples = sensitivity.load(grid_store, "set2")
-    assert sensitivity.axes_of(runs) == ["algorithm.leave.delta", "swarm.objects"]
-    p1 = sensitivity.p1_at(runs, robots, samples, None)
+    runs, robots, samples = sensitivity_map.load(grid_store, "set2")
+    assert sensitivity_map.axes_of(runs) == ["algorithm.leave.delta", "swarm.objects"]
+    p1 = sensitivity_map.p1_at(runs, robots, samples, None)
     assert sorted(p1["duration"].unique()) == [8.0, 15.0, 30.0]
-    with pytest.raises(sensitivity.MissingData, match="not sampled"):
-        sensitivity.p1_at(runs, robots, samples, [7.55])  # between two samples: nothing to read
-    table, meta = sensitivity.summarise(runs, p1, np.random.default_rng(0))
+    with pytest.raises(sensitivity_map.MissingData, match="not sampled"):
+        sensitivity_map.p1_at(runs, robots, samples, [7.55])  # between two samples: nothing to read
+    table, meta = sensitivity_map.summarise(runs, p1, np.random.default_rng(0))
     assert len(table) == 2 * 2 * 3 and (table["n_runs"] == 2).all() and (table["n_robots"] == 30).all()
     assert meta["axes"] == ["algorithm.leave.delta", "swarm.objects", "duration"]
     assert meta["paper"]["algorithm.leave.delta"] == 0.0015  # Set II, Table VIII
-    again, _ = sensitivity.summarise(runs, p1, np.random.default_rng(0))
+    again, _ = sensitivity_map.summarise(runs, p1, np.random.default_rng(0))
     pd.testing.assert_frame_equal(table, again)
 
 
 def test_forager_fraction_is_the_papers_rule_on_final_p1(grid_store):
-    runs, robots, samples = sensitivity.load(grid_store, "set2")
-    table, _ = sensitivity.summarise(runs, sensitivity.p1_at(runs, robots, samples, [30.0]), np.random.default_rng(0))
+    runs, robots, samples = sensitivity_map.load(grid_store, "set2")
+    table, _ = sensitivity_map.summarise(runs, sensitivity_map.p1_at(runs, robots, samples, [30.0]), np.random.default_rng(0))
     rb = robots.merge(runs, on="run_id")
     rb["forager"] = classify.foragers(rb)
     expected = (rb.groupby(["algorithm.leave.delta", "swarm.objects", "run_id"])["forager"].mean()
@@ -99,7 +100,7 @@ def test_allocation_needs_two_modes_and_a_wide_spread():
     narrow = [0.04 - d * rng.choice([0, 1, 3, 6], size=15, p=[0.4, 0.3, 0.2, 0.1]) for _ in range(8)]
     one_mode = [lattice(np.clip(rng.normal(0.041, 0.012, 15), 0.002, 0.08)) for _ in range(8)]
     runs, p1 = _synthetic({0.1: split, 0.2: narrow, 0.3: one_mode})
-    table, meta = sensitivity.summarise(runs, p1, np.random.default_rng(0))
+    table, meta = sensitivity_map.summarise(runs, p1, np.random.default_rng(0))
     t = table.set_index("robot.speed")
     assert t.loc[0.1, "bimodal"] and t.loc[0.1, "allocation"]
     assert t.loc[0.2, "bimodal"] and not t.loc[0.2, "allocation"], "lattice clusters near p_initial are not allocation"
@@ -110,14 +111,14 @@ def test_allocation_needs_two_modes_and_a_wide_spread():
 
 
 def test_main_writes_both_maps_and_their_numbers(grid_store, tmp_path):
-    assert sensitivity.main(["--store", str(grid_store), "--experiment", "set2", "--out", str(tmp_path)]) == 0
+    assert sensitivity_map.main(["--store", str(grid_store), "--experiment", "set2", "--out", str(tmp_path)]) == 0
     for kind in ("dip", "foragers"):
         assert (tmp_path / f"sensitivity_{kind}_set2.png").stat().st_size > 10_000
     data = json.loads((tmp_path / "sensitivity_set2.json").read_text())
     assert data["n_cells"] == len(data["cells"]) == 12
     assert {"dip_pvalue", "forager_fraction", "allocation", "p1_range"} <= set(data["cells"][0])
     assert len(pd.read_csv(tmp_path / "sensitivity_set2.csv")) == 12
-    assert sensitivity.main(["--store", str(tmp_path / "nothing"), "--experiment", "set2", "--out", str(tmp_path)]) == 2
+    assert sensitivity_map.main(["--store", str(tmp_path / "nothing"), "--experiment", "set2", "--out", str(tmp_path)]) == 2
 
 
 def test_sensitivity_experiment_is_set2_plus_a_sweep(repo):

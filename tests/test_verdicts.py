@@ -2,7 +2,9 @@
 import numpy as np
 import pytest
 
-from pipelines import independent, stats, verdicts
+from pipelines.analyses import independent
+from pipelines.report import verdicts
+from pipelines.stats import bimodality, rule_replay
 
 
 def _final(dip_p=0.001, bc=0.7, span=0.9, null=None):
@@ -68,10 +70,10 @@ def test_null_of_identical_robots_shows_no_excess_bimodality():
     params = {"p_initial": 0.04, "p_min": 0.002, "p_max": 0.08, "delta": 0.0015}
     M = 150
     q, n = np.full(M, 0.5), np.full(M, 30)
-    null = independent.null_statistics(stats.independent_finals(q, n, params, rng, 200, "vdr"), params["delta"], rng)
+    null = independent.null_statistics(rule_replay.independent_finals(q, n, params, rng, 200, "vdr"), params["delta"], rng)
     # "observed": another draw of the same independent robots
-    obs = stats.independent_finals(q, n, params, np.random.default_rng(99), 1, "vdr")[0]
-    out = independent.compare(float(__import__("diptest").dipstat(obs)), stats.bimodality_coefficient(obs), null, 0.05)
+    obs = rule_replay.independent_finals(q, n, params, np.random.default_rng(99), 1, "vdr")[0]
+    out = independent.compare(float(__import__("diptest").dipstat(obs)), bimodality.bimodality_coefficient(obs), null, 0.05)
     assert not out["exceeds_independent"]
     assert out["dip_empirical_pvalue"] > 0.05 and out["bc_empirical_pvalue"] > 0.05
 
@@ -80,7 +82,7 @@ def test_null_flags_two_groups_that_identical_robots_cannot_make():
     rng = np.random.default_rng(1)
     params = {"p_initial": 0.04, "p_min": 0.002, "p_max": 0.08, "delta": 0.0015}
     q, n = np.full(200, 0.5), np.full(200, 30)
-    null = independent.null_statistics(stats.independent_finals(q, n, params, rng, 200, "vdr"), params["delta"], rng)
+    null = independent.null_statistics(rule_replay.independent_finals(q, n, params, rng, 200, "vdr"), params["delta"], rng)
     obs = np.where(np.arange(200) < 100, params["p_min"], params["p_max"]) + rng.normal(0, 0.002, 200)
-    out = independent.compare(float(__import__("diptest").dipstat(obs)), stats.bimodality_coefficient(obs), null, 0.05)
+    out = independent.compare(float(__import__("diptest").dipstat(obs)), bimodality.bimodality_coefficient(obs), null, 0.05)
     assert out["exceeds_independent"] and out["dip_empirical_pvalue"] < 0.05

@@ -27,28 +27,28 @@ from ..stats import rule_replay, streak_lengths
 from .allocation import LABELS, quantities, rule_parameters
 
 
-def outcomes(exp: Experiment, quantity: str) -> pd.DataFrame:
-    """One row per outcome that updates ``quantity``: run_id, seed, robot, seq, success."""
+def _outcome_rows(exp: Experiment, quantity: str) -> tuple[pd.Series, pd.Series]:
+    """(which events are outcomes of ``quantity``, which of them succeed): boolean Series on ``exp.events``."""
     ev = exp.events
     if quantity == "p1":
-        m = (ev["kind"] == "timeout") | delivering(ev)
-        ok = ev["kind"] == "arrive"
-    else:
-        k = int(quantity[-1])
-        if exp.pickup_update == "attempt":
-            m = ev["kind"].isin(["pickup_success", "pickup_failure"]) & (ev["object_type"] == k)
-            ok = ev["kind"] == "pickup_success"
-        else:
-            m = ((ev["kind"] == "timeout") | (ev["kind"] == "arrive")) & (ev["object_type"] == k)
-            ok = ev["kind"] == "arrive"
-    return ev.loc[m, ["run_id", "seed", "robot", "seq"]].assign(success=ok[m].to_numpy())
+        return (ev["kind"] == "timeout") | delivering(ev), ev["kind"] == "arrive"
+    k = int(quantity[-1])
+    if exp.pickup_update == "attempt":
+        return ev["kind"].isin(["pickup_success", "pickup_failure"]) & (ev["object_type"] == k), ev["kind"] == "pickup_success"
+    return ((ev["kind"] == "timeout") | (ev["kind"] == "arrive")) & (ev["object_type"] == k), ev["kind"] == "arrive"
+
+
+def outcomes(exp: Experiment, quantity: str, columns=("run_id", "seed", "robot", "seq")) -> pd.DataFrame:
+    """One row per outcome that updates ``quantity``: ``columns`` of its event, success."""
+    m, ok = _outcome_rows(exp, quantity)
+    return exp.events.loc[m, list(columns)].assign(success=ok[m].to_numpy())
 
 
 def success_counts(exp: Experiment, quantity: str) -> tuple[np.ndarray, np.ndarray]:
     """(successes, outcomes) of every robot, each (M,) in the order of ``exp.robots``: for P1 a
     robot's deliveries and its finished trips (deliveries + search time-outs), whose ratio is its
     trip success q."""
-    g = outcomes(exp, quantity).groupby(["run_id", "robot"], sort=False)["success"].agg(["sum", "size"])
+    g = outcomes(exp, quantity, ("run_id", "robot")).groupby(["run_id", "robot"], sort=False)["success"].agg(["sum", "size"])
     g = g.reindex(list(zip(exp.robots["run_id"], exp.robots["robot"].astype(int))), fill_value=0)
     return g["sum"].to_numpy(float), g["size"].to_numpy(np.int64)
 

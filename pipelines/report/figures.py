@@ -37,10 +37,10 @@ def caption(kind: str, experiment: str) -> str:
 
 def draw(exp: Experiment, s: dict, out) -> dict[str, Path]:
     """Every figure of the experiment; returns kind -> written path."""
-    paths = {}
+    written = {}
 
     def put(kind: str, fig):
-        paths[kind] = plotting.save(fig, paths.figure_path(out, paths.figure_name(kind, exp.name)))
+        written[kind] = plotting.save(fig, paths.figure_path(out, paths.figure_name(kind, exp.name)))
 
     for q in allocation.quantities(exp):
         put(q, allocation.plot(exp, q, s[f"{q}_final"], caption(q, exp.name)))
@@ -53,6 +53,6 @@ def draw(exp: Experiment, s: dict, out) -> dict[str, Path]:
     put("deliveries", dynamics.plot_deliveries(exp, caption("deliveries", exp.name)))
     put("streaks", streaks.plot(exp, b["streaks"], caption("streaks", exp.name)))
     if "environment" in s:
-        paths["environment"] = plotting.save(environment.plot(exp, s["environment"], caption("environment", exp.name)),
+        written["environment"] = plotting.save(environment.plot(exp, s["environment"], caption("environment", exp.name)),
                                              paths.figure_path(out, paths.ENVIRONMENT))
-    return paths
+    return written
