@@ -27,7 +27,7 @@ Prints a table and writes ``outputs/bench/bench.json``:
   ms per run in ``store.write_batch`` at 100 and 200 runs a batch against one batch per run,
   ``store.read`` of robots and events (first and second read of a fresh interpreter) against
   reading the same rows from one Parquet file, and the peak RSS of a per-cell analysis
-  (``pipelines.load.cell_list``, ``Cell.load``) of half the cells against all of them;
+  (``pipelines.base.load.cell_list``, ``Cell.load``) of half the cells against all of them;
   ``--store-scale-only`` runs this section alone;
 * peak resident memory (RSS) of every measurement.
 

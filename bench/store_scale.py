@@ -27,11 +27,11 @@ cells), both in a temporary directory. Measured, each in its own interpreter:
   first is within 2x of the goal, where the noise of a shared machine could change the verdict
   (a store read far from its goal costs seconds); ``robots`` of the half store as well, to show
   how the read scales with the store;
-* peak RSS of an analysis of the half store and of the full one: ``pipelines.load.cell_list``
+* peak RSS of an analysis of the half store and of the full one: ``pipelines.base.load.cell_list``
   (the cells of the experiment, only the runs table read), then for each cell ``Cell.load()``
   (its runs' four tables: one cell in memory at a time, the reading path of
-  ``pipelines.cells.table``, which itself needs the regime experiments' design) and
-  ``pipelines.allocation.summarise`` of P1 (bimodality coefficient, dip test with jitters);
+  ``pipelines.studies.regime.table.table``, which itself needs the regime experiments' design) and
+  ``pipelines.analyses.allocation.summarise`` of P1 (bimodality coefficient, dip test with jitters);
   the ratio of the two peaks, and of the two peaks above the RSS after the imports;
 * when the read or the write misses its goal, a cProfile of it (top entries by own time and
   by cumulative time) in bench.json and on screen.
@@ -228,12 +228,13 @@ def child_one_file(spec: dict) -> dict:
 
 
 def child_store_analysis(spec: dict) -> dict:
-    """A per-cell analysis of one experiment: ``pipelines.load.cell_list``, then per cell
-    ``Cell.load()`` and ``pipelines.allocation.summarise`` of P1; peak RSS of this process."""
+    """A per-cell analysis of one experiment: ``pipelines.base.load.cell_list``, then per cell
+    ``Cell.load()`` and ``pipelines.analyses.allocation.summarise`` of P1; peak RSS of this process."""
     t0 = time.perf_counter()
     import numpy as np
 
-    from pipelines import allocation, load
+    from pipelines.analyses import allocation
+    from pipelines.base import load
     rss_import = _rss_mb()
     import_s = time.perf_counter() - t0
     t0 = time.perf_counter()

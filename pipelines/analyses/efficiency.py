@@ -43,6 +43,7 @@ import pandas as pd
 
 from forage import store
 
+from ..base.events import delivering
 from ..base.load import MissingData, experiments_in
 
 log = logging.getLogger(__name__)
@@ -112,7 +113,7 @@ def from_events(events: pd.DataFrame, n_steps: pd.Series, dt: pd.Series,
     for k in range(3):
         count, total = _up_to(run[stage == k], step[stage == k], qrun, qT)
         G.append(qT * count - total)
-    arrived = (stage == 2) & (ev["object_type"] > 0).fillna(False).to_numpy(bool)
+    arrived = delivering(ev).fillna(False).to_numpy(bool)
     delivered, _ = _up_to(run[arrived], step[arrived], qrun, qT)
 
     dq = np.repeat(d, K)

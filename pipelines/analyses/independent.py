@@ -3,10 +3,10 @@
 The dip test and Sarle's coefficient ask whether the final values have one peak or two; they
 cannot say whether two peaks need more than each robot learning on its own. Here every robot
 keeps its observed success rate q (successes / outcomes of the learned probability, from the
-event log as ``pipelines.streaks.outcomes`` reads it: trips for P1, pick-up attempts or trips
+event log as ``analyses.streaks.outcomes`` reads it: trips for P1, pick-up attempts or trips
 of type k for P_obj-k) and its own number of outcomes, and draws independent Bernoulli(q)
 outcomes, replayed by the run's own rule with its bounds (``rule_replay.independent_finals``, the
-bounded simulation of ``pipelines.drift``). Over ``REPLICATES`` seeded replicates of the whole
+bounded simulation of ``studies.drift``). Over ``REPLICATES`` seeded replicates of the whole
 pooled sample:
 
 - the raw dip statistic and Sarle's BC of each replicate; the observed values' place in them,
@@ -18,7 +18,7 @@ The observed bimodality exceeds what independent robots show when both empirical
 below alpha. Robots differ in q (capabilities differ), so independent robots can themselves
 have two peaks; a "reproduced" two-peaks verdict with no excess means the split is what
 independent learners with those success rates produce, not more. q is in-sample (estimated
-from the outcomes it replaces) and constant in time: the assumptions of ``pipelines.drift``.
+from the outcomes it replaces) and constant in time: the assumptions of ``studies.drift``.
 """
 from __future__ import annotations
 

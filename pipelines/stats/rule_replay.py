@@ -84,7 +84,7 @@ def independent_finals(q, n_outcomes, params: dict, rng: np.random.Generator, re
 
     Each robot keeps its own success probability q and its own number of outcomes, starts at
     p_initial with both counters at 0, and is updated by the rule with its bounds, as the
-    simulator applies it (``replay_final``, the bounded simulation of ``pipelines.drift``).
+    simulator applies it (``replay_final``, the bounded simulation of ``pipelines.studies.drift``).
 
     Args:
         q: (M,) success probabilities; n_outcomes: (M,) outcomes per robot (0: stays at p_initial).

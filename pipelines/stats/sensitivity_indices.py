@@ -70,7 +70,7 @@ def first_order(x, y, rng: np.random.Generator, bins: int = 8, permutations: int
     Pairs where x or y is missing (NaN, or not finite) are dropped first. The groups are
     ``group(x, bins)``; the null is S over ``permutations`` permutations of y, drawn from ``rng``
     (no draws when the index is undefined). A null value within 1e-12 of S counts as >= S, so
-    rounding does not split ties (as in ``pipelines.stats.empirical_pvalue``).
+    rounding does not split ties (as in ``stats.pvalues.empirical_pvalue``).
 
     Args:
         x: (n,) input values of the cells (numbers, or labels of a categorical input).

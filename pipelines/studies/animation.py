@@ -13,7 +13,7 @@ samples, the floor from the ``objects`` log (an object is on the floor from its 
 
 Forager at time t: a robot whose P1 *at time t* is strictly above the midpoint of the minimum and
 maximum P1 over the run's robots *at time t*: the paper's rule (Sec. V-A), which it applies to
-final values, applied to the current state (the same rule as ``pipelines.dynamics``). At t = 0
+final values, applied to the current state (``analyses.classify.foragers``, as ``analyses.dynamics`` applies it). At t = 0
 every robot has the same P1, so there are no foragers; at the end the count is the paper's.
 
 Frames are the trajectory samples every ``--every`` seconds (a multiple of ``record.every``).
