@@ -1,8 +1,31 @@
 """Analysis pipelines: the paper's figures, statistics and verdicts from the results store.
 
-One module per question, each a pure ``load -> summarise -> plot`` chain over pandas DataFrames
-read through ``forage.store`` (the simulator is never imported): ``environment`` (Figure 1),
-``allocation`` (Figures 2, 4-6), ``foragers`` (Figures 3, 7), ``preference`` (Figure 8),
-``dynamics`` and ``streaks`` (beyond the paper). ``python -m pipelines`` runs them all; see
-docs/analysis.md for the rules, the statistical methods and the verdict thresholds.
+Layers, each a subpackage importing only those below it (tests/test_layers.py checks it, and
+that no module imports a higher layer, no study another study or the report's internals, and
+that there is no cycle); the simulator is never imported, only ``forage.store`` and ``forage.rules``:
+
+- ``base``: reading the store (``load``: an experiment, its cells, the run-status check;
+  ``events``: the event definitions), output paths (``paths``), figures (``plotting``: the house
+  style and the one ``save``), text (``text``: the number format, the Markdown table), files
+  (``files``: atomic writes, plain JSON), dotted keys of nested dicts (``nested``), Hydra
+  composition of an experiment (``compose``) and the shared command line (``cli``).
+- ``stats``: the statistics, one module per family: ``bimodality``, ``goodness_of_fit``,
+  ``poisson_binomial``, ``agreement``, ``rule_replay``, ``streak_lengths``, ``bootstrap``,
+  ``pvalues``, ``sensitivity_indices``; numpy only, every draw from a Generator passed in.
+- ``analyses``: one module per question asked of one experiment, ``load -> summarise -> plot``:
+  ``classify`` (the paper's forager and preference rules), ``environment`` (Figure 1),
+  ``allocation`` (Figures 2, 4-6), ``foragers`` (Figures 3, 7), ``preference`` (Figure 8),
+  ``dynamics``, ``streaks``, ``intervals``, ``independent`` (beyond the paper) and
+  ``efficiency`` (items per robot-second out, for the studies).
+- ``report``: ``summary`` (the numbers of an experiment, its tables), ``figures``, ``verdicts``
+  (the paper's claims judged; the one report module a study may use), ``page`` (the report,
+  HTML and Markdown) and ``check`` (every output present).
+- ``studies``: beyond one experiment, each never importing another: ``regime`` (where the claims
+  hold), ``baselines`` and ``adaptation`` (does adaptation pay), ``sensitivity_map``, ``drift``,
+  ``animation``.
+
+``python -m pipelines`` runs the analyses and the report (``__main__``); the studies keep their
+documented commands ``python -m pipelines.regime`` (``.baselines``, ``.adaptation``,
+``.sensitivity``, ``.drift``, ``.animate``), thin shims here. docs/analysis.md gives the rules,
+the statistical methods (each with its module) and the verdict thresholds.
 """
