@@ -8,7 +8,7 @@ import pytest
 
 from forage import store
 from forage.config import config_hash, from_dict
-from pipelines.base import compose
+from pipelines.base import compose, nested
 from pipelines.report import page
 from pipelines.studies.adaptation import cli, design, gain, section
 from pipelines.stats import pvalues
@@ -37,7 +37,7 @@ def test_design_holds_the_arena_fixed_and_scores_on_other_seeds_than_it_selects_
     assert max(c["seed"] for c in adaptive) < design.SELECTION_SEED
     # Fixed P1 = p_initial is Set I's config with rule=fixed (5 x its duration), bounds untouched.
     c = next(c for c in scored_fixed if c["swarm"]["robots"] == 15 and c["robot"]["speed"] == 0.1 and c["supply"]["name"] == "respawn")
-    ref = compose.copy(compose.compose("adaptation"))
+    ref = nested.copy(compose.compose("adaptation"))
     ref["algorithm"]["leave"]["rule"] = "fixed"
     ref["seed"], ref["store"]["root"] = c["seed"], "unused"
     assert config_hash(from_dict(c)) == config_hash(from_dict(ref))
