@@ -102,7 +102,7 @@ def reduced(tmp_path_factory):
 @pytest.mark.slow
 def test_cells_table_has_the_issues_columns(reduced):
     _, out = reduced
-    df = pd.read_parquet(out / "regime" / "table.parquet")
+    df = pd.read_parquet(out / "regime" / "cells.parquet")
     assert len(df) == 2 * (N_CELLS + 1) * len(design.FACTORS)
     need = ["experiment", "cell", "t", *design.INPUTS, "runs", "run_ids", "trips_per_robot", "mean_q",
             "p1_longest_success", "p1_longest_failure", "p1_streak_needed_success", "p1_streak_needed_failure",
@@ -128,7 +128,7 @@ def test_cells_table_has_the_issues_columns(reduced):
 def test_cells_values_recompute_from_the_store(reduced):
     """A sample of rows, recomputed from the raw tables with no code of pipelines.base.load or the regime table."""
     root, out = reduced
-    df = pd.read_parquet(out / "regime" / "table.parquet")
+    df = pd.read_parquet(out / "regime" / "cells.parquet")
     for _, r in df.sample(6, random_state=1).iterrows():
         only = [("experiment", "==", r["experiment"]), ("run_id", "in", list(r["run_ids"]))]
         runs = store.read(root, "runs", filters=only)
@@ -179,11 +179,11 @@ def test_the_default_cell_at_1x_is_the_papers_experiment(reduced):
 def test_section_figures_and_report(reduced):
     _, out = reduced
     d = out / "regime"
-    s = json.loads((d / "design.json").read_text())
+    s = json.loads((d / "regime.json").read_text())
     assert len(s["claims"]) == 2 + 5 and all(c["cells"] == N_CELLS for c in s["claims"])
     conv = pd.DataFrame(s["convergence"])
     assert sorted(conv.factor[conv.experiment == "regime_set2"]) == list(design.FACTORS)
-    df = pd.read_parquet(d / "table.parquet")
+    df = pd.read_parquet(d / "cells.parquet")
     for c in s["claims"]:
         col = f"{c['claim']}_verdict"
         e = df[(df.experiment == c["experiment"]) & (df.cell > 0)]
@@ -262,5 +262,5 @@ def test_the_cells_table_reads_one_cell_at_a_time(reduced, monkeypatch, tmp_path
     monkeypatch.setattr(load, "_tables", lambda r, name, ids: asked.append(len(ids)) or real(r, name, ids))
     df = table.table(root, list(design.EXPERIMENTS), n_jobs=1)
     assert len(asked) == 2 * (N_CELLS + 1) and max(asked) == SEEDS
-    df.to_parquet(tmp_path / "table.parquet", index=False)        # the same round trip as the written table
-    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "table.parquet"), pd.read_parquet(out / "regime" / "table.parquet"))
+    df.to_parquet(tmp_path / "cells.parquet", index=False)        # the same round trip as the written table
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "cells.parquet"), pd.read_parquet(out / "regime" / "cells.parquet"))

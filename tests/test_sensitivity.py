@@ -1,4 +1,4 @@
-"""The sensitivity map (pipelines/sensitivity_map.py, conf/experiment/sensitivity_map.yaml).
+"""The sensitivity map (pipelines/studies/sensitivity_map.py, conf/experiment/sensitivity.yaml).
 
 The map reads the duration axis inside longer runs, which is right only if P1 at time t of a
 run equals the final P1 of the same run stopped at t: checked on real runs. The statistics are
