@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from .base import cli, paths
-from .base.load import MissingData, load
+from .base.load import load
 from .report import check, figures, page, summary
 
 log = logging.getLogger("pipelines.cli")
@@ -71,15 +71,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 1 if found else 0
     if args.store is None:
         ap.error("--store is required (unless --check)")
-    try:
+
+    def work() -> int:
         run(args.store, args.out, args.experiments, args.seed, skip_corrupt=args.skip_corrupt)
-    except MissingData as e:
-        log.error("%s", e)
-        return 2
-    found = check.problems(args.out, args.experiments)
-    for p in found:
-        log.error("missing after the run: %s", p)
-    return 1 if found else 0
+        found = check.problems(args.out, args.experiments)
+        for p in found:
+            log.error("missing after the run: %s", p)
+        return 1 if found else 0
+
+    return cli.guarded("python -m pipelines", work)
 
 
 if __name__ == "__main__":
