@@ -252,10 +252,11 @@ def test_check_names_what_is_missing(hand_out, tmp_path):
     assert main(["--out", str(tmp_path / "nothing"), "--check", "--experiments", "set1"]) == 1
 
 
-def test_missing_experiment_fails_naming_it(hand_store, tmp_path, caplog):
+def test_missing_experiment_fails_naming_it(hand_store, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["--store", str(hand_store), "--out", str(out), "--experiments", "set1", "set3"]) == 2
-    assert "set3" in caplog.text and "set1, set2" in caplog.text
+    err = capsys.readouterr().err
+    assert err.startswith("python -m pipelines: ") and "set3" in err and "set1, set2" in err
     assert not out.exists()   # nothing written: every experiment is loaded before any output
     assert main(["--store", str(tmp_path / "no_store"), "--out", str(out)]) == 2
 
