@@ -437,7 +437,7 @@ def test_older_file_with_damaged_pages_is_left_out_by_read(tiny, fresh, caplog):
 # The pipelines: a corrupt run fails the figures unless told to skip it.
 
 
-def test_pipelines_refuse_a_corrupt_run_unless_told_to_skip_it(tiny, fresh, caplog):
+def test_pipelines_refuse_a_corrupt_run_unless_told_to_skip_it(tiny, fresh, caplog, capsys):
     from pipelines.__main__ import main as pipelines_main
     from pipelines.base.load import MissingData, load
 
@@ -449,7 +449,7 @@ def test_pipelines_refuse_a_corrupt_run_unless_told_to_skip_it(tiny, fresh, capl
     with pytest.raises(MissingData, match=f"1 corrupt run.*{ids[0]} \\(trajectories file {f}: SHA-256.*--skip-corrupt"):
         load(root, "set2")
     assert pipelines_main(["--store", str(root), "--out", str(root.parent / "out"), "--experiments", "set2"]) == 2
-    assert f"{ids[0]} (trajectories file {f}" in caplog.text and not (root.parent / "out").exists()
+    assert f"{ids[0]} (trajectories file {f}" in capsys.readouterr().err and not (root.parent / "out").exists()
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="pipelines.base.load"):
         exp = load(root, "set2", skip_corrupt=True)
