@@ -12,6 +12,7 @@ from pipelines.base import compose, nested
 from pipelines.report import page
 from pipelines.studies.adaptation import cli, design, gain, section
 from pipelines.stats import pvalues
+from test_efficiency import _loop as obvious_loop  # the independent loop over the event log
 
 UNIT = 20.0         # read-out unit of the reduced runs (s): they last 5 x UNIT
 REDUCED = ["--n-robots", "2", "10", "--speeds", "0.1", "--supplies", "respawn", "rate:0.1",
@@ -67,31 +68,6 @@ def reduced(tmp_path_factory):
     return root, out
 
 
-def _loop(events: pd.DataFrame, T: int):
-    """The obvious version: walk each robot's events in order; up to step T, steps searching
-    (leave to pick-up or time-out), returning (to arrive) and the deliveries."""
-    searching = returning = delivered = 0
-    for _, ev in events.sort_values("seq").groupby("robot"):
-        state, since = "rest", 0
-        for step, kind, typ in zip(ev["step"], ev["kind"], ev["object_type"]):
-            if step > T:
-                break
-            if kind == "leave":
-                state, since = "search", step
-            elif kind in ("pickup_success", "timeout") and state == "search":
-                searching += step - since
-                state, since = "return", step
-            elif kind == "arrive":
-                returning += step - since
-                delivered += typ > 0
-                state = "rest"
-        if state == "search":
-            searching += T - since
-        elif state == "return":
-            returning += T - since
-    return searching, returning, delivered
-
-
 @pytest.mark.slow
 def test_efficiency_table_recomputed_from_the_event_log(reduced):
     root, out = reduced
@@ -105,13 +81,13 @@ def test_efficiency_table_recomputed_from_the_event_log(reduced):
     ev = store.read(root, "events", filters=[("experiment", "==", "adaptation")])
     dt = 0.1
     sample = eff.groupby(["rule", "supply", "factor"]).head(2)
+    n_steps = runs.set_index("run_id")["n_steps"]
     for r in sample.itertuples():
-        s, ret, d = _loop(ev[ev["run_id"] == r.run_id], round(r.t / dt))
-        assert r.delivered == d
-        assert math.isclose(r.robot_seconds_searching, s * dt, abs_tol=1e-9)
-        assert math.isclose(r.robot_seconds_returning, ret * dt, abs_tol=1e-9)
-        assert math.isclose(r.robot_seconds_out, (s + ret) * dt, abs_tol=1e-9)
-        assert math.isclose(r.net_energy, 100.0 * d - (s + ret) * dt, abs_tol=1e-6)
+        want = obvious_loop(ev[ev["run_id"] == r.run_id], n_steps[r.run_id], dt, r.t)
+        assert r.delivered == want["delivered"]
+        for col in ("robot_seconds_searching", "robot_seconds_returning", "robot_seconds_out"):
+            assert math.isclose(getattr(r, col), want[col], abs_tol=1e-9)
+        assert math.isclose(r.net_energy, 100.0 * want["delivered"] - want["robot_seconds_out"], abs_tol=1e-6)
     # At the full duration the deliveries are the runs table's.
     full = eff[eff["factor"] == 5].set_index("run_id")
     tot = runs.set_index("run_id")[["delivered_1", "delivered_2"]].sum(axis=1)

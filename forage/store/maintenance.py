@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .checks import Batch, Scan, file_of, scan
+from .checks import Batch, Scan, _layout, scan
 from .schema import (HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, TABLES, _ZEROS,
                      StoreError, batch_path, experiments)
 from .writing import (_HOST, _WRITING, _pid_alive, _table, _write_runs, _writer_alive, new_batch_name, orphans,
@@ -130,7 +130,7 @@ def _repair(root: Path, report: dict, found: Scan):
 def _batch_files(root: Path, b: Batch) -> list[Path]:
     """A batch's files, its runs file first."""
     out = [b.path] + [batch_path(root, t, b.experiment, b.name) for t in HASHED]
-    out += [file_of(root, b, r, t) for r in b.rows for t in HASHED]
+    out += [f for t in HASHED for f in _layout(root, b, t)[1]] if b.table is not None else []
     return [p for p in dict.fromkeys(out) if p.exists()]
 
 

@@ -144,16 +144,7 @@ def _maybe_selected(c: Optional[Copy], dnf) -> bool:
     if dnf is None or c is None:
         return True
     row = dict(c.row or {}, experiment=c.experiment, run_id=c.run_id)
-    return any(all(_holds(row.get(col), op, val) for col, op, val in conj if col in row) for conj in dnf)
-
-
-def _holds(x, op: str, val) -> bool:
-    try:
-        return {"==": lambda: x == val, "=": lambda: x == val, "!=": lambda: x != val, "<": lambda: x < val,
-                "<=": lambda: x <= val, ">": lambda: x > val, ">=": lambda: x >= val, "in": lambda: x in val,
-                "not in": lambda: x not in val}[op]()
-    except TypeError:
-        return True
+    return any(all(_compare(row.get(col), op, val, unknown=True) for col, op, val in conj if col in row) for conj in dnf)
 
 
 def _runs_table(picks: list) -> pa.Table:
@@ -222,13 +213,14 @@ def _value(cfg: dict, path: str):
     return cfg
 
 
-def _compare(x, op: str, val) -> bool:
+def _compare(x, op: str, val, unknown: bool = False) -> bool:
+    """``x op val`` in Python; ``unknown`` where the two cannot be compared (None against an ordering)."""
     if op in ("in", "not in"):
         return (x in val) == (op == "in")
     try:
         return bool(_OPS[op](x, val))
-    except TypeError:  # None or another type against an ordering: no match
-        return False
+    except TypeError:
+        return unknown
 
 
 def _row_expression(dnf, selected, exp: str, ids: set, tschema: pa.Schema, whole: bool):

@@ -34,6 +34,20 @@ def add_n_jobs(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-jobs", type=int, default=None, help="worker processes (default: every core)")
 
 
+def study_parser(prog: str, description: str, analyse_help: str):
+    """(parser, run, analyse): a study's command line with its ``run`` subcommand (``--store``,
+    ``--n-jobs``: simulate and store the design) and its ``analyse`` subcommand (``--store``); the
+    study adds its own options to each."""
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    sub = ap.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="simulate and store the design (complete runs skipped)")
+    add_store(run)
+    add_n_jobs(run)
+    analyse = sub.add_parser("analyse", help=analyse_help)
+    add_store(analyse)
+    return ap, run, analyse
+
+
 def jobs(n_jobs: Optional[int]) -> int:
     """Worker processes: ``n_jobs``, or every core."""
     return n_jobs or os.cpu_count() or 1

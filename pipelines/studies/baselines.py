@@ -45,7 +45,6 @@ net_energy > 0: the items repaid the time spent outside.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -221,16 +220,11 @@ def analyse(root, out, energy_per_item: float = ENERGY_PER_ITEM, seed: int = 0) 
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.baselines", description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="simulate and store the design (complete runs skipped)")
-    cli.add_store(r)
+    ap, r, a = cli.study_parser("python -m pipelines.baselines", __doc__.split("\n")[0],
+                                "efficiency table, verdicts and figure from the store")
     r.add_argument("--seeds", type=int, default=20)
     r.add_argument("--n-robots", type=int, nargs="+", default=list(N_ROBOTS))
     r.add_argument("--duration", type=float, default=None, help="timing.duration (s); default: the paper's")
-    cli.add_n_jobs(r)
-    a = sub.add_parser("analyse", help="efficiency table, verdicts and figure from the store")
-    cli.add_store(a)
     a.add_argument("--out", default="outputs/baselines")
     a.add_argument("--energy-per-item", type=float, default=ENERGY_PER_ITEM,
                    help="E, robot-seconds outside repaid by one item (default: %(default)s, ARGoS foraging example)")

@@ -9,7 +9,6 @@ best fixed P1 and the gains: ``studies.adaptation.gain``; the figures and the re
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from typing import Optional, Sequence
@@ -67,10 +66,8 @@ def analyse(root, out, energy_per_item: float = efficiency.ENERGY_PER_ITEM, seed
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.adaptation", description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="simulate and store the design (complete runs skipped)")
-    cli.add_store(r)
+    ap, r, a = cli.study_parser("python -m pipelines.adaptation", __doc__.split("\n")[0],
+                                "efficiency, gain, figures and the report section from the store")
     r.add_argument("--seeds", type=int, default=SEEDS, help="scored seeds per allocation and cell")
     r.add_argument("--selection-seeds", type=int, default=SELECTION_SEEDS, help="held-out seeds of the P1 grid")
     r.add_argument("--n-robots", type=int, nargs="+", default=list(N_ROBOTS))
@@ -78,12 +75,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     r.add_argument("--supplies", nargs="+", default=None,
                    help="respawn and/or rate:R (objects/s per type); default: respawn rate:0.01 rate:0.05 rate:0.25")
     r.add_argument("--paper-duration", type=float, default=None, help="unit of the read-outs in s (default 180); runs last 5 x it")
-    cli.add_n_jobs(r)
-    for p in (r, sub.add_parser("analyse", help="efficiency, gain, figures and the report section from the store")):
+    for p in (r, a):
         p.add_argument("--energy-per-item", type=float, default=efficiency.ENERGY_PER_ITEM,
                        help="E, robot-seconds out repaid by one item (default: %(default)s)")
-    a = sub.choices["analyse"]
-    cli.add_store(a)
     a.add_argument("--out", default="outputs", help="output root; writes <out>/adaptation/")
     cli.add_seed(a, help="seed of the bootstrap")
     args = ap.parse_args(argv)

@@ -9,7 +9,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from typing import Optional, Sequence
@@ -33,17 +32,12 @@ def analyse(root, out, seed: int = 0, n_jobs: Optional[int] = None) -> dict:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.regime", description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="simulate and store the design (complete runs skipped)")
-    cli.add_store(r)
+    ap, r, a = cli.study_parser("python -m pipelines.regime", __doc__.split("\n")[0],
+                                "cells table, figures and the report section from the store")
     r.add_argument("--cells", type=int, default=DESIGN_CELLS, help="design points besides the default cell (0: defaults only)")
     r.add_argument("--seeds", type=int, default=20)
     r.add_argument("--paper-duration", type=float, default=None,
                    help="unit of the read-outs in s (default: the paper's, 180 s and 300 s); runs last 5 x it")
-    cli.add_n_jobs(r)
-    a = sub.add_parser("analyse", help="cells table, figures and the report section from the store")
-    cli.add_store(a)
     a.add_argument("--out", default="outputs", help="output root; writes <out>/regime/")
     cli.add_seed(a)
     cli.add_n_jobs(a)
