@@ -1,9 +1,9 @@
 """The results store: the only Parquet reader and writer of forage.
 
-Layout under ``root``: five hive-partitioned datasets, one file per table per batch::
+Layout under ``root``: six hive-partitioned datasets, one file per table per batch::
 
     <root>/<table>/experiment=<name>/<batch>.parquet      table in runs, robots, events,
-                                                           trajectories, objects
+                                                           trajectories, objects, nest
 
 A batch (the runs of one ``trial.run`` call) is written with every file hashed and its ``runs``
 file, the manifest naming each run's files and their SHA-256, last (``write_batch``), so each
@@ -11,9 +11,10 @@ run is complete, incomplete or corrupt (``run_status``, ``run_problems``, ``stat
 returns complete runs only, each once; ``python -m forage.store verify|upgrade|compact|clean
 <root>`` checks, repairs, upgrades and compacts a store. Stores of the per-run layout (schema
 version 2 and older: one batch per run, named by its run id) read, verify and compact the same
-way. One module per duty, each importing only the ones listed before it:
+way, and so do batches written before the nest table (schema version 3): they hold the other
+tables, and read no nest rows. One module per duty, each importing only the ones listed before it:
 
-    schema       the tables' columns (SCHEMAS, STORED), SCHEMA_VERSION, TABLES, HASHED,
+    schema       the tables' columns (SCHEMAS, STORED, OPTIONAL), SCHEMA_VERSION, TABLES, HASHED,
                  HASH_COLUMNS and FILE_COLUMNS, the metadata keys, the layout on disk
                  (batch_path, files), StoreError
     writing      atomic files (temporary dot-name, fsync, rename), hashed as written; a batch's
@@ -38,8 +39,8 @@ from __future__ import annotations
 
 import importlib
 
-from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SCHEMAS, SELF_HASH_KEY, STORAGE_COLUMNS,
-                     STORED, TABLES, StoreError, batch_path, files)
+from .schema import (FILE_COLUMNS, FIRST_TABLES, HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SCHEMAS,
+                     SELF_HASH_KEY, STORAGE_COLUMNS, STORED, TABLES, StoreError, batch_path, files)
 from .writing import (STALE_AFTER, Run, check_writable, clean_orphans, leftovers, orphans, temporaries, write_atomic,
                       write_batch, write_run)
 from .writing import _HOST  # noqa: F401  (tests name a temporary file's writer by it)
@@ -57,8 +58,8 @@ def __getattr__(name: str):
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-__all__ = ["FILE_COLUMNS", "HASH_COLUMNS", "HASHED", "META_KEY", "PARTITIONING", "QUARANTINE", "SCHEMA_VERSION",
-           "SCHEMAS", "SELF_HASH_KEY", "STALE_AFTER", "STORAGE_COLUMNS", "STORED", "TABLES", "Run", "StoreError", "batch_path",
-           "check_writable", "clean_orphans", "compact", "files", "leftovers", "main", "orphans", "read", "repair", "run_path",
-           "run_problems", "run_status", "scan", "status", "temporaries", "upgrade", "verify", "write_atomic",
-           "write_batch", "write_run"]
+__all__ = ["FILE_COLUMNS", "FIRST_TABLES", "HASH_COLUMNS", "HASHED", "META_KEY", "OPTIONAL", "PARTITIONING", "QUARANTINE",
+           "SCHEMA_VERSION", "SCHEMAS", "SELF_HASH_KEY", "STALE_AFTER", "STORAGE_COLUMNS", "STORED", "TABLES", "Run",
+           "StoreError", "batch_path", "check_writable", "clean_orphans", "compact", "files", "leftovers", "main", "orphans",
+           "read", "repair", "run_path", "run_problems", "run_status", "scan", "status", "temporaries", "upgrade", "verify",
+           "write_atomic", "write_batch", "write_run"]

@@ -31,8 +31,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, batch_path,
-                     experiment_of, experiments, files)
+from .schema import (FILE_COLUMNS, FIRST_TABLES, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED,
+                     batch_path, experiment_of, experiments, files)
 from .writing import _self_hash_problem, batch_alive, batch_writer
 
 
@@ -123,6 +123,20 @@ class Batch:
     _row_checks: Optional[tuple] = None
     copies: dict = field(default_factory=dict)    # (root, tables) -> (data files' signatures, [Copy], all sound)
     _ids: Optional[frozenset] = None
+    _tables: Optional[tuple] = None
+
+    @property
+    def tables(self) -> tuple:
+        """The data tables the batch holds: those its runs rows name a file of; a batch whose rows
+        name none (the per-run layout) holds FIRST_TABLES. Every table if its runs file is damaged."""
+        if self._tables is None:
+            t = self.table
+            if t is None:
+                return HASHED
+            named = tuple(x for x in HASHED if FILE_COLUMNS[x] in t.schema.names
+                          and t.column(FILE_COLUMNS[x]).null_count < t.num_rows)
+            self._tables = named or FIRST_TABLES
+        return self._tables
 
     @property
     def id_set(self) -> frozenset:
@@ -155,7 +169,7 @@ class Batch:
                 problems[i].append(f"schema_version {versions[i].as_py()} is newer than this forage's "
                                    f"({SCHEMA_VERSION}): upgrade forage")
             recorded = np.ones(n, bool)
-            for c in HASH_COLUMNS.values():
+            for c in (HASH_COLUMNS[x] for x in self.tables):
                 h = col(c, pa.string())
                 recorded &= pc.fill_null(pc.greater(pc.utf8_length(h), 0), False).to_numpy(zero_copy_only=False)
             self._row_checks = (problems, recorded.tolist())
@@ -400,8 +414,9 @@ def _copies(root, b: Batch, want: Optional[set], full: bool, tables: Iterable[st
     """The copies of ``want`` (None: all) ``b`` holds, checked, and whether all are sound. Each file
     is checked once (for the batch, not for each run); the copies of a batch are built only when
     asked for (a ``_Lazy`` list: a read of a sound batch needs none). Without ``full``, the checks
-    of a batch are kept with the signatures of its data files and reused while they are unchanged."""
-    tables = tuple(tables)
+    of a batch are kept with the signatures of its data files and reused while they are unchanged.
+    Of ``tables``, those the batch holds are checked (a batch without a table is complete without it)."""
+    tables = tuple(t for t in tables if t in b.tables)
     if full or b.table is None:
         checks = _file_checks(root, b, full, tables)
         cps = _build(root, b, want, full, tables, checks)
@@ -553,7 +568,7 @@ def scan(root, experiment: Optional[Iterable[str]] = None, run_ids: Optional[Ite
             b = batch(f, full)
             out.batches.append(b)
             named |= {batch_path(root, t, exp, b.name) for t in HASHED}
-            named |= {f for t in HASHED for f in _layout(root, b, t)[1]} if b.table is not None else set()
+            named |= {f for t in b.tables for f in _layout(root, b, t)[1]} if b.table is not None else set()
             cps, sound = _copies(root, b, want, full, tables)
             if cps:
                 out.groups.append((b, cps, sound))

@@ -22,8 +22,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from .checks import Batch, Scan, _layout, scan
-from .schema import (HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, TABLES, _ZEROS,
-                     StoreError, batch_path, experiments)
+from .schema import (HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SELF_HASH_KEY, STORED, _ZEROS,
+                     StoreError, batch_path, experiments, file_schema)
 from .writing import (_HOST, _WRITING, _pid_alive, _table, _write_runs, _writer_alive, new_batch_name, orphans,
                       remove_batch, temporaries, write_tables)
 
@@ -130,7 +130,7 @@ def _repair(root: Path, report: dict, found: Scan):
 def _batch_files(root: Path, b: Batch) -> list[Path]:
     """A batch's files, its runs file first."""
     out = [b.path] + [batch_path(root, t, b.experiment, b.name) for t in HASHED]
-    out += [f for t in HASHED for f in _layout(root, b, t)[1]] if b.table is not None else []
+    out += [f for t in b.tables for f in _layout(root, b, t)[1]] if b.table is not None else []
     return [p for p in dict.fromkeys(out) if p.exists()]
 
 
@@ -164,7 +164,7 @@ def upgrade(root) -> dict:
         columns = {f.name: old.column(f.name).to_pylist() if f.name in old.schema.names else [None] * old.num_rows
                    for f in STORED["runs"]}
         by_id = {c.run_id: c for c in cps}
-        for t in HASHED:
+        for t in b.tables:  # a table the batch was written without stays so (its hash null)
             columns[HASH_COLUMNS[t]] = [by_id[r].sha256[t] for r in columns["run_id"]]
         meta = json.loads((old.schema.metadata or {}).get(META_KEY) or b"{}")
         meta["hashes_recorded_at"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -229,27 +229,33 @@ def _compact(root: Path, exp: str, runs_per_file: int) -> dict:
             if id(c.batch) in ok and key not in kept:
                 kept[key] = c
     # Rewritten: the small batches, and every batch holding a copy not kept (however large: else a
-    # run with a copy there and its kept one rewritten from a small batch would be left twice).
+    # run with a copy there and its kept one rewritten from a small batch would be left twice); per
+    # set of tables held (runs of a batch written before a table existed go into batches without
+    # it), only where that leaves fewer batches or fewer copies.
     second = {id(c.batch) for key, cps in found.copies.items() for c in cps if id(c.batch) in ok and c is not kept[key]}
-    small = [b for b in clean if len(b.rows) < runs_per_file or id(b) in second]
+    by_tables: dict = {}
+    for b in clean:
+        if len(b.rows) < runs_per_file or id(b) in second:
+            by_tables.setdefault(b.tables, []).append(b)
+    chosen = {id(b) for bs in by_tables.values() if len(bs) > 1 or any(id(b) in second for b in bs) for b in bs}
+    small = [b for b in clean if id(b) in chosen]   # in runs-file order
     dead = [lo for lo in found.leftovers if not lo.alive and all(_sound(found, (exp, r)) for r in lo.run_ids)]
     # (leftovers holding a run that is complete nowhere are left for the sweep's rerun or verify --repair)
     out = {"runs": 0, "batches_before": len(small), "batches_after": 0,
            "files_before": sum(len(_batch_files(root, b)) for b in small), "files_after": 0, "leftovers": 0}
-    if len(small) > 1 or second:
-        mine = {id(b) for b in small}
-        keys = sorted(k for k, c in kept.items() if id(c.batch) in mine)
-        for i in range(0, len(keys), runs_per_file):
-            _rewrite(root, exp, [kept[k] for k in keys[i:i + runs_per_file]])
+    mine = {id(b) for b in small}
+    keys = sorted(k for k, c in kept.items() if id(c.batch) in mine)
+    for tables in sorted({b.tables for b in small}, key=lambda ts: (len(ts), ts)):
+        these = [k for k in keys if kept[k].batch.tables == tables]
+        for i in range(0, len(these), runs_per_file):
+            _rewrite(root, exp, [kept[k] for k in these[i:i + runs_per_file]], tables)
             out["batches_after"] += 1
-            out["files_after"] += len(TABLES)
-        out["runs"] = len(keys)
-        # Last first: while the batch of a run's kept copy is there, readers take it (or a new copy
-        # sorting before it, of the same values), so its copies in later batches must go first.
-        for b in reversed(small):
-            remove_batch(root, exp, b.name)
-    else:
-        out.update(batches_before=0, files_before=0)
+            out["files_after"] += 1 + len(tables)
+    out["runs"] = len(keys)
+    # Last first: while the batch of a run's kept copy is there, readers take it (or a new copy
+    # sorting before it, of the same values), so its copies in later batches must go first.
+    for b in reversed(small):
+        remove_batch(root, exp, b.name)
     for lo in dead:
         if batch_path(root, "runs", exp, lo.path.stem).exists():
             continue  # its runs file came after the scan: a batch that finished meanwhile
@@ -269,30 +275,33 @@ def _compact(root: Path, exp: str, runs_per_file: int) -> dict:
     return out
 
 
-def _rewrite(root: Path, exp: str, copies: list) -> None:
-    """One new batch holding ``copies`` (sound, sorted by run id), their rows read from their files."""
+def _rewrite(root: Path, exp: str, copies: list, tables: tuple) -> None:
+    """One new batch holding ``copies`` (sound, sorted by run id) in ``tables`` (the data tables
+    their batches hold), their rows read from their files. A file has the OPTIONAL columns one of
+    the files it is made of has (nulls for the rows of the others)."""
     name = new_batch_name()
     rows = {c: [] for c in STORED["runs"].names}
     for c in copies:
         for col in rows:
             rows[col].append(c.row.get(col))
     built = {}
-    for t in HASHED:
-        parts = []
+    for t in tables:
+        parts, optional = [], set()
         by_file: dict = {}
         for c in copies:
             by_file.setdefault(c.files[t], []).append(c.run_id)
         for f, ids in by_file.items():
             try:
+                optional.update(c for c in OPTIONAL.get(t, ()) if c in pq.read_schema(f).names)
                 tbl = pq.read_table(f, filters=[("run_id", "in", ids)], schema=STORED[t], page_checksum_verification=True)
             except (OSError, pa.ArrowException) as e:  # changed or gone since the scan: nothing removed yet
                 raise StoreError(f"cannot read {f}: {e}") from e
             parts.append(tbl.replace_schema_metadata(None))
-        tbl = pa.concat_tables(parts)
+        tbl = pa.concat_tables(parts).select(file_schema(t, optional).names)
         built[t] = tbl.take(pc.sort_indices(tbl, sort_keys=[("run_id", "ascending")]))
     prov = {"schema_version": SCHEMA_VERSION, "batch": name, "experiment": exp, "runs": len(copies),
             "compacted_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-    metas = {t: {META_KEY: json.dumps(dict(prov, table=t), sort_keys=True).encode()} for t in HASHED}
+    metas = {t: {META_KEY: json.dumps(dict(prov, table=t), sort_keys=True).encode()} for t in tables}
     built = {t: tbl.replace_schema_metadata(metas[t]) for t, tbl in built.items()}
     _WRITING.add(name)  # its data files are a live writer's until its runs file is in place
     try:

@@ -4,7 +4,8 @@
 copy of each run (the first complete one), then opens only the data files that hold the chosen
 runs, and in them only the row groups whose ``run_id`` statistics admit them. Filters on the
 runs table's columns (``n_robots``, ``dt``, ``config_hash`` ...) select runs for every table.
-The explicit schema is used (a file written before a column existed reads it as nulls), page
+The explicit schema is used (a file written before a column existed, or without the OPTIONAL
+columns, reads them as nulls; a batch written before a table existed has no rows of it), page
 checksums are verified, and by default only complete runs are returned, the rest named in a
 warning (or raising with ``strict=True``), so one damaged file neither breaks a read of the whole
 dataset nor slips into it. Rows come in the order of experiment, run id and the run's own order.
@@ -91,6 +92,11 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
         return (runs if columns is None else runs.select(columns)).to_pandas()
     selected = _select(picks, dnf, schema.names)   # conjunction -> set of (experiment, run_id)
     _leave_out(root, table, left_out, strict, complete_only)
+    older = [pk for pk in picks if table not in pk[0].tables]
+    if older:  # complete without this table: written before it existed
+        picks = [pk for pk in picks if table in pk[0].tables]
+        log.info("store %s: %d run(s) of %d batch(es) written before the %s table hold no rows of it", root,
+                 sum(len(b.run_ids) if cps is None else len(cps) for b, cps in older), len(older), table)
     parts = []
     for exp in sorted({b.experiment for b, _ in picks}):
         got = _read_experiment(root, table, exp, [pk for pk in picks if pk[0].experiment == exp], dnf, selected,

@@ -1,17 +1,26 @@
 """What the store holds and where: the tables' schemas, the metadata keys, the layout on disk.
 
-Layout under ``root``: five hive-partitioned datasets, one file per table per batch::
+Layout under ``root``: six hive-partitioned datasets, one file per table per batch::
 
     <root>/<table>/experiment=<name>/<batch>.parquet      table in TABLES
 
 A batch is the runs one ``trial.run`` call simulated (in this process, a worker or a submitit
 job), or the runs ``compact`` rewrote together. Its data files (robots, events, trajectories,
-objects) hold all of its runs' rows, sorted by run id; its ``runs`` file, written last, is the
-manifest: one row per run, naming the file of each table that holds its rows (``file_<table>``,
+objects, nest) hold all of its runs' rows, sorted by run id; its ``runs`` file, written last, is
+the manifest: one row per run, naming the file of each table that holds its rows (``file_<table>``,
 relative to the root) and that file's SHA-256 (``sha256_<table>``). A batch is named
 ``b<UTC time>-<host>-<pid>-<random>``; a store written before batches (schema version 2 or
 older) has one batch per run, named by its run id, and its runs rows name no files (the file is
 then ``<table>/experiment=<name>/<run_id>.parquet``).
+
+The tables a batch holds are those its runs rows name a file of (``Batch.tables`` in
+forage.store.checks): a batch written before the ``nest`` table (schema version 3) holds the other
+four, and so does a batch of the per-run layout, whose rows name none (``FIRST_TABLES``). Reading a
+table gives no rows for the runs of a batch that does not hold it; their other tables read as ever.
+
+The ``OPTIONAL`` columns, last in their tables' schemas, are in a batch's file only if its runs
+supply them (``threshold`` ...: runs of ``algorithm=threshold``): a file of a batch without them
+has the columns it had before they existed, and a reader gets them as nulls.
 
 ``experiment`` lives in the folder names only (pyarrow refuses to merge a field that is both a
 partition key and a file column), so ``pandas.read_parquet(f"{root}/robots")`` returns every run
@@ -26,10 +35,12 @@ from typing import Optional
 import pyarrow as pa
 
 # Bump when a column is added to STORED; readers fill the columns an older file lacks with nulls.
-# 2: the sha256_* columns of runs; 3: the file_* columns of runs (batch files).
-SCHEMA_VERSION = 3
-TABLES = ("runs", "robots", "events", "trajectories", "objects")
+# 2: the sha256_* columns of runs; 3: the file_* columns of runs (batch files); 4: the nest table
+# (and rows_nest, file_nest, sha256_nest of runs) and the OPTIONAL threshold columns.
+SCHEMA_VERSION = 4
+TABLES = ("runs", "robots", "events", "trajectories", "objects", "nest")
 HASHED = TABLES[1:]  # the tables whose SHA-256 the runs row records
+FIRST_TABLES = HASHED[:4]  # the data tables of every schema version (all a batch held before version 4)
 HASH_COLUMNS = {t: f"sha256_{t}" for t in HASHED}
 FILE_COLUMNS = {t: f"file_{t}" for t in HASHED}
 # Where a run's rows are stored (which batch files, their hashes): two stores holding the same
@@ -43,29 +54,39 @@ SCHEMAS = {
         ("schema_version", _i), ("forage_version", _s), ("created_at", _s), ("wall_s", _f),
         ("n_steps", _i), ("dt", _f), ("delivered_1", _i), ("delivered_2", _i),
         ("n_robots", _i), ("rows_robots", _i), ("rows_events", _i), ("rows_trajectories", _i),
-        ("rows_objects", _i), ("git_revision", _s), ("git_dirty", _b), ("versions", _s), ("command", _s),
+        ("rows_objects", _i), ("rows_nest", _i), ("git_revision", _s), ("git_dirty", _b), ("versions", _s),
+        ("command", _s),
     ]),
     "robots": pa.schema([
         ("run_id", _s), ("algorithm", _s), ("seed", _i), ("robot", _i),
         ("capability_1", _f), ("capability_2", _f), ("p1_initial", _f), ("p1_final", _f),
         ("pobj1_initial", _f), ("pobj1_final", _f), ("pobj2_initial", _f), ("pobj2_final", _f),
         ("trips", _i), ("successes", _i), ("failures", _i),
+        ("threshold", _f), ("threshold_final", _f),
     ]),
     "events": pa.schema([
         ("run_id", _s), ("seed", _i), ("robot", _i), ("seq", _i), ("step", _i), ("t", _f),
         ("kind", _s), ("object_type", _i), ("object", _i), ("p1", _f), ("pobj1", _f), ("pobj2", _f),
-        ("x", _f), ("y", _f),
+        ("x", _f), ("y", _f), ("threshold", _f),
     ]),
     "trajectories": pa.schema([
         ("run_id", _s), ("seed", _i), ("robot", _i), ("step", _i), ("t", _f), ("x", _f), ("y", _f),
-        ("phase", _s), ("carrying", _i), ("p1", _f), ("pobj1", _f), ("pobj2", _f),
+        ("phase", _s), ("carrying", _i), ("p1", _f), ("pobj1", _f), ("pobj2", _f), ("threshold", _f),
     ]),
     "objects": pa.schema([
         ("run_id", _s), ("seed", _i), ("object", _i), ("object_type", _i), ("step", _i), ("t", _f),
         ("x", _f), ("y", _f), ("kind", _s),
     ]),
+    "nest": pa.schema([   # one row per trial and trajectory sample
+        ("run_id", _s), ("seed", _i), ("step", _i), ("t", _f), ("energy", _f), ("robots_out", _i), ("on_floor", _i),
+    ]),
 }
-# SCHEMAS holds the columns a caller of write_batch supplies; write_batch appends to each runs row
+# Columns of SCHEMAS (the last of their tables) that only some runs have: the response thresholds of
+# algorithm=threshold (initial, final; each event's and sample's). A batch's file has them iff its runs
+# supply them (a run of a batch where others do gets nulls); readers fill them with nulls elsewhere.
+OPTIONAL = {"robots": ("threshold", "threshold_final"), "events": ("threshold",), "trajectories": ("threshold",)}
+# SCHEMAS holds the columns a caller of write_batch supplies (the OPTIONAL ones for some runs only);
+# write_batch appends to each runs row
 # the SHA-256 of each other table's file as written and the file's path, so a stored runs file has
 # STORED["runs"].
 STORED = dict(SCHEMAS, runs=pa.schema(list(SCHEMAS["runs"]) + [pa.field(c, _s) for c in HASH_COLUMNS.values()]
@@ -73,6 +94,13 @@ STORED = dict(SCHEMAS, runs=pa.schema(list(SCHEMAS["runs"]) + [pa.field(c, _s) f
 META_KEY = b"forage"
 SELF_HASH_KEY = b"forage_sha256"
 _ZEROS = b"0" * 64
+
+
+def file_schema(table: str, optional=()) -> pa.Schema:
+    """The columns of a file of ``table`` holding the OPTIONAL columns ``optional``: STORED[table]
+    without the others (with none, the columns the table had before OPTIONAL existed)."""
+    skip = set(OPTIONAL.get(table, ())) - set(optional)
+    return pa.schema([f for f in STORED[table] if f.name not in skip]) if skip else STORED[table]
 
 
 class StoreError(RuntimeError):

@@ -37,8 +37,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED, TABLES,
-                     _ZEROS, StoreError, batch_path, relative)
+from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SELF_HASH_KEY, STORED,
+                     TABLES, _ZEROS, StoreError, batch_path, file_schema, relative)
 
 # Provenance kept in the runs file only (the command that wrote the batch).
 _RUNS_ONLY = ("command",)
@@ -52,12 +52,17 @@ ROW_GROUP = 65_536
 _WRITING: set = set()  # the batches this process is writing now
 
 
-def _table(name: str, columns: dict, metadata: dict) -> pa.Table:
-    schema = STORED[name]
+def _table(name: str, columns: dict, metadata: dict, schema: Optional[pa.Schema] = None) -> pa.Table:
+    """The columns of ``schema`` (default STORED[name]) from ``columns``; an OPTIONAL column
+    ``columns`` lacks is nulls."""
+    schema = STORED[name] if schema is None else schema
+    optional = OPTIONAL.get(name, ())
     arrays = []
     for fld in schema:
-        v = columns[fld.name]
-        if isinstance(v, np.ndarray) and v.dtype.kind == "f":
+        v = columns.get(fld.name) if fld.name in optional else columns[fld.name]
+        if v is None:
+            arrays.append(pa.nulls(len(columns[schema[0].name]), fld.type))
+        elif isinstance(v, np.ndarray) and v.dtype.kind == "f":
             arrays.append(pa.array(v, type=fld.type, from_pandas=True))  # NaN -> null
         else:
             arrays.append(pa.array(v, type=fld.type))
@@ -228,8 +233,9 @@ def batch_writer(name: str):
 
 
 class Run:
-    """One run to write: its experiment, run id, five tables (column dicts) and provenance (the
-    runs row's ``config`` is the run's; the rest is the batch's)."""
+    """One run to write: its experiment, run id, six tables (column dicts: the columns of SCHEMAS,
+    the OPTIONAL ones if the run has them) and provenance (the runs row's ``config`` is the run's;
+    the rest is the batch's)."""
 
     __slots__ = ("experiment", "run_id", "tables", "provenance")
 
@@ -244,23 +250,32 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
     Rows are sorted by run id (a run id given twice is written once, the first). Every file gets page
     checksums and its batch, experiment, table and the batch's provenance (``forage`` key, without
     the per-run config) in its metadata; each runs row gets the path and the SHA-256 of each data
-    file as written, and the runs file the SHA-256 of its own bytes. On failure the files this call
-    wrote are removed again, and whatever was left (a kill) is named by no runs row: no run of the
-    batch is then visible.
+    file as written, and the runs file the SHA-256 of its own bytes. A file has the OPTIONAL
+    columns some run of the batch supplies (nulls for the runs that do not: a batch shares its
+    algorithm, so all or none do), and no others: a batch without them writes the files it wrote
+    before they existed. On failure the files this call wrote are removed again, and whatever was
+    left (a kill) is named by no runs row: no run of the batch is then visible.
 
     Raises:
-        StoreError: the file system refused a write; names the file and the cause.
+        StoreError: a run lacks a table (nothing is written); the file system refused a write
+            (names the file and the cause).
     """
     name = name or new_batch_name()
     by_exp: dict = {}
     for r in runs:
+        lacking = [t for t in TABLES if t not in r.tables]
+        if lacking:
+            raise StoreError(f"run {r.experiment}/{r.run_id}: no {', '.join(lacking)} table; a batch holds "
+                             f"every table ({', '.join(TABLES)})")
         by_exp.setdefault(r.experiment, {}).setdefault(r.run_id, r)
+    schemas = {t: file_schema(t, [c for c in OPTIONAL.get(t, ()) if any(c in r.tables[t] for r in runs)])
+               for t in HASHED}
     planned = []
     for experiment in sorted(by_exp):
         group = [by_exp[experiment][rid] for rid in sorted(by_exp[experiment])]
         prov = {k: v for k, v in group[0].provenance.items() if k not in _PER_RUN}
         prov.update(schema_version=SCHEMA_VERSION, batch=name, experiment=experiment, runs=len(group))
-        built = {t: pa.concat_tables([_table(t, r.tables[t], {}) for r in group]).replace_schema_metadata(
+        built = {t: pa.concat_tables([_table(t, r.tables[t], {}, schemas[t]) for r in group]).replace_schema_metadata(
             _metadata(prov, t)) for t in HASHED}
         rows = {c: [] for c in STORED["runs"].names}
         for r in group:
@@ -286,7 +301,7 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
 
 def write_tables(root, experiment: str, name: str, built: dict, rows: dict, prov: dict) -> None:
     """Write the data files of one batch of one experiment (``built``: table -> pa.Table, rows sorted
-    by run id), then its runs file from the column dict ``rows`` (file paths and hashes filled in).
+    by run id, for each table the batch holds), then its runs file from the column dict ``rows`` (file paths and hashes filled in).
     On failure the files this call wrote are removed.
 
     Raises:
@@ -296,7 +311,7 @@ def write_tables(root, experiment: str, name: str, built: dict, rows: dict, prov
     path = Path(root)
     n = len(rows["run_id"])
     try:
-        for t in HASHED:
+        for t in built:
             path = batch_path(root, t, experiment, name)
             rows[FILE_COLUMNS[t]] = [relative(root, path)] * n
             rows[HASH_COLUMNS[t]] = [write_atomic(built[t], path)] * n
