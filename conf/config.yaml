@@ -6,6 +6,7 @@ defaults:
   - arena: square
   - swarm: default
   - supply: respawn
+  - nest: default
   - timing: default
   - robot: default
   - override hydra/launcher: forage

@@ -31,9 +31,9 @@ from omegaconf import OmegaConf
 from omegaconf.errors import (ConfigAttributeError, ConfigKeyError, ConfigTypeError, InterpolationResolutionError,
                               OmegaConfBaseException, ValidationError)
 
-from . import rules
+from . import policies, rules
 
-ALGORITHMS = ("original", "modified")
+ALGORITHMS = ("original", "modified", "threshold")
 ARENA_SHAPES = ("square", "circle")
 PICKUP_UPDATES = ("attempt", "trip")
 SUPPLIES = ("respawn", "rate")
@@ -83,15 +83,39 @@ class PickupRule:
 
 
 @dataclass
+class ThresholdConfig:
+    """Response thresholds on the nest's energy deficit (beyond the paper; docs/model.md sec. 6).
+
+    Each robot draws its threshold uniformly from ``range`` (energy units of the deficit
+    ``max(0, nest.energy_initial - E)``). ``response``: ``step`` (Krieger & Billeter 2000: leave
+    while the deficit exceeds the threshold), ``sigmoid`` (Theraulaz et al. 1998: leave with
+    probability s^n / (s^n + theta^n) per control step, n = ``steepness``) or a user's leave
+    policy, ``package.module:function`` (docs/extending.md). With ``learn`` the threshold falls
+    by ``xi`` per second out and rises by ``phi`` per second resting, within ``bounds`` (null:
+    ``range``).
+    """
+
+    response: str = "step"
+    range: list[float] = field(default_factory=lambda: [0.0, 4.0])
+    steepness: float = 2.0
+    learn: bool = False
+    xi: float = 0.1
+    phi: float = 0.05
+    bounds: Optional[list[float]] = None
+
+
+@dataclass
 class AlgorithmConfig:
-    """``name``: original or modified; ``pickup`` is null for the original algorithm. ``assign``
-    (modified only, Sec. IV-B): the type assignment on leaving, ``proportional`` (P_obj-k / sum,
-    the paper's) or ``uniform`` (a fair coin)."""
+    """``name``: original, modified or threshold; ``pickup`` is null unless modified, ``threshold``
+    null unless threshold. ``assign`` (modified only, Sec. IV-B): the type assignment on leaving,
+    ``proportional`` (P_obj-k / sum, the paper's) or ``uniform`` (a fair coin). The threshold
+    algorithm has no P1: it ignores ``leave`` (which the paper's experiment files set)."""
 
     name: str = "original"
     leave: VDRRule = field(default_factory=VDRRule)
     pickup: Optional[PickupRule] = None
     assign: str = "proportional"
+    threshold: Optional[ThresholdConfig] = None
 
 
 @dataclass
@@ -131,6 +155,19 @@ class SupplyConfig:
 
 
 @dataclass
+class NestConfig:
+    """The nest's energy (beyond the paper, which has none; Krieger & Billeter 2000; docs/model.md
+    sec. 6): E(t) = ``energy_initial`` + ``energy_per_item`` x deliveries - ``cost_resting`` x
+    robot-seconds in the nest - ``cost_out`` x robot-seconds out. Computed in every run; only
+    ``algorithm=threshold`` lets it steer the robots."""
+
+    energy_initial: float = 10.0
+    energy_per_item: float = 1.0
+    cost_resting: float = 0.005
+    cost_out: float = 0.02
+
+
+@dataclass
 class TimingConfig:
     duration: float = 180.0
     search_time: float = 15.0
@@ -167,6 +204,7 @@ class ForageConfig:
     arena: ArenaConfig = field(default_factory=ArenaConfig)
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
     supply: SupplyConfig = field(default_factory=SupplyConfig)
+    nest: NestConfig = field(default_factory=NestConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     record: RecordConfig = field(default_factory=RecordConfig)
@@ -330,20 +368,26 @@ def to_dict(cfg: ForageConfig) -> dict:
 def model_dict(cfg: ForageConfig) -> dict:
     """The resolved config that determines the results: everything but where they are written.
 
-    The paper's supply (``supply=respawn``, the default, which takes no other value) is left
-    out, so a config that does not use the supply group keeps the run id and the stored config
-    it had before the group existed; readers take a missing ``supply`` as ``respawn``.
+    The paper's supply (``supply=respawn``, the default, which takes no other value), the
+    default nest energy and an unset ``algorithm.threshold`` are left out, so a config that does
+    not use them keeps the run id and the stored config it had before they existed; readers take
+    a missing ``supply`` as ``respawn``, a missing ``nest`` as the defaults of ``NestConfig``.
     """
     d = to_dict(cfg)
     d.pop("store")
-    if d["supply"] == _default_supply():
-        d.pop("supply")
+    defaults = _defaults()
+    for key in ("supply", "nest"):
+        if d[key] == defaults[key]:
+            d.pop(key)
+    if d["algorithm"]["threshold"] is None:
+        d["algorithm"].pop("threshold")
     return d
 
 
 @functools.lru_cache(maxsize=1)
-def _default_supply() -> dict:
-    return to_dict(ForageConfig())["supply"]
+def _defaults() -> dict:
+    d = to_dict(ForageConfig())
+    return {"supply": d["supply"], "nest": d["nest"]}
 
 
 def config_hash(cfg: ForageConfig, n: int = 12) -> str:
@@ -428,6 +472,7 @@ def validate(cfg: ForageConfig) -> None:
     _validate_algorithm(cfg)
     _validate_swarm(cfg)
     _validate_supply(cfg)
+    _validate_nest(cfg)
     _validate_timing(cfg)
     _validate_geometry(cfg)
 
@@ -461,6 +506,49 @@ def _validate_algorithm(cfg: ForageConfig) -> None:
     elif alg.assign != AlgorithmConfig.assign:
         raise ConfigError("algorithm.assign", alg.assign, "the type assignment applies only to the modified algorithm "
                           "(select it with algorithm=modified or +experiment=set2)")
+    if alg.name == "threshold":
+        if alg.threshold is None:
+            raise ConfigError("algorithm.threshold", None, "the threshold algorithm needs its parameters "
+                              "(select it with algorithm=threshold)")
+        _validate_threshold(alg.threshold)
+    elif alg.threshold is not None:
+        raise ConfigError("algorithm.threshold", "<set>", "response thresholds apply only to algorithm=threshold "
+                          "(select it with algorithm=threshold)")
+
+
+def _interval(key: str, value: Any) -> tuple[float, float]:
+    """A [low, high] pair of finite numbers with 0 <= low <= high."""
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ConfigError(key, value, "must be a range [low, high]")
+    lo, hi = _number(f"{key}[0]", value[0]), _number(f"{key}[1]", value[1])
+    if lo < 0:
+        raise ConfigError(f"{key}[0]", value[0], "must be >= 0 (a threshold is an energy deficit)")
+    if lo > hi:
+        raise ConfigError(key, value, "low must be <= high")
+    return lo, hi
+
+
+def _validate_threshold(th: "ThresholdConfig") -> None:
+    """Response thresholds (docs/model.md sec. 6): the draw's range, the response, the learning."""
+    lo, hi = _interval("algorithm.threshold.range", th.range)
+    if _number("algorithm.threshold.steepness", th.steepness) <= 0:
+        raise ConfigError("algorithm.threshold.steepness", th.steepness, "must be > 0")
+    for key in ("xi", "phi"):
+        if _number(f"algorithm.threshold.{key}", getattr(th, key)) < 0:
+            raise ConfigError(f"algorithm.threshold.{key}", getattr(th, key), "must be >= 0 (energy per second)")
+    if th.bounds is not None:
+        b_lo, b_hi = _interval("algorithm.threshold.bounds", th.bounds)
+        if not b_lo <= lo <= hi <= b_hi:
+            raise ConfigError("algorithm.threshold.bounds", th.bounds,
+                              f"must contain algorithm.threshold.range ({list(th.range)})")
+    _resolve("algorithm.threshold.response", th.response, policies.get)
+
+
+def _validate_nest(cfg: ForageConfig) -> None:
+    """The nest's energy (docs/model.md sec. 6)."""
+    for key in ("energy_initial", "energy_per_item", "cost_resting", "cost_out"):
+        if _number(f"nest.{key}", getattr(cfg.nest, key)) < 0:
+            raise ConfigError(f"nest.{key}", getattr(cfg.nest, key), "must be >= 0")
 
 
 def _validate_swarm(cfg: ForageConfig) -> None:
@@ -628,6 +716,13 @@ class Model:
     supply: str = "respawn"
     supply_rate: tuple[float, float] = (0.0, 0.0)
     supply_initial: Optional[tuple[int, int]] = None
+    response: Optional[str] = None     # algorithm=threshold: the leave policy (policies.get); else None
+    learn_threshold: bool = False
+
+    @property
+    def threshold(self) -> bool:
+        """Leaving is a response to the nest's energy (algorithm=threshold), not P1."""
+        return self.response is not None
 
     @classmethod
     def from_config(cls, cfg: ForageConfig) -> "Model":
@@ -655,6 +750,8 @@ class Model:
             supply=cfg.supply.name,
             supply_rate=per_type(cfg.supply.rate, "supply.rate") if cfg.supply.rate is not None else (0.0, 0.0),
             supply_initial=tuple(int(n) for n in counts_per_type(cfg.supply.initial, "supply.initial", tuple(cfg.swarm.objects))),
+            response=alg.threshold.response if alg.name == "threshold" else None,
+            learn_threshold=alg.name == "threshold" and bool(alg.threshold.learn),
         )
 
     @property
@@ -668,7 +765,7 @@ class Model:
     def shape_key(self) -> tuple:
         """Runs whose models share this key can run in one batch, whatever their other values:
         it holds what fixes array shapes and the code path (robots, objects per type, steps,
-        recording, algorithm, rules, arena shape) and the contact geometry the neighbour search
+        recording, algorithm, rules and leave policy, arena shape) and the contact geometry the neighbour search
         is built for (robot and object radii, clearance), and the supply with its initial objects.
         Everything else (probabilities, rules' parameters, speed, heading noise, search time,
         arena and nest size, capability range, dt at equal steps, supply rate) may differ per
@@ -676,7 +773,8 @@ class Model:
         c = self.cfg
         return (self.n_robots, self.n_objects, self.n_steps, self.record_every, self.modified,
                 self.pickup_per_attempt, c.arena.shape, self.leave_rule, self.pickup_rule, self.assign,
-                c.robot.radius, c.swarm.object_radius, c.robot.clearance, self.supply, self.supply_initial)
+                c.robot.radius, c.swarm.object_radius, c.robot.clearance, self.supply, self.supply_initial,
+                self.response, self.learn_threshold)
 
     def batch_key(self) -> str:
         """Runs whose model differs only in the seed share this key and can run as one batch."""

@@ -2,7 +2,8 @@
 
 ``step`` calls them in the paper's order: ``leave``, ``sense``, ``pick_up``, ``move_searching``,
 ``move_returning``, ``advance``, ``timeout``, ``arrive``, ``deliver`` (which calls ``respawn``
-under the paper's supply) and, under ``supply=rate``, ``appear``. Each phase
+under the paper's supply), under ``supply=rate``, ``appear``, and last ``nest`` (the nest's
+energy, beyond the paper: docs/model.md sec. 6). Each phase
 is a function of the parameters (``Params``), the state (``state.Swarm``, updated in place), the
 world around it (``World``: objects and their contact index, placement pools, the logs) and its
 inputs (draws, contacts), and returns what a later phase needs as a small explicit result.
@@ -27,9 +28,9 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from . import neighbours
+from . import neighbours, policies
 from .arena import Arena
-from .state import RESTING, RETURNING, SEARCHING, Objects, Swarm
+from .state import RESTING, RETURNING, SEARCHING, NestState, Objects, Swarm
 
 # Event kinds, in the order they are resolved within a step.
 LEAVE, PICKUP_SUCCESS, PICKUP_FAILURE, TIMEOUT, ARRIVE = range(5)
@@ -44,6 +45,29 @@ class RuleParams(NamedTuple):
     p_min: np.ndarray
     p_max: np.ndarray
     delta: np.ndarray
+
+
+class NestParams(NamedTuple):
+    """The nest's energy (docs/model.md sec. 6), one value per trial, (B,)."""
+
+    energy_initial: np.ndarray
+    per_item: np.ndarray         # energy of one delivered object
+    dt_resting: np.ndarray       # energy one resting robot uses in a control step (dt * cost_resting)
+    dt_out: np.ndarray           # energy one robot out uses in a control step (dt * cost_out)
+
+
+class ThresholdParams(NamedTuple):
+    """Response thresholds (algorithm=threshold, docs/model.md sec. 6), one value per row, (K,)."""
+
+    policy: Callable             # forage.policies: which resting robots leave (step, sigmoid, a user's)
+    steepness: np.ndarray        # n of the sigmoid response
+    reference: np.ndarray        # nest.energy_initial: the deficit is max(0, reference - E)
+    learn: bool                  # thresholds learnt (Theraulaz et al. 1998)
+    xi: np.ndarray               # fall per second out
+    phi: np.ndarray              # rise per second resting
+    lo: np.ndarray               # bounds of the learnt threshold
+    hi: np.ndarray
+    dt: np.ndarray               # control step, seconds
 
 
 @dataclass(frozen=True)
@@ -75,6 +99,8 @@ class Params:
     clear_offset: np.ndarray     # (K,) steps to cover the object reach, plus one for safety (module docstring)
     respawn: bool = True         # supply=respawn (Sec. III-A); False: supply=rate, objects by ``appear``
     cap: tuple = ()              # supply=rate: most objects per type on the floor (swarm.objects)
+    nest: NestParams = None      # the nest's energy (docs/model.md sec. 6)
+    threshold: ThresholdParams = None   # algorithm=threshold; None: robots leave with P1
 
 
 @dataclass
@@ -90,6 +116,7 @@ class World:
     delivered: np.ndarray        # (B, 2) int64 deliveries per trial and type
     trial: np.ndarray            # (K,) trial of each robot row
     kind_flat: np.ndarray        # (B*M,) type of each object row
+    nest: NestState = None       # robots out and energy used, per trial (docs/model.md sec. 6)
 
 
 class Contacts(NamedTuple):
@@ -119,14 +146,18 @@ def _unit(vx, vy):
 # Leave, sense, pick up
 
 
-def leave(par: Params, st: Swarm, u_leave, u_type):
-    """Sec. II, IV-A: a resting robot leaves the nest with probability P1 per control step.
+def leave(par: Params, st: Swarm, world: World, t: int, u_leave, u_type):
+    """Sec. II, IV-A: a resting robot leaves the nest with probability P1 per control step;
+    under algorithm=threshold (docs/model.md sec. 6), when its leave policy responds (``respond``).
 
     Modified algorithm (Sec. IV-B): it is assigned an object type (``par.assign``).
     Returns:
         rows of the robots that left, ascending.
     """
-    li = ((st.phase == RESTING) & (u_leave < st.p1)).nonzero()[0]
+    if par.threshold is None:
+        li = ((st.phase == RESTING) & (u_leave < st.p1)).nonzero()[0]
+    else:
+        li = respond(par, st, world, t, u_leave)
     if li.size == 0:
         return li
     st.phase[li] = SEARCHING
@@ -137,6 +168,37 @@ def leave(par: Params, st: Swarm, u_leave, u_type):
     if par.modified:
         st.assigned[li] = par.assign(st.pobj.take(li, axis=0), u_type[li])
     return li
+
+
+def nest_energy(par: Params, world: World) -> np.ndarray:
+    """docs/model.md sec. 6: (B,) E = E0 + energy per item x deliveries - energy used."""
+    return par.nest.energy_initial + par.nest.per_item * world.delivered.sum(axis=1) - world.nest.spent
+
+
+def respond(par: Params, st: Swarm, world: World, t: int, u_leave):
+    """docs/model.md sec. 6: the resting robots whose leave policy (``par.threshold.policy``)
+    responds to their nest at the start of step ``t``; each sees its own state (``policies.Robot``)
+    and its trial's (``policies.Nest``), and its leave uniform.
+
+    Returns:
+        rows of the robots that leave, ascending.
+    """
+    ri = (st.phase == RESTING).nonzero()[0]
+    if ri.size == 0:
+        return ri
+    th = par.threshold
+    b = world.trial[ri]
+    energy = nest_energy(par, world)[b]
+    robot = policies.Robot(threshold=st.threshold[ri], capability=st.capability[ri], trips=st.trips[ri],
+                           successes=st.successes[ri], failures=st.failures[ri])
+    nest = policies.Nest(energy=energy, stimulus=policies.stimulus(energy, th.reference[ri]),
+                         robots_out=world.nest.out[b], delivered=world.delivered.sum(axis=1)[b],
+                         n_robots=np.full(ri.size, st.n_robots), time=(t - 1) * th.dt[ri])
+    go = np.asarray(th.policy(robot, nest, u_leave[ri], th.steepness[ri]))
+    if go.shape != ri.shape or go.dtype != bool:
+        raise TypeError(f"the leave policy {getattr(th.policy, '__name__', th.policy)!r} returned {go.dtype} of shape "
+                        f"{go.shape}; it must return one bool per resting robot, shape {ri.shape}")
+    return ri[go]
 
 
 def sense(par: Params, st: Swarm, world: World, step: int, active, left) -> Contacts:
@@ -588,6 +650,22 @@ def _put(par: Params, st: Swarm, world: World, step: int, bs, js):
         st.clear_until[near] = np.minimum(st.clear_until[near], step)
 
 
+def nest(par: Params, st: Swarm, world: World, left, arrived) -> None:
+    """Beyond the paper (docs/model.md sec. 6): the robots out of each nest after this step's
+    leaves and arrivals, the energy its robots used in the step (``cost_resting`` per resting
+    robot, ``cost_out`` per robot out, per second) and, under algorithm=threshold with
+    learning, every threshold (Theraulaz et al. 1998: ``policies.learn``)."""
+    out = world.nest.out
+    if left.size:
+        np.add.at(out, world.trial[left], 1)
+    if arrived.size:
+        np.subtract.at(out, world.trial[arrived], 1)
+    world.nest.spent += par.nest.dt_resting * (st.n_robots - out) + par.nest.dt_out * out
+    th = par.threshold
+    if th is not None and th.learn:
+        st.threshold = policies.learn(st.threshold, st.phase != RESTING, th.dt, th.xi, th.phi, th.lo, th.hi)
+
+
 # ---------------------------------------------------------------------------------------------
 # The step
 
@@ -599,7 +677,7 @@ def step(par: Params, st: Swarm, world: World, t: int, u) -> None:
         t: the step number (1, 2, ...); u: the step's draws (``trial.Draws``).
     """
     log = world.log
-    left = leave(par, st, u.leave, u.type)                              # Sec. II, IV-A/B
+    left = leave(par, st, world, t, u.leave, u.type)                    # Sec. II, IV-A/B; sec. 6
     if left.size:
         log.events(LEAVE, t, left, st.assigned[left], -1, st)
     returning = st.phase == RETURNING
@@ -624,3 +702,4 @@ def step(par: Params, st: Swarm, world: World, t: int, u) -> None:
             deliver(par, st, world, t, world.trial[ai[d]], aobj[d].astype(np.int64))   # Sec. III-A
     if u.supply is not None:
         appear(par, st, world, t, u.supply)                             # supply=rate (docs/model.md)
+    nest(par, st, world, left, ai)                                      # docs/model.md sec. 6

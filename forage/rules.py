@@ -82,7 +82,7 @@ ASSIGNMENTS: dict[str, Callable] = {"proportional": proportional, "uniform": uni
 
 
 SIGNATURES = {"learning rule": "p, n_succ, n_fail, success, p_min, p_max, delta",
-              "type assignment": "pobj, u"}
+              "type assignment": "pobj, u", "leave policy": "robot, nest, u, steepness"}
 
 
 def _lookup(name: str, builtins: dict, what: str, n_args: int):

@@ -89,9 +89,12 @@ def _columns(table: str, cols: dict, per_run: dict) -> dict:
     run's value from ``per_run`` repeated on every row."""
     n = len(next(iter(cols.values())))
     out = {}
+    optional = getattr(store, "OPTIONAL", {}).get(table, ())
     for name, dtype in _fields(table):
         if name in cols:
             out[name] = cols[name]
+        elif name in optional:
+            continue   # algorithm=threshold only: a file without it reads it as nulls
         elif name not in per_run:
             raise KeyError(f"no value for column {table}.{name} of store.SCHEMAS in the trial's records")
         elif dtype is None:
@@ -102,9 +105,9 @@ def _columns(table: str, cols: dict, per_run: dict) -> dict:
 
 
 def tables(cfg: ForageConfig, model: Model, rec: trial.TrialRecord, run_id: str, wall_s: float, prov: dict) -> dict:
-    """The five store tables of one trial as column dicts (names and order of store.SCHEMAS)."""
+    """The six store tables of one trial as column dicts (names and order of store.SCHEMAS)."""
     dt = cfg.timing.dt
-    ev, tr, ob = rec.events, rec.trajectories, rec.objects
+    ev, tr, ob, ne = rec.events, rec.trajectories, rec.objects, rec.nest
     per_run = {"run_id": run_id, "algorithm": cfg.algorithm.name, "seed": rec.seed}
     out = {
         "robots": _columns("robots", rec.robots, per_run),
@@ -113,6 +116,8 @@ def tables(cfg: ForageConfig, model: Model, rec: trial.TrialRecord, run_id: str,
         "trajectories": _columns("trajectories", dict(tr, t=tr["step"] * dt, phase=_named(PHASES, tr["phase"])), per_run),
         "objects": _columns("objects", dict(ob, t=ob["step"] * dt, kind=_named(trial.OBJECT_EVENTS, ob["kind"])), per_run),
     }
+    if "nest" in store.SCHEMAS:
+        out["nest"] = _columns("nest", dict(ne, t=ne["step"] * dt), per_run)
     row = dict(
         per_run, config=json.dumps(model_dict(cfg), sort_keys=True), config_hash=run_id,
         schema_version=store.SCHEMA_VERSION, created_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),

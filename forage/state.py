@@ -8,7 +8,7 @@ trial. Units: metres, control steps. Observers get ``Swarm.view()``: (B, N, ...)
 Invariants (checked by the tests): robots stay in the arena; resting robots are in the nest;
 an object is either on the floor or carried by exactly one robot; under the paper's supply the count per type is
 constant (under ``supply=rate`` at most ``swarm.objects`` per type lie on the floor); P1 and
-P_obj-k stay within their bounds.
+P_obj-k stay within their bounds (thresholds within theirs).
 """
 from __future__ import annotations
 
@@ -42,6 +42,7 @@ class Swarm:
     pobj: np.ndarray       # (K, 2) P_obj-1, P_obj-2 (NaN for the original algorithm)
     n_succ_obj: np.ndarray # (K, 2) int64 consecutive successes per type
     n_fail_obj: np.ndarray # (K, 2) int64 consecutive failures per type
+    threshold: np.ndarray  # response threshold (algorithm=threshold, docs/model.md sec. 6; else NaN)
     trips: np.ndarray      # int64 leaves
     successes: np.ndarray  # int64 deliveries
     failures: np.ndarray   # int64 search timeouts
@@ -94,3 +95,12 @@ class Objects:
     pos: np.ndarray        # (B, M, 2) float
     kind: np.ndarray       # (M,) int8 type 1 or 2, the same in every trial
     on_floor: np.ndarray   # (B, M) bool (False while carried)
+
+
+@dataclass
+class NestState:
+    """The nest of each of the B trials (docs/model.md sec. 6). Its energy is
+    ``E0 + per_item * delivered - spent`` (``phases.nest_energy``)."""
+
+    out: np.ndarray        # (B,) int64 robots out of the nest (searching or returning)
+    spent: np.ndarray      # (B,) float energy the robots have used so far

@@ -10,7 +10,8 @@ Randomness: trial ``b`` owns ``SeedSequence(seeds[b])``, spawned into three stre
 (capabilities, start positions, first objects), ``step`` (a fixed 5 uniforms per robot per
 step, drawn in blocks) and ``respawn`` (new object positions, consumed only at deliveries, or at
 appearances under ``supply=rate``, whose Poisson counts per step and type come from a fourth
-child, spawn key 3, drawn for the whole run at the start). The
+child, spawn key 3, drawn for the whole run at the start); under ``algorithm=threshold`` a fifth
+child, spawn key 4, draws the robots' thresholds. The
 values a trial sees never depend on the other trials of the batch, so a trial's records are
 identical alone or at any position of any batch, mixed or not.
 
@@ -26,12 +27,12 @@ from typing import Callable, NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from . import neighbours, phases, rules
+from . import neighbours, phases, policies, rules
 from .arena import Arena
 from .config import Model
 from .phases import (ARRIVE, EVENT_KINDS, LEAVE, OBJECT_EVENTS, PICKED, PICKUP_FAILURE,  # noqa: F401
-                     PICKUP_SUCCESS, PLACED, TIMEOUT, Params, RuleParams, World)
-from .state import RESTING, Objects, Swarm
+                     PICKUP_SUCCESS, PLACED, TIMEOUT, NestParams, Params, RuleParams, ThresholdParams, World)
+from .state import RESTING, NestState, Objects, Swarm
 
 # Columns of the per-step uniform draws.
 U_LEAVE, U_TYPE, U_NOISE, U_BOUNCE, U_PICK = range(5)
@@ -57,6 +58,7 @@ class TrialRecord:
     objects: dict
     n_steps: int
     delivered: tuple[int, int]
+    nest: Optional[dict] = None   # per trajectory sample: step, energy, robots_out, on_floor
 
 
 class Draws(NamedTuple):
@@ -135,9 +137,12 @@ class _Streams:
 
     def __init__(self, seeds: Sequence[int], n_robots: int, block: int, supply: Optional[Sequence[Model]] = None):
         # Children 0-2 are the same whatever the number spawned, so the fourth (supply=rate only)
-        # leaves the other streams, and every record of the paper's supply, as they were.
-        children = [np.random.SeedSequence(int(s)).spawn(4) for s in seeds]
+        # and the fifth (algorithm=threshold only) leave the other streams, and every record of
+        # the paper's model, as they were.
+        children = [np.random.SeedSequence(int(s)).spawn(5) for s in seeds]
         self.init = [np.random.Generator(np.random.PCG64(c[0])) for c in children]
+        # algorithm=threshold: the thresholds (docs/model.md sec. 6), from the fifth child.
+        self.policy = [np.random.Generator(np.random.PCG64(c[4])) for c in children]
         self.step = [np.random.Generator(np.random.PCG64(c[1])) for c in children]
         self.respawn = [np.random.Generator(np.random.PCG64(c[2])) for c in children]
         self.n = n_robots
@@ -221,16 +226,20 @@ def _place_initial_batch(arenas, rngs, n: int, r_obj: float, gap: float) -> np.n
 class Log:
     """Append-only event and object logs, gathered at the time of the event; split per trial."""
 
-    def __init__(self, N: int, M: int):
+    def __init__(self, N: int, M: int, threshold: bool = False):
         self.N, self.M = N, M
+        self.threshold = threshold   # events carry the robot's threshold (algorithm=threshold)
         self.ev: list = []
         self.ob: list = []
+        self.th: list = []
 
     def events(self, kind, step: int, idx, object_type, obj, st: Swarm):
         """Events of robots ``idx`` (flat, ascending): kind scalar or (E,), object local or -1."""
         # Scalar kinds and objects are expanded when the log is split, not at every event.
         self.ev.append((kind, step, idx, object_type, obj,
                         st.p1.take(idx), st.pobj.take(idx, axis=0), st.xy.take(idx, axis=1)))
+        if self.threshold:
+            self.th.append(st.threshold.take(idx))
 
     def objects(self, g, step: int, pos, kind: int):
         """Object events of flat objects ``g`` (b*M + j) at ``pos`` (E, 2)."""
@@ -251,6 +260,8 @@ class Log:
                "kind": cat(cols[0], np.int64), "object_type": cat(cols[3], np.int8),
                "object": cat(cols[4], np.int64), "p1": cat(cols[5], float),
                "pobj1": p[:, 0], "pobj2": p[:, 1], "x": xy[0], "y": xy[1]}
+        if self.threshold:
+            out["threshold"] = cat(self.th, float)
         return self._split(idx // N, out, B)
 
     def split_objects(self, B: int, kinds):
@@ -282,6 +293,7 @@ def params(models: Sequence[Model]) -> Params:
     N = m0.n_robots
     rb = m0.cfg.robot
     per_row = lambda f, dt=float: np.repeat(np.array([f(m) for m in models], dt), N, axis=0)
+    per_trial = lambda f: np.array([f(m.cfg.nest, m.cfg.timing.dt) for m in models], float)
     lv = lambda m: m.cfg.algorithm.leave
     nest = lambda m: m.cfg.arena.nest_radius
     step_len = per_row(lambda m: m.cfg.robot.speed * m.cfg.timing.dt)
@@ -303,7 +315,22 @@ def params(models: Sequence[Model]) -> Params:
         place_dist=2 * m0.cfg.swarm.object_radius + rb.clearance,
         clear_rate=rate, clear_offset=r_object * rate + 1,
         respawn=m0.supply == "respawn", cap=m0.n_objects,
+        nest=NestParams(energy_initial=per_trial(lambda n, dt: n.energy_initial),
+                        per_item=per_trial(lambda n, dt: n.energy_per_item),
+                        dt_resting=per_trial(lambda n, dt: dt * n.cost_resting), dt_out=per_trial(lambda n, dt: dt * n.cost_out)),
+        threshold=_threshold_params(models, per_row) if m0.threshold else None,
     )
+
+
+def _threshold_params(models: Sequence[Model], per_row) -> ThresholdParams:
+    """The ``phases.ThresholdParams`` of a batch of algorithm=threshold (docs/model.md sec. 6)."""
+    th = lambda m: m.cfg.algorithm.threshold
+    bounds = lambda m: th(m).bounds if th(m).bounds is not None else th(m).range
+    return ThresholdParams(
+        policy=policies.get(models[0].response), steepness=per_row(lambda m: th(m).steepness),
+        reference=per_row(lambda m: m.cfg.nest.energy_initial), learn=models[0].learn_threshold,
+        xi=per_row(lambda m: th(m).xi), phi=per_row(lambda m: th(m).phi),
+        lo=per_row(lambda m: bounds(m)[0]), hi=per_row(lambda m: bounds(m)[1]), dt=per_row(lambda m: m.cfg.timing.dt))
 
 
 def _row_arena(arenas: Sequence[Arena], N: int) -> Arena:
@@ -346,6 +373,13 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
                                                  m0.cfg.robot.clearance)
     K = B * N
     zeros = lambda *s, dt=np.int64: np.zeros((K,) + s, dtype=dt)
+    threshold = np.full(K, np.nan)
+    if m0.threshold:
+        threshold = np.concatenate([rng.uniform(*m.cfg.algorithm.threshold.range, size=N)
+                                    for rng, m in zip(streams.policy, models)])
+    p1 = np.repeat([float(m.cfg.algorithm.leave.p_initial) for m in models], N)
+    if m0.threshold:
+        p1 = np.full(K, np.nan)   # no P1: the robots respond to the nest (docs/model.md sec. 6)
     if m0.modified:
         pobj = np.repeat(np.array([m.pobj_initial for m in models], float), N, axis=0)
     else:
@@ -356,20 +390,20 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
         xy=np.ascontiguousarray(pos.reshape(K, 2).T), h=np.ascontiguousarray(head.reshape(K, 2).T),
         phase=phase, timer=zeros(dt=np.int32), assigned=zeros(dt=np.int8), carrying=zeros(dt=np.int8),
         carried=np.full(K, -1, np.int32), ignore=np.full(K, -1, np.int32), capability=cap.reshape(K, 2),
-        p1=np.repeat([float(m.cfg.algorithm.leave.p_initial) for m in models], N),
-        n_succ=zeros(), n_fail=zeros(), pobj=pobj, n_succ_obj=zeros(2), n_fail_obj=zeros(2),
-        trips=zeros(), successes=zeros(), failures=zeros(),
+        p1=p1, n_succ=zeros(), n_fail=zeros(), pobj=pobj, n_succ_obj=zeros(2), n_fail_obj=zeros(2),
+        threshold=threshold, trips=zeros(), successes=zeros(), failures=zeros(),
         clear_until=np.where(phase == RESTING, np.inf, -np.inf), robot_clear_until=np.full(K, -np.inf),
     )
     return swarm, Objects(pos=opos, kind=kinds, on_floor=np.repeat(on_floor[None], B, axis=0))
 
 
-def _check_finite(st: Swarm, objs: Objects, step: int, seeds: Sequence[int], modified: bool) -> None:
+def _check_finite(st: Swarm, objs: Objects, step: int, seeds: Sequence[int], m0: Model) -> None:
     """Guard (docs/reliability.md): stop at the first non-finite quantity, naming it, the step
     and the trial's seed. Run at every recorded step, before the values are recorded."""
     N = st.n_robots
-    checks = [("robot position", st.xy), ("robot heading", st.h), ("P1", st.p1[None])]
-    if modified:
+    checks = [("robot position", st.xy), ("robot heading", st.h)]
+    checks.append(("threshold", st.threshold[None]) if m0.threshold else ("P1", st.p1[None]))
+    if m0.modified:
         checks.append(("P_obj", st.pobj.T))
     for name, a in checks:
         bad = ~np.isfinite(a).all(axis=0)
@@ -416,7 +450,7 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
     # The index's cell is a little larger than the reach, so that a query also bounds how long
     # the robot stays clear of objects.
     cell = par.r_object + neighbours.OBJECT_CELL_STEPS * float(par.step_len.max())
-    log = Log(N, M)
+    log = Log(N, M, threshold=m0.threshold)
     g = np.flatnonzero(objs.on_floor.reshape(-1))
     log.objects(g, 0, objs.pos.reshape(-1, 2)[g].copy(), PLACED)
     return World(
@@ -425,6 +459,7 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
         robots=neighbours.robot_search(B, N, par.r_robot, par.step_len),
         pools=[_FloorPools(a, g, margin) for a, g in zip(arenas, streams.respawn)],
         log=log, delivered=np.zeros((B, 2), np.int64), trial=np.arange(B * N) // N, kind_flat=np.tile(objs.kind, B),
+        nest=NestState(out=np.zeros(B, np.int64), spent=np.zeros(B)),
     )
 
 
@@ -458,7 +493,8 @@ def run(model, seeds: Sequence[int], block: int = 128,
     n_rec = n_steps // every + 1
     traj = {k: np.empty((n_rec, B * N), dt) for k, dt in
             (("x", float), ("y", float), ("phase", np.int8), ("carrying", np.int8),
-             ("p1", float), ("pobj1", float), ("pobj2", float))}
+             ("p1", float), ("pobj1", float), ("pobj2", float)) + ((("threshold", float),) if m0.threshold else ())}
+    nest = {k: np.empty((n_rec, B), dt) for k, dt in (("energy", float), ("robots_out", np.int64), ("on_floor", np.int64))}
     rec_steps = np.empty(n_rec, np.int64)
 
     def record(i, step):
@@ -466,6 +502,11 @@ def run(model, seeds: Sequence[int], block: int = 128,
         for k, v in (("x", st.x), ("y", st.y), ("phase", st.phase), ("carrying", st.carrying), ("p1", st.p1),
                      ("pobj1", st.pobj[:, 0]), ("pobj2", st.pobj[:, 1])):
             traj[k][i] = v
+        if m0.threshold:
+            traj["threshold"][i] = st.threshold
+        nest["energy"][i] = phases.nest_energy(par, world)
+        nest["robots_out"][i] = world.nest.out
+        nest["on_floor"][i] = objs.on_floor.sum(axis=1)
 
     record(0, 0)
     for step, u in _draws(streams, par.noise, n_steps):
@@ -473,16 +514,16 @@ def run(model, seeds: Sequence[int], block: int = 128,
             progress(step - 1)
         phases.step(par, st, world, step, u)
         if step % every == 0:
-            _check_finite(st, objs, step, seeds, m0.modified)
+            _check_finite(st, objs, step, seeds, m0)
             record(step // every, step)
         if observer is not None:
             observer(step, st.view(), objs)
     if progress is not None:
         progress(n_steps)
-    return _records(models, seeds, st, log, objs, traj, rec_steps, world.delivered)
+    return _records(models, seeds, st, log, objs, traj, nest, rec_steps, world.delivered)
 
 
-def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, rec_steps, delivered) -> list[TrialRecord]:
+def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, nest, rec_steps, delivered) -> list[TrialRecord]:
     """One TrialRecord per trial from the final state and the logs."""
     B, N = st.n_trials, st.n_robots
     n_rec = len(rec_steps)
@@ -493,17 +534,22 @@ def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, rec_steps,
     out = []
     for b, (seed, m) in enumerate(zip(seeds, models)):
         p_obj = m.pobj_initial if m.modified else (np.nan, np.nan)
+        p1_initial = np.nan if m.threshold else float(m.cfg.algorithm.leave.p_initial)
         robots = {
             "robot": np.arange(N), "capability_1": sw.capability[b, :, 0], "capability_2": sw.capability[b, :, 1],
-            "p1_initial": np.full(N, float(m.cfg.algorithm.leave.p_initial)), "p1_final": sw.p1[b].copy(),
+            "p1_initial": np.full(N, p1_initial), "p1_final": sw.p1[b].copy(),
             "pobj1_initial": np.full(N, p_obj[0]), "pobj1_final": sw.pobj[b, :, 0].copy(),
             "pobj2_initial": np.full(N, p_obj[1]), "pobj2_final": sw.pobj[b, :, 1].copy(),
             "trips": sw.trips[b].copy(), "successes": sw.successes[b].copy(), "failures": sw.failures[b].copy(),
         }
+        if m.threshold:
+            robots["threshold"] = traj3["threshold"][0, b].copy()
+            robots["threshold_final"] = sw.threshold[b].copy()
         tr = {"step": np.repeat(rec_steps, N)}
         tr.update({k: v[:, b, :].reshape(-1) for k, v in traj3.items()})
         tr["robot"] = np.tile(np.arange(N), n_rec)
+        ne = {"step": rec_steps.copy(), **{k: v[:, b].copy() for k, v in nest.items()}}
         out.append(TrialRecord(seed=int(seed), robots=robots, events=events[b], trajectories=tr,
                                objects=objects[b], n_steps=m.n_steps,
-                               delivered=(int(delivered[b, 0]), int(delivered[b, 1]))))
+                               delivered=(int(delivered[b, 0]), int(delivered[b, 1])), nest=ne))
     return out
