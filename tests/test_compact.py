@@ -5,8 +5,9 @@ simulated once per module: many small batches, the per-run layout of schema vers
 reruns that leave two copies of a run, and a mix of all three. The claims checked:
 
 * a reader gets the same values before and after compact (every table, exactly, storage columns
-  aside), with one copy of each run left, ceil(runs / runs_per_file) files per table per
-  experiment, no leftover or temporary file, a clean ``verify``, and a second compact a no-op;
+  aside), with one copy of each run left, ceil(runs / runs_per_file) batches per experiment and set
+  of tables held (runs of the per-run layout hold no nest table: their batches have none), no
+  leftover or temporary file, a clean ``verify``, and a second compact a no-op;
 * a compact killed at any of its file operations (a fork of a helper process that exits at the
   k-th ``os.replace`` / ``os.unlink``: every 4th k, and every k in a slow test) or SIGKILLed at a
   random time (slow) leaves a store that reads the same values, with no copy damaged, and that a
@@ -43,7 +44,7 @@ from forage.store import maintenance, writing
 
 TINY = ("+experiment=set2", "timing.duration=5", "timing.search_time=2", "swarm.robots=3", "swarm.objects=[3,3]")
 SORT = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
-        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
+        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"], "nest": ["run_id", "step"]}
 STORAGE = list(store.STORAGE_COLUMNS)
 LOCK = ".compact.lock"
 # Batch names that sort before and after every batch written now (readers take the first
@@ -97,13 +98,15 @@ def write(root: Path, batches: list, names=None) -> list[str]:
 def to_per_run(root: Path, experiment: str, batch: str, version: int) -> str:
     """Rewrite a batch of one run as forage wrote it before batches: its files named by its run
     id, metadata naming the run (config, config_hash, run_id, experiment, table), the runs row
-    without file_* columns. Version 2: page checksums, the sha256_* columns and the runs file's
-    own SHA-256; version 1 (as tests/test_integrity.py as_legacy): none of these."""
+    without file_* columns, no nest table (nor its runs columns). Version 2: page checksums, the
+    sha256_* columns and the runs file's own SHA-256; version 1 (as tests/test_integrity.py
+    as_legacy): none of these."""
     row = pq.read_table(store.batch_path(root, "runs", experiment, batch)).to_pylist()
     assert len(row) == 1
     rid, config = row[0]["run_id"], json.loads(row[0]["config"])
+    store.batch_path(root, "nest", experiment, batch).unlink()
     shas = {}
-    for t in store.HASHED + ("runs",):
+    for t in store.FIRST_TABLES + ("runs",):
         src = store.batch_path(root, t, experiment, batch)
         tbl = pq.read_table(src)
         meta = json.loads(tbl.schema.metadata[store.META_KEY])
@@ -116,11 +119,12 @@ def to_per_run(root: Path, experiment: str, batch: str, version: int) -> str:
         md = {store.META_KEY: json.dumps(meta, sort_keys=True).encode()}
         dst = store.batch_path(root, t, experiment, rid)
         if t == "runs":
-            tbl = tbl.drop_columns(list(store.FILE_COLUMNS.values()))
+            tbl = tbl.drop_columns(list(store.FILE_COLUMNS.values()) + ["rows_nest", "sha256_nest"])
             tbl = tbl.set_column(tbl.schema.get_field_index("schema_version"), "schema_version",
                                  pa.array([version], pa.int64()))
             if version == 1:
-                pq.write_table(tbl.drop_columns(list(store.HASH_COLUMNS.values())).replace_schema_metadata(md), dst)
+                pq.write_table(tbl.drop_columns([store.HASH_COLUMNS[t2] for t2 in store.FIRST_TABLES])
+                               .replace_schema_metadata(md), dst)
             else:
                 for t2, sha in shas.items():
                     col = store.HASH_COLUMNS[t2]
@@ -210,12 +214,18 @@ def files_of(root) -> dict:
             for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+def held(row: dict) -> tuple:
+    """The data tables a runs row's batch holds: those it names a file of (per-run layout: none
+    named, the four tables of that layout)."""
+    return tuple(t for t in store.HASHED if isinstance(row.get(store.FILE_COLUMNS[t]), str)) or store.FIRST_TABLES
+
+
 def named(root) -> set:
     """The data files the runs rows name (per-run layout: the files of the run id)."""
     out = set()
     for f in store.files(root, "runs"):
         for r in pq.read_table(f).to_pylist():
-            for t in store.HASHED:
+            for t in held(r):
                 out.add(r.get(store.FILE_COLUMNS[t]) or str(store.batch_path(root, t, f.parent.name[11:], f.stem)
                                                              .relative_to(root)))
     return out
@@ -223,16 +233,21 @@ def named(root) -> set:
 
 def assert_compacted(root, clean: dict, runs_per_file: int) -> None:
     """``root`` holds the values ``clean``, one copy per run, in ceil(runs / runs_per_file)
-    batches per experiment, nothing else (no leftover, temporary or lock file), verify clean."""
+    batches per experiment and set of tables held, nothing else (no leftover, temporary or lock
+    file), verify clean."""
     root = Path(root)
     assert_same(values(root), clean)
     rows = runs_rows(root)
     keys = run_keys(clean)
     assert sorted(f"{e}/{r}" for e, r in zip(rows.experiment, rows.run_id)) == keys, "one copy of each run"
-    per_exp = rows.groupby("experiment").size().to_dict()
-    for exp, n in per_exp.items():
+    per_exp: dict = {}
+    for r in rows.to_dict("records"):
+        per_exp.setdefault(r["experiment"], []).append(held(r))
+    for exp, tables in per_exp.items():
+        batches = {ts: math.ceil(tables.count(ts) / runs_per_file) for ts in set(tables)}
         for t in store.TABLES:
-            assert len(store.files(root, t, exp)) == math.ceil(n / runs_per_file), (t, exp, n)
+            want = sum(n for ts, n in batches.items() if t == "runs" or t in ts)
+            assert len(store.files(root, t, exp)) == want, (t, exp, batches)
     data = {str(f.relative_to(root)) for t in store.HASHED for f in store.files(root, t)}
     assert data == named(root), "leftovers: data files no runs row names"
     assert store.temporaries(root) == []
@@ -274,7 +289,8 @@ def test_per_run_layout(sims, tmp_path):
                                       for r in ids[2:4])
     assert len(rep["complete"]) == 4 and not (rep["corrupt"] or rep["incomplete"] or rep["missing"])
     clean = values(root)
-    assert sorted(clean["runs"].schema_version) == [1, 1, 2, 2, 3, 3]
+    assert sorted(clean["runs"].schema_version) == [1, 1, 2, 2, store.SCHEMA_VERSION, store.SCHEMA_VERSION]
+    assert set(clean["nest"].run_id) == set(ids[4:])   # the per-run layout held no nest table
     assert store.compact(root)["runs"] == 6
     assert_compacted(root, clean, 1000)   # verify: every run complete (its hashes recorded) too
     assert not {f.stem for t in store.TABLES for f in store.files(root, t)} & set(ids)
@@ -435,9 +451,9 @@ def _kill_everywhere(sims, tmp_path: Path, crash, runs_per_file: int, every: int
 
 
 def test_killed_at_file_operations(sims, tmp_path, crasher):
-    """Every 4th file operation (4 and the 5 files of a batch are coprime: each kind of file is
-    hit, in writing and in removing); every one: the slow test below."""
-    _kill_everywhere(sims, tmp_path, crasher, 2, every=4)
+    """Every 7th file operation (7 and the 6 files of a batch, or the 5 of one without nest, are
+    coprime: each kind of file is hit, in writing and in removing); every one: the slow test below."""
+    _kill_everywhere(sims, tmp_path, crasher, 2, every=7)
 
 
 @pytest.mark.slow
@@ -502,7 +518,7 @@ def test_batch_written_during_compact_survives(sims, tmp_path, monkeypatch):
     monkeypatch.setattr(maintenance, "remove_batch", remove_batch)
     store.compact(root, runs_per_file=4)
     assert got, "compact removed no batch"
-    assert len(got["files"]) == 5 and _digest(root, got["name"]) == got["files"]
+    assert len(got["files"]) == len(store.TABLES) and _digest(root, got["name"]) == got["files"]
     after = values(root)
     assert_same(_one_run(after, new.run_id, False), clean)
     assert_same(_one_run(after, new.run_id, True), got["values"])
@@ -542,7 +558,7 @@ def test_batch_half_written_during_compact_survives(sims, tmp_path):
     try:
         assert writer.stdout.readline() == "data files written\n"
         half = {p: s for p, s in files_of(root).items() if f"-{writer.pid}-" in p}
-        assert len(half) == 4 and not any(p.startswith("runs") for p in half)
+        assert len(half) == len(store.HASHED) and not any(p.startswith("runs") for p in half)
         res = python("-m", "forage.store", "compact", str(root), "--runs-per-file", "4")
         assert res.returncode == 0, res.stderr
         assert {p: s for p, s in files_of(root).items() if f"-{writer.pid}-" in p} == half

@@ -36,7 +36,7 @@ BATCHED = ("hydra.launcher.max_batch=2", "hydra.launcher.n_jobs=1")
 # Columns that legitimately differ between two writes of the same run.
 VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
 SORT = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
-        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
+        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"], "nest": ["run_id", "step"]}
 
 # A child process that runs the CLI with a fault planted in the store (no test hook in forage):
 #   kill-after-batches N  SIGKILL itself right after the N-th batch is written;
@@ -151,17 +151,20 @@ def test_sigkill_midway_then_rerun(tmp_path, forage_cli, reference):
     assert_same_values(tables_of(root), reference[1])
 
 
-# Parquet writes of a sweep of two batches: per batch robots, events, trajectories, objects, then
-# runs (sealed in memory first, so a kill there leaves no temporary file). A kill in write k tears
-# that file; the batches before it are complete, the data files of its own batch written before it
-# are leftovers named by no runs row. Every point of the two batches; 2, 5 and 7 (inside a batch,
-# in its manifest, inside the second batch) also run in a reduced suite (-m 'not slow').
-WRITES = ["robots", "events", "trajectories", "objects", None]
+# Parquet writes of a sweep of two batches: per batch robots, events, trajectories, objects, nest,
+# then runs (sealed in memory first, so a kill there leaves no temporary file). A kill in write k
+# tears that file; the batches before it are complete, the data files of its own batch written
+# before it are leftovers named by no runs row. Every point of the two batches; 2, 6 and 8 (inside a
+# batch, in its manifest, inside the second batch) also run in a reduced suite (-m 'not slow').
+WRITES = [*store.HASHED, None]
+assert WRITES == ["robots", "events", "trajectories", "objects", "nest", None]
 
 
-@pytest.mark.parametrize("write", [pytest.param(k, marks=() if k in (2, 5, 7) else pytest.mark.slow) for k in range(1, 11)])
+@pytest.mark.parametrize("write", [pytest.param(k, marks=() if k in (2, 6, 8) else pytest.mark.slow)
+                                   for k in range(1, 2 * len(WRITES) + 1)])
 def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference, write):
-    complete, torn, before = (0 if write <= 5 else 2), WRITES[(write - 1) % 5], (write - 1) % 5
+    n = len(WRITES)
+    complete, torn, before = (0 if write <= n else 2), WRITES[(write - 1) % n], (write - 1) % n
     root = tmp_path / "store"
     res = _child(f"kill-in-write {write}", *SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
     assert res.returncode == -9, res.stdout + res.stderr

@@ -31,7 +31,7 @@ from forage.config import config_hash
 TINY = ("+experiment=set2", "timing.duration=5", "timing.search_time=2", "swarm.robots=3", "swarm.objects=[3,3]")
 SEEDS = (0, 1)
 SORT = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
-        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
+        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"], "nest": ["run_id", "step"]}
 VOLATILE = ["created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version",
             *store.STORAGE_COLUMNS]
 FLIPS_PER_TABLE = 40
@@ -59,10 +59,11 @@ def assert_same(a: dict, b: dict, drop=()) -> None:
 def as_legacy(root, experiment: str, run_id: str) -> None:
     """Rewrite a run (a batch of its own) as forage wrote it before issue 12: one file per table
     named by its run id, no page checksums, no sha256_* or file_* columns, no forage_sha256,
-    metadata naming only the config and its hash, schema_version 1."""
+    metadata naming only the config and its hash, schema_version 1; no nest table (issue 19)."""
     batch = store.run_path(root, "runs", experiment, run_id).stem
     config = json.loads(pq.read_table(store.batch_path(root, "runs", experiment, batch)).column("config")[0].as_py())
-    for t in store.TABLES:
+    store.batch_path(root, "nest", experiment, batch).unlink()
+    for t in ("runs",) + store.FIRST_TABLES:
         src = store.batch_path(root, t, experiment, batch)
         tbl = pq.read_table(src)
         meta = json.loads(tbl.schema.metadata[store.META_KEY])
@@ -70,7 +71,7 @@ def as_legacy(root, experiment: str, run_id: str) -> None:
             meta.pop(k, None)
         meta.update(schema_version=1, config_hash=run_id, config=config)
         if t == "runs":
-            tbl = tbl.drop_columns(list(store.STORAGE_COLUMNS))
+            tbl = tbl.drop_columns(list(store.STORAGE_COLUMNS) + ["rows_nest"])
             i = tbl.schema.get_field_index("schema_version")
             tbl = tbl.set_column(i, "schema_version", pa.array([1], pa.int64()))
         pq.write_table(tbl.replace_schema_metadata({store.META_KEY: json.dumps(meta, sort_keys=True).encode()}),
@@ -163,7 +164,8 @@ def test_a_run_written_twice_reads_once(tiny, fresh):
     tables = {}
     for t in store.TABLES:
         df = store.read(root, t, filters=[("run_id", "==", rid)])
-        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names}
+        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names
+                     if c not in store.OPTIONAL.get(t, ())}   # runs of no algorithm=threshold: none of them
     first = store.run_path(root, "runs", "set2", rid)
     second = store.batch_path(root, "runs", "set2", store.write_run(root, "set2", rid, tables, {"command": "again"}))
     assert first != second and len(pd.read_parquet(root / "runs")) == len(ids) + 1  # a folder read sees both
@@ -189,7 +191,7 @@ def test_damage_to_a_shared_batch_file_names_every_run_it_holds(tiny, tmp_path, 
     assert all(str(f) in e for e in rep["corrupt"])
     assert store.read(root, "runs").empty
     dest, moved = store.repair(root)
-    assert len(moved) == 5 and store.verify(root) == dict.fromkeys(rep, [])
+    assert len(moved) == len(store.TABLES) and store.verify(root) == dict.fromkeys(rep, [])
     outcomes = runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS])
     assert [o.status for o in outcomes] == ["done", "done"]
     assert_same(values(root), tiny[2], drop=VOLATILE)
@@ -326,9 +328,9 @@ def test_repair_then_rerun_gives_the_clean_values(tiny, fresh, compose, kind, ta
     assert store.main(["verify", "--repair", str(root)]) == 0
     out = capsys.readouterr().out
     moved = [ln for ln in out.splitlines() if ln.startswith("moved: ")]
-    assert len(moved) == 5 * len(damaged) and all(f" -> {root / store.QUARANTINE}/" in ln for ln in moved)
+    assert len(moved) == len(store.TABLES) * len(damaged) and all(f" -> {root / store.QUARANTINE}/" in ln for ln in moved)
     kept = list((root / store.QUARANTINE).glob("*/*/experiment=set2/*.parquet"))
-    assert len(kept) == 5 * len(damaged)  # moved aside, never deleted
+    assert len(kept) == len(store.TABLES) * len(damaged)  # moved aside, never deleted
     assert store.verify(root)["complete"] == sorted(f"set2/{r}" for r in ids if r not in damaged)
     outcomes = runs.execute([compose(*TINY, f"seed={s}", f"store.root={root}") for s in SEEDS], max_batch=1)
     assert [o.status for o in outcomes] == ["done" if o.run_id in damaged else "skipped" for o in outcomes]
@@ -388,8 +390,8 @@ def test_older_store_reads_verifies_unchecked_and_upgrades(tiny, fresh, capsys):
     assert store.main(["verify", str(root)]) == 0
     assert f"`python -m forage.store upgrade {root}`" in capsys.readouterr().out
     assert all(store.run_status(root, "set2", r) == "complete" for r in ids)
-    legacy_cols = ["schema_version"] + list(store.STORAGE_COLUMNS)
-    assert_same(values(root), clean, drop=legacy_cols)
+    legacy_cols = ["schema_version", "rows_nest"] + list(store.STORAGE_COLUMNS)
+    assert_same(values(root), clean | {"nest": clean["nest"].iloc[:0]}, drop=legacy_cols)  # no nest before issue 19
     assert values(root)["runs"][list(store.HASH_COLUMNS.values())].isna().all().all()
 
     # One run damaged before the upgrade in a way its footer shows: refused, the other upgraded.
@@ -402,7 +404,7 @@ def test_older_store_reads_verifies_unchecked_and_upgrades(tiny, fresh, capsys):
     rep = store.verify(root)
     assert rep["complete"] == [f"set2/{ids[0]}"] and rep["corrupt"][0].startswith(f"set2/{ids[1]} (")
     got = values(root)
-    assert_same(without(got, ids[1]), without(clean, ids[1]), drop=legacy_cols)
+    assert_same(without(got, ids[1]), without(clean | {"nest": clean["nest"].iloc[:0]}, ids[1]), drop=legacy_cols)
     assert got["runs"].set_index("run_id").loc[ids[0], "sha256_robots"] == \
         hashlib.sha256(data_files[store.run_path(root, "robots", "set2", ids[0])]).hexdigest()
     # Upgraded: now a flip anywhere is caught.

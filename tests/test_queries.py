@@ -136,7 +136,8 @@ def test_sql_of_a_run_stored_twice_reads_it_once(namespace, repo, tmp_path):
     tables = {}
     for t in store.TABLES:
         df = store.read(root, t, filters=[("run_id", "==", rid)])
-        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names}
+        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names
+                     if c not in store.OPTIONAL.get(t, ())}   # runs of no algorithm=threshold: none of them
     store.write_run(root, "set2", rid, tables, {"command": "a second sweep"})   # a second copy, in its own batch
     want = store.read(root, "robots", filters=[("experiment", "==", "set2")]).sort_values(["seed", "robot"])
     plain = pd.read_parquet(root / "robots", filters=[("experiment", "==", "set2")])
@@ -145,6 +146,6 @@ def test_sql_of_a_run_stored_twice_reads_it_once(namespace, repo, tmp_path):
     block = sql_blocks(text.replace("'outputs/store/", f"'{root}/"))[4]
     got = duckdb.connect().sql(block).df()
     assert len(got) == len(want)
-    pd.testing.assert_frame_equal(got[list(store.SCHEMAS["robots"].names)].reset_index(drop=True),
-                                  want[list(store.SCHEMAS["robots"].names)].reset_index(drop=True),
+    cols = [c for c in store.SCHEMAS["robots"].names if c not in store.OPTIONAL["robots"]]
+    pd.testing.assert_frame_equal(got[cols].reset_index(drop=True), want[cols].reset_index(drop=True),
                                   check_dtype=False)

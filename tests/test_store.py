@@ -18,7 +18,7 @@ from forage import runs, store
 from forage.config import config_hash, from_dict
 from conftest import STORE_RUNS, store_configs
 
-# The column names issues 2 and 3 promise (the store may add more). ``experiment`` comes from
+# The column names issues 2, 3 and 19 promise (the store may add more). ``experiment`` comes from
 # the partition folder.
 REQUIRED = {
     "runs": ["run_id", "experiment", "algorithm", "seed", "config", "schema_version", "forage_version",
@@ -30,12 +30,13 @@ REQUIRED = {
                "p1", "pobj1", "pobj2"],
     "trajectories": ["run_id", "experiment", "seed", "robot", "step", "t", "x", "y", "phase", "carrying",
                      "p1", "pobj1", "pobj2"],
+    "nest": ["run_id", "experiment", "seed", "step", "t", "energy", "robots_out", "on_floor"],   # issue 19
 }
 # Columns that legitimately differ between two executions of the same config.
 VOLATILE = {"created_at", "wall_s", "git_revision", "git_dirty", "versions", "command", "forage_version"} | set(store.STORAGE_COLUMNS)
 # Row order of each table for comparisons.
 KEYS = {"runs": ["run_id"], "robots": ["run_id", "robot"], "events": ["run_id", "seq"],
-        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"]}
+        "trajectories": ["run_id", "step", "robot"], "objects": ["run_id", "step", "object", "kind"], "nest": ["run_id", "step"]}
 
 
 @pytest.fixture(scope="module")

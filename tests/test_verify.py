@@ -66,7 +66,8 @@ def _write_again(root, rid, change) -> None:
     tables = {}
     for t in store.TABLES:
         df = store.read(root, t, filters=[("run_id", "==", rid)])
-        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names}
+        tables[t] = {c: df[c].to_numpy() if df[c].dtype.kind in "fiub" else df[c].tolist() for c in store.SCHEMAS[t].names
+                     if c not in store.OPTIONAL.get(t, ())}   # runs of no algorithm=threshold: none of them
     old = _file(root, "runs", rid)
     prov = json.loads(pq.read_metadata(old).metadata[b"forage"])
     for k in ("run_id", "experiment", "table", "schema_version", "batch", "runs"):
