@@ -3,7 +3,9 @@
 A batch's ``runs`` file is its manifest (forage.store.schema). A **copy** of a run is its row in
 one runs file together with the data files that row names; a run written twice (two sweeps, a
 rerun after a repair) has two copies, and readers take the first complete one in the order of
-the runs files' paths, so a run reads once, the same way every time.
+the runs files' paths, so a run reads once, the same way every time. A copy's files are those of
+the tables its batch holds (``Batch.tables``: those its runs rows name a file of; a batch written
+before the nest table holds the other four), so such a copy is complete without a nest file.
 
 A copy is **corrupt** when a file fails one of the checks its writing makes possible (page
 checksums, the SHA-256 of each data file recorded in the runs row, the runs file's own SHA-256

@@ -42,8 +42,9 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
          strict: bool = False):
     """Read a table of the store as a pandas DataFrame with the explicit schema.
 
-    Files written under an older, narrower schema read with the missing columns as nulls
-    instead of silently dropping columns that newer files have. Page checksums are verified.
+    Files written under an older, narrower schema (or without the OPTIONAL columns) read with
+    the missing columns as nulls instead of silently dropping columns that newer files have; the
+    runs of a batch written before ``table`` existed (nest) have no rows of it. Page checksums are verified.
     A run stored twice (two sweeps, a rerun after a repair) is read once, from its first
     complete copy in the order of the runs files' paths.
 

@@ -251,9 +251,9 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
     checksums and its batch, experiment, table and the batch's provenance (``forage`` key, without
     the per-run config) in its metadata; each runs row gets the path and the SHA-256 of each data
     file as written, and the runs file the SHA-256 of its own bytes. A file has the OPTIONAL
-    columns some run of the batch supplies (nulls for the runs that do not: a batch shares its
-    algorithm, so all or none do), and no others: a batch without them writes the files it wrote
-    before they existed. On failure the files this call wrote are removed again, and whatever was
+    columns some run of its experiment in the batch supplies (nulls for the runs that do not: a
+    batch shares its algorithm, so all or none do), and no others: a batch without them writes
+    the files it wrote before they existed. On failure the files this call wrote are removed again, and whatever was
     left (a kill) is named by no runs row: no run of the batch is then visible.
 
     Raises:
@@ -268,11 +268,11 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
             raise StoreError(f"run {r.experiment}/{r.run_id}: no {', '.join(lacking)} table; a batch holds "
                              f"every table ({', '.join(TABLES)})")
         by_exp.setdefault(r.experiment, {}).setdefault(r.run_id, r)
-    schemas = {t: file_schema(t, [c for c in OPTIONAL.get(t, ()) if any(c in r.tables[t] for r in runs)])
-               for t in HASHED}
     planned = []
     for experiment in sorted(by_exp):
         group = [by_exp[experiment][rid] for rid in sorted(by_exp[experiment])]
+        schemas = {t: file_schema(t, [c for c in OPTIONAL.get(t, ()) if any(c in r.tables[t] for r in group)])
+                   for t in HASHED}
         prov = {k: v for k, v in group[0].provenance.items() if k not in _PER_RUN}
         prov.update(schema_version=SCHEMA_VERSION, batch=name, experiment=experiment, runs=len(group))
         built = {t: pa.concat_tables([_table(t, r.tables[t], {}, schemas[t]) for r in group]).replace_schema_metadata(
