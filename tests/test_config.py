@@ -268,7 +268,8 @@ def test_check_overrides_accepts_the_public_keys():
 
 def test_groups_match_the_schema_choices():
     groups = config_groups()
-    assert groups["algorithm"] == ["modified", "original"]
+    assert groups["algorithm"] == ["modified", "original", "threshold"]
+    assert groups["nest"] == ["default"]
     assert groups["arena"] == ["circle", "square"]
     assert {"set1", "set2"} <= set(groups["experiment"])
 
