@@ -4,8 +4,9 @@
     python bench/golden.py compare DIR   # after it: exits 1 naming the first array that differs
 
 A refactor of the core must leave every record bit-identical (or name the deliberate change).
-The cases cover both algorithms, both pick-up update modes, both arenas, per-type parameters,
-the dense and grid neighbour paths, a crowded batch and a single trial.
+The cases cover the three algorithms, both pick-up update modes, both arenas, per-type parameters,
+the dense and grid neighbour paths, a crowded batch and a single trial. Cases added later (and
+the nest's records, added with the nest) are compared only against a set saved after them.
 """
 from __future__ import annotations
 
@@ -34,6 +35,9 @@ CASES = {
     "grid": (["+experiment=set1", "swarm.robots=300", "swarm.objects=[200,200]", "arena.side=8.0",
               "timing.duration=20", "timing.search_time=10"], range(2)),
     "wide_batch": (["+experiment=set1", "timing.duration=30", "timing.search_time=10"], range(300)),
+    "threshold": (["+experiment=set1", "algorithm=threshold"], range(4)),
+    "threshold_learn": (["+experiment=set1", "algorithm=threshold", "algorithm.threshold.response=sigmoid",
+                         "algorithm.threshold.learn=true", "timing.duration=60"], range(4)),
 }
 
 
@@ -48,8 +52,8 @@ def records(name):
     recs = trial.run(Model.from_config(composed(overrides)), list(seeds))
     out = {}
     for r in recs:
-        for table in ("robots", "events", "trajectories", "objects"):
-            for col, v in getattr(r, table).items():
+        for table in ("robots", "events", "trajectories", "objects", "nest"):
+            for col, v in (getattr(r, table) or {}).items():
                 out[f"{r.seed}/{table}/{col}"] = np.asarray(v)
         out[f"{r.seed}/delivered"] = np.asarray(r.delivered)
     return out
@@ -67,7 +71,13 @@ def main(argv):
             np.savez(path, **got)
             print(f"saved {name}: {len(got)} arrays")
             continue
+        if not path.exists():
+            print(f"{name}: not in the saved set (a case added after it)")
+            continue
         want = dict(np.load(path))
+        newer = {k for k in set(got) - set(want) if "/nest/" in k}
+        if newer:   # a set saved before the nest existed: the other records must be unchanged
+            got = {k: v for k, v in got.items() if k not in newer}
         if set(want) != set(got):
             print(f"{name}: keys differ: {sorted(set(want) ^ set(got))[:5]}")
             bad += 1

@@ -30,7 +30,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from .rules import _lookup
+from .rules import lookup
 
 
 class Robot(NamedTuple):
@@ -92,7 +92,7 @@ def get(name: str) -> Policy:
     Raises:
         LookupError: naming what is valid.
     """
-    return _lookup(name, POLICIES, "leave policy", 4)
+    return lookup(name, POLICIES, "leave policy", 4)
 
 
 def learn(theta, out, dt, xi, phi, lo, hi):

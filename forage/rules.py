@@ -85,7 +85,9 @@ SIGNATURES = {"learning rule": "p, n_succ, n_fail, success, p_min, p_max, delta"
               "type assignment": "pobj, u", "leave policy": "robot, nest, u, steepness"}
 
 
-def _lookup(name: str, builtins: dict, what: str, n_args: int):
+def lookup(name: str, builtins: dict, what: str, n_args: int):
+    """A shipped function by name, or a user's by its import path, checked to take ``n_args``
+    positional arguments (``SIGNATURES[what]``). Raises LookupError naming what is valid."""
     if name in builtins:
         return builtins[name]
     if not isinstance(name, str) or not name.strip():
@@ -116,7 +118,7 @@ def get(name: str) -> Rule:
     Raises:
         LookupError: naming what is valid.
     """
-    return _lookup(name, RULES, "learning rule", 7)
+    return lookup(name, RULES, "learning rule", 7)
 
 
 def get_assignment(name: str) -> Callable:
