@@ -286,13 +286,32 @@ def test_a_batch_mixing_runs_with_and_without_optional_columns_fills_nulls(tmp_p
     assert got["robots"].set_index("run_id").loc[runs[0].run_id, "threshold"].isna().all()
 
 
-def test_a_run_without_a_table_is_refused_before_anything_is_written(tmp_path):
+def test_a_batch_holds_the_tables_its_runs_supply(tmp_path):
+    """A writer that supplies no nest table (one that predates it) writes a batch like those of
+    schema version 3, complete without it; runs of one batch must have the same tables, and
+    every run the first four."""
     root = tmp_path / "store"
-    run = synthetic("set2", 0)
-    del run.tables["nest"]
-    with pytest.raises(store.StoreError, match=f"run set2/{run.run_id}: no nest table"):
-        store.write_batch(root, [synthetic("set2", 1), run])
-    assert not list(root.rglob("*.parquet"))
+    older = [synthetic("set2", s) for s in (0, 1)]
+    for r in older:
+        del r.tables["nest"]
+    name = store.write_batch(root, older)
+    assert store.files(root, "nest") == [] and len(store.files(root, "robots")) == 1
+    assert pd.read_parquet(root / "runs")[["rows_nest", "file_nest", "sha256_nest"]].isna().all().all()
+    assert_clean(root, [f"set2/{r.run_id}" for r in older])
+    assert store.read(root, "nest").empty and len(store.read(root, "robots")) == 2 * ROWS["robots"]
+    store.batch_path(root, "robots", "set2", name).unlink()   # its other tables are checked as ever
+    assert all(store.run_status(root, "set2", r.run_id) == "incomplete" for r in older)
+
+    other = tmp_path / "other"
+    mixed = [synthetic("set2", 2), older[0]]
+    with pytest.raises(store.StoreError, match=f"run set2/{older[0].run_id} has the tables robots, events, "
+                                               f"trajectories, objects, another run of its batch .*nest"):
+        store.write_batch(other, mixed)
+    run = synthetic("set2", 3)
+    del run.tables["events"]
+    with pytest.raises(store.StoreError, match=f"run set2/{run.run_id}: no events table"):
+        store.write_batch(other, [synthetic("set2", 4), run])
+    assert not list(other.rglob("*.parquet"))   # refused before anything is written
 
 
 # ---------------------------------------------------------------------------------------------
@@ -334,3 +353,48 @@ def test_a_damaged_nest_file_leaves_its_batch_out_of_every_table(tmp_path, damag
     assert not [p for p in root.rglob(f"{name}.parquet") if store.QUARANTINE not in p.parts]
     assert_clean(root, [f"set2/{r.run_id}" for r in good])
     pd.testing.assert_frame_equal(values(root)["nest"], written(good, "nest"), check_dtype=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# The same, for runs the simulator wrote.
+
+TINY = ("timing.duration=60", "timing.search_time=10", "swarm.robots=3", "swarm.objects=[3,3]")
+
+
+def test_runs_of_threshold_and_other_algorithms_in_one_experiment(compose, tmp_path):
+    """Sweeps of algorithm=threshold and of the modified algorithm into one experiment: one batch
+    each (a batch shares its algorithm), the threshold columns in the first only, every table read
+    with them (nulls for the modified runs), compacted into one batch with the same values."""
+    from forage import runs
+    from forage.config import validate
+
+    root = tmp_path / "store"
+    ids = {}
+    for name, overrides in (("threshold", ("+experiment=set1", "algorithm=threshold")), ("modified", ("+experiment=set2",))):
+        cfgs = [compose(*overrides, *TINY, f"seed={s}", f"store.root={root}") for s in (0, 1)]
+        for cfg in cfgs:
+            cfg.experiment = "mix"
+            validate(cfg)
+        outcomes = runs.execute(cfgs)
+        assert [o.status for o in outcomes] == ["done", "done"]
+        ids[name] = {o.run_id for o in outcomes}
+    batches = store.files(root, "runs", "mix")
+    assert len(batches) == 2
+    for b in batches:
+        mine = set(pq.read_table(b).column("run_id").to_pylist())
+        for t, cols in store.OPTIONAL.items():
+            names = pq.read_schema(store.batch_path(root, t, "mix", b.stem)).names
+            assert names == (store.STORED[t].names if mine == ids["threshold"] else V3_COLUMNS[t]), (t, mine)
+    clean = values(root)
+    for t, cols in store.OPTIONAL.items():
+        df = clean[t]
+        th = df.run_id.isin(ids["threshold"])
+        assert th.any() and (~th).any(), t
+        assert df.loc[th, list(cols)].notna().all().all() and df.loc[~th, list(cols)].isna().all().all(), t
+    assert set(clean["nest"].run_id) == ids["threshold"] | ids["modified"]
+    assert_clean(root, [f"mix/{r}" for r in sorted(ids["threshold"] | ids["modified"])])
+    assert store.compact(root)["runs"] == 4
+    assert_same(values(root), clean)
+    [f] = store.files(root, "robots", "mix")
+    assert pq.read_schema(f).names == store.STORED["robots"].names
+    assert_clean(root, [f"mix/{r}" for r in sorted(ids["threshold"] | ids["modified"])])

@@ -44,7 +44,8 @@ def read(root, table: str, filters=None, columns: Optional[list] = None, complet
 
     Files written under an older, narrower schema (or without the OPTIONAL columns) read with
     the missing columns as nulls instead of silently dropping columns that newer files have; the
-    runs of a batch written before ``table`` existed (nest) have no rows of it. Page checksums are verified.
+    runs of a batch written before ``table`` existed (nest) have no rows of it (an info note in
+    the log). Page checksums are verified.
     A run stored twice (two sweeps, a rerun after a repair) is read once, from its first
     complete copy in the order of the runs files' paths.
 

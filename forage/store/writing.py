@@ -37,8 +37,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .schema import (FILE_COLUMNS, HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SELF_HASH_KEY, STORED,
-                     TABLES, _ZEROS, StoreError, batch_path, file_schema, relative)
+from .schema import (FILE_COLUMNS, FIRST_TABLES, HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SELF_HASH_KEY,
+                     STORED, TABLES, _ZEROS, StoreError, batch_path, file_schema, relative)
 
 # Provenance kept in the runs file only (the command that wrote the batch).
 _RUNS_ONLY = ("command",)
@@ -62,10 +62,8 @@ def _table(name: str, columns: dict, metadata: dict, schema: Optional[pa.Schema]
         v = columns.get(fld.name) if fld.name in optional else columns[fld.name]
         if v is None:
             arrays.append(pa.nulls(len(columns[schema[0].name]), fld.type))
-        elif isinstance(v, np.ndarray) and v.dtype.kind == "f":
-            arrays.append(pa.array(v, type=fld.type, from_pandas=True))  # NaN -> null
-        else:
-            arrays.append(pa.array(v, type=fld.type))
+        else:  # NaN -> null (a row read back through pandas has NaN for a null integer)
+            arrays.append(pa.array(v, type=fld.type, from_pandas=True))
     return pa.Table.from_arrays(arrays, schema=schema.with_metadata(metadata))
 
 
@@ -253,37 +251,49 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
     file as written, and the runs file the SHA-256 of its own bytes. A file has the OPTIONAL
     columns some run of its experiment in the batch supplies (nulls for the runs that do not: a
     batch shares its algorithm, so all or none do), and no others: a batch without them writes
-    the files it wrote before they existed. On failure the files this call wrote are removed again, and whatever was
-    left (a kill) is named by no runs row: no run of the batch is then visible.
+    the files it wrote before they existed. On failure the files this call wrote are removed
+    again, and whatever was left (a kill) is named by no runs row: no run of the batch is then
+    visible.
+
+    The batch holds the data tables its runs supply, the same for each of them: forage's runs
+    (``runs.tables``) supply all of TABLES; a writer that supplies no nest table writes a batch
+    like those written before it existed (schema version 3), complete without it.
 
     Raises:
-        StoreError: a run lacks a table (nothing is written); the file system refused a write
-            (names the file and the cause).
+        StoreError: a run lacks one of runs and FIRST_TABLES, or has other tables than another
+            run (nothing is written); the file system refused a write (names the file and the cause).
     """
     name = name or new_batch_name()
     by_exp: dict = {}
+    held = None   # the data tables the batch holds: those its runs supply
     for r in runs:
-        lacking = [t for t in TABLES if t not in r.tables]
+        lacking = [t for t in ("runs",) + FIRST_TABLES if t not in r.tables]
         if lacking:
-            raise StoreError(f"run {r.experiment}/{r.run_id}: no {', '.join(lacking)} table; a batch holds "
-                             f"every table ({', '.join(TABLES)})")
+            raise StoreError(f"run {r.experiment}/{r.run_id}: no {', '.join(lacking)} table")
+        mine = tuple(t for t in HASHED if t in r.tables)
+        if held is not None and mine != held:
+            raise StoreError(f"run {r.experiment}/{r.run_id} has the tables {', '.join(mine)}, another run of its "
+                             f"batch {', '.join(held)}: a batch's runs have the same tables")
+        held = mine
         by_exp.setdefault(r.experiment, {}).setdefault(r.run_id, r)
+    absent = {f"rows_{t}" for t in HASHED if t not in (held or HASHED)}
     planned = []
     for experiment in sorted(by_exp):
         group = [by_exp[experiment][rid] for rid in sorted(by_exp[experiment])]
         schemas = {t: file_schema(t, [c for c in OPTIONAL.get(t, ()) if any(c in r.tables[t] for r in group)])
-                   for t in HASHED}
+                   for t in held}
         prov = {k: v for k, v in group[0].provenance.items() if k not in _PER_RUN}
         prov.update(schema_version=SCHEMA_VERSION, batch=name, experiment=experiment, runs=len(group))
         built = {t: pa.concat_tables([_table(t, r.tables[t], {}, schemas[t]) for r in group]).replace_schema_metadata(
-            _metadata(prov, t)) for t in HASHED}
+            _metadata(prov, t)) for t in held}
         rows = {c: [] for c in STORED["runs"].names}
         for r in group:
             for c in SCHEMAS_RUNS:
-                rows[c].append(r.tables["runs"][c][0])
-        for t in HASHED:
+                rows[c].append(None if c in absent else r.tables["runs"][c][0])
+        for t in held:
             rows[FILE_COLUMNS[t]] = [relative(root, batch_path(root, t, experiment, name))] * len(group)
             rows[HASH_COLUMNS[t]] = ["0" * 64] * len(group)
+        rows.update({c: [None] * len(group) for c in rows if not rows[c]})   # of the tables it does not hold
         _table("runs", rows, {})  # a bad runs row fails here, before anything is touched
         planned.append((experiment, prov, built, rows))
     _WRITING.add(name)
@@ -301,8 +311,8 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
 
 def write_tables(root, experiment: str, name: str, built: dict, rows: dict, prov: dict) -> None:
     """Write the data files of one batch of one experiment (``built``: table -> pa.Table, rows sorted
-    by run id, for each table the batch holds), then its runs file from the column dict ``rows`` (file paths and hashes filled in).
-    On failure the files this call wrote are removed.
+    by run id, for each table the batch holds), then its runs file from the column dict ``rows``
+    (file paths and hashes filled in). On failure the files this call wrote are removed.
 
     Raises:
         StoreError: the file system refused a write; names the file and the cause.
