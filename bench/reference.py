@@ -2,11 +2,14 @@
 
 Not used by the package. One trial at a time, robots as Python lists, one loop over the robots
 per phase: the way the model reads in docs/model.md (leave, sense, pick up, move, time out,
-arrive). Objects sit in a dict of grid cells so that sensing them is not quadratic; robots are
-checked all against all. The trial draws the same random numbers as ``forage.trial`` (same
-streams, same order: five uniforms per robot per step, respawn pools of ``POOL`` candidates),
-and the trigonometric functions are numpy's on the step's arrays, so its records equal
+arrive), then the nest's energy (docs/model.md sec. 6). Objects sit in a dict of grid cells so
+that sensing them is not quadratic; robots are checked all against all. The trial draws the same
+random numbers as ``forage.trial`` (same streams, same order: five uniforms per robot per step,
+respawn pools of ``POOL`` candidates, under ``algorithm=threshold`` the thresholds from the fifth
+stream), and the trigonometric functions are numpy's on the step's arrays, so its records equal
 ``forage.trial.run``'s exactly (tests/test_batch.py checks this); only the speed differs.
+The response thresholds (``step``, ``sigmoid``, learning) are written out here on scalars, not
+taken from ``forage.policies``: only the shipped policies have a reference.
 """
 from __future__ import annotations
 
@@ -43,6 +46,26 @@ def _fixed(p, ns, nf, success, p_min, p_max, delta):
 
 
 RULES = {"vdr": _vdr, "constant": _constant, "fixed": _fixed}
+
+
+def _response_probability(s, theta, n):
+    """s^n / (s^n + theta^n) on scalars, as 1 / (1 + (theta / s)^n): 0 without stimulus, 1 for
+    a zero threshold under stimulus (docs/model.md sec. 6)."""
+    if not s > 0:
+        return 0.0
+    if not theta > 0:
+        return 1.0
+    try:
+        return 1.0 / (1.0 + (theta / s) ** n)
+    except OverflowError:          # (theta / s)^n beyond the largest float: 1 / (1 + inf)
+        return 0.0
+
+
+def _leaves(response, s, theta, n, u):
+    """A resting robot's leave decision under algorithm=threshold, stimulus ``s``."""
+    if response == "step":
+        return s > theta           # Krieger & Billeter 2000: at the threshold it stays
+    return u < _response_probability(s, theta, n)    # Theraulaz et al. 1998
 
 
 def _unit(x, y):
@@ -82,7 +105,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     cfg = model.cfg
     rb, sw, lv = cfg.robot, cfg.swarm, cfg.algorithm.leave
     arena = Arena.from_config(cfg.arena)
-    init_ss, step_ss, respawn_ss = np.random.SeedSequence(int(seed)).spawn(3)
+    init_ss, step_ss, respawn_ss, _, policy_ss = np.random.SeedSequence(int(seed)).spawn(5)
     g_init = np.random.Generator(np.random.PCG64(init_ss))
     g_step = np.random.Generator(np.random.PCG64(step_ss))
     g_respawn = np.random.Generator(np.random.PCG64(respawn_ss))
@@ -93,6 +116,15 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     pmin_o, pmax_o, delta_o = model.pobj_min, model.pobj_max, model.pobj_delta
     # Only the shipped rules: a user's rule has no reference here.
     leave_rule, pickup_rule = RULES[model.leave_rule], RULES[model.pickup_rule or "vdr"]
+    ne = cfg.nest
+    dt_resting, dt_out = cfg.timing.dt * ne.cost_resting, cfg.timing.dt * ne.cost_out
+    threshold = model.threshold
+    if threshold:
+        th = cfg.algorithm.threshold
+        if th.response not in ("step", "sigmoid"):
+            raise ValueError(f"no reference for the leave policy {th.response!r}")
+        th_lo, th_hi = th.bounds if th.bounds is not None else th.range
+        th_dt = cfg.timing.dt
 
     # Sec. III-B: robots resting in the nest, capabilities per type, objects on the floor.
     cap = g_init.uniform(sw.capability[0], sw.capability[1], size=(N, 2)).tolist()
@@ -125,18 +157,29 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
 
     phase, timer = [RESTING] * N, [0] * N
     assigned, carrying, carried, ignore = [0] * N, [0] * N, [-1] * N, [-1] * N
-    p1, ns1, nf1 = [float(lv.p_initial)] * N, [0] * N, [0] * N
+    p1, ns1, nf1 = [math.nan if threshold else float(lv.p_initial)] * N, [0] * N, [0] * N
+    # algorithm=threshold (docs/model.md sec. 6): no P1; each robot draws its threshold.
+    theta = (np.random.Generator(np.random.PCG64(policy_ss)).uniform(*th.range, size=N).tolist()
+             if threshold else [])
+    theta0 = theta[:]
     pobj = [list(model.pobj_initial) if modified else [math.nan, math.nan] for _ in range(N)]
     nso, nfo = [[0, 0] for _ in range(N)], [[0, 0] for _ in range(N)]
     trips, successes, failures = [0] * N, [0] * N, [0] * N
     delivered = [0, 0]
+    spent = 0.0                    # energy the robots have used (docs/model.md sec. 6)
 
-    events = {k: [] for k in ("robot", "step", "kind", "object_type", "object", "p1", "pobj1", "pobj2", "x", "y")}
+    def energy():
+        return ne.energy_initial + ne.energy_per_item * (delivered[0] + delivered[1]) - spent
+
+    extra = ("threshold",) if threshold else ()
+    events = {k: [] for k in ("robot", "step", "kind", "object_type", "object", "p1", "pobj1", "pobj2", "x", "y") + extra}
     objects = {k: [] for k in ("object", "object_type", "step", "x", "y", "kind")}
-    traj = {k: [] for k in ("step", "x", "y", "phase", "carrying", "p1", "pobj1", "pobj2", "robot")}
+    traj = {k: [] for k in ("step", "x", "y", "phase", "carrying", "p1", "pobj1", "pobj2") + extra + ("robot",)}
+    nest = {k: [] for k in ("step", "energy", "robots_out", "on_floor")}
 
     def event(i, step, k, otype, obj):
-        for col, v in zip(events, (i, step, k, otype, obj, p1[i], pobj[i][0], pobj[i][1], x[i], y[i])):
+        row = (i, step, k, otype, obj, p1[i], pobj[i][0], pobj[i][1], x[i], y[i]) + ((theta[i],) if threshold else ())
+        for col, v in zip(events, row):
             events[col].append(v)
 
     def object_event(j, step, k):
@@ -145,8 +188,13 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
 
     def record(step):
         for i in range(N):
-            for col, v in zip(traj, (step, x[i], y[i], phase[i], carrying[i], p1[i], pobj[i][0], pobj[i][1], i)):
+            row = ((step, x[i], y[i], phase[i], carrying[i], p1[i], pobj[i][0], pobj[i][1])
+                   + ((theta[i],) if threshold else ()) + (i,))
+            for col, v in zip(traj, row):
                 traj[col].append(v)
+        out = sum(p != RESTING for p in phase)
+        for col, v in zip(nest, (step, energy(), out, sum(on_floor))):
+            nest[col].append(v)
 
     def update_pobj(i, k, success):
         t = k - 1
@@ -173,8 +221,13 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
         u_leave, u_type, u_pick = u[0].tolist(), u[1].tolist(), u[4].tolist()
 
         # Leave the nest with probability P1 (Sec. II, IV); modified: draw the type (Sec. IV-B).
+        # algorithm=threshold: leave in response to the nest's deficit at the start of the step.
+        s = max(0.0, ne.energy_initial - energy())
         for i in range(N):
-            if phase[i] == RESTING and u_leave[i] < p1[i]:
+            if phase[i] != RESTING:
+                continue
+            if (_leaves(th.response, s, theta[i], th.steepness, u_leave[i]) if threshold
+                    else u_leave[i] < p1[i]):
                 phase[i], timer[i], trips[i] = SEARCHING, model.search_steps, trips[i] + 1
                 if modified and model.assign == "uniform":
                     assigned[i] = 1 if u_type[i] < 0.5 else 2
@@ -308,7 +361,8 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
                 timer[i] -= 1
                 if timer[i] <= 0:
                     phase[i], ignore[i], failures[i] = RETURNING, -1, failures[i] + 1
-                    p1[i], ns1[i], nf1[i] = leave_rule(p1[i], ns1[i], nf1[i], False, lv.p_min, lv.p_max, lv.delta)
+                    if not threshold:
+                        p1[i], ns1[i], nf1[i] = leave_rule(p1[i], ns1[i], nf1[i], False, lv.p_min, lv.p_max, lv.delta)
                     if modified and not per_attempt:
                         update_pobj(i, assigned[i], False)
                     event(i, step, TIMEOUT, assigned[i], -1)
@@ -321,7 +375,8 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
                 phase[i] = RESTING
                 if k > 0:
                     successes[i] += 1
-                    p1[i], ns1[i], nf1[i] = leave_rule(p1[i], ns1[i], nf1[i], True, lv.p_min, lv.p_max, lv.delta)
+                    if not threshold:
+                        p1[i], ns1[i], nf1[i] = leave_rule(p1[i], ns1[i], nf1[i], True, lv.p_min, lv.p_max, lv.delta)
                     if modified and not per_attempt:
                         update_pobj(i, k, True)
                     respawn.append(j)
@@ -334,19 +389,31 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
             floor.add(j, ox[j], oy[j])
             object_event(j, step, PLACED)
 
+        # The nest's energy (docs/model.md sec. 6): the robots in and out at the end of the step;
+        # then, learning, each threshold falls while out and rises while resting.
+        out = sum(p != RESTING for p in phase)
+        spent += dt_resting * (N - out) + dt_out * out
+        if threshold and th.learn:
+            for i in range(N):
+                change = -th.xi if phase[i] != RESTING else th.phi
+                theta[i] = min(max(theta[i] + change * th_dt, th_lo), th_hi)
+
         if step % model.record_every == 0:
             record(step)
 
     robots = {
         "robot": np.arange(N), "capability_1": np.array([c[0] for c in cap]), "capability_2": np.array([c[1] for c in cap]),
-        "p1_initial": np.full(N, float(lv.p_initial)), "p1_final": np.array(p1),
+        "p1_initial": np.full(N, math.nan if threshold else float(lv.p_initial)), "p1_final": np.array(p1),
         "pobj1_initial": np.full(N, model.pobj_initial[0] if modified else np.nan), "pobj1_final": np.array([p[0] for p in pobj]),
         "pobj2_initial": np.full(N, model.pobj_initial[1] if modified else np.nan), "pobj2_final": np.array([p[1] for p in pobj]),
         "trips": np.array(trips), "successes": np.array(successes), "failures": np.array(failures),
     }
+    if threshold:
+        robots["threshold"], robots["threshold_final"] = np.array(theta0), np.array(theta)
     as_arrays = lambda d: {k: np.array(v) for k, v in d.items()}
     return TrialRecord(seed=int(seed), robots=robots, events=as_arrays(events), trajectories=as_arrays(traj),
-                       objects=as_arrays(objects), n_steps=model.n_steps, delivered=tuple(delivered))
+                       objects=as_arrays(objects), n_steps=model.n_steps, delivered=tuple(delivered),
+                       nest=as_arrays(nest))
 
 
 def run(model: Model, seeds) -> list[TrialRecord]:

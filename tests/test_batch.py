@@ -19,7 +19,7 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.types import RunMode
 
-from forage import launcher, neighbours, phases, store, trial
+from forage import launcher, neighbours, phases, policies, store, trial
 from forage.arena import Arena
 from forage.config import Model
 
@@ -313,6 +313,7 @@ def reference(repo):
     return module
 
 
+THRESHOLD = ("+experiment=set1", "algorithm=threshold")
 REFERENCE_CASES = dict(ALGORITHMS, **{
     "circle": ("+experiment=set2", "arena=circle", "algorithm.pickup.update=trip") + SHORT,
     "crowded": ("+experiment=set2", "arena.side=1.6", "swarm.robots=30", "swarm.objects=[12,12]",
@@ -320,23 +321,53 @@ REFERENCE_CASES = dict(ALGORITHMS, **{
     "constant": ("+experiment=set1", "algorithm.leave.rule=constant", "algorithm.leave.delta=0.002") + SHORT,
     "fixed-uniform": ("+experiment=set2", "algorithm.leave.rule=fixed", "algorithm.pickup.rule=constant",
                       "algorithm.assign=uniform") + SHORT,
+    # docs/model.md sec. 6: leaving on the nest's energy deficit, no P1.
+    "threshold-step": THRESHOLD + SHORT,
+    "threshold-sigmoid": THRESHOLD + ("algorithm.threshold.response=sigmoid",) + SHORT,
+    # the default xi and phi: in 40 s some thresholds reach both bounds of the range
+    "threshold-learn": THRESHOLD + ("algorithm.threshold.learn=true",) + SHORT,
+    "threshold-sigmoid-learn": THRESHOLD + ("algorithm.threshold.response=sigmoid", "algorithm.threshold.learn=true",
+                                            "algorithm.threshold.range=[1.0,3.0]", "algorithm.threshold.bounds=[0.5,3.5]",
+                                            "algorithm.threshold.steepness=4", "nest.cost_out=0.05") + SHORT,
 })
+LEARNING = {"threshold-learn", "threshold-sigmoid-learn"}
 
 
 @pytest.mark.parametrize("name", REFERENCE_CASES)
 def test_the_vectorised_batch_equals_the_per_robot_reference(compose, reference, name):
     """The fast step (batched, sparse phases, clearance-skipped queries) against the obvious
-    one-robot-at-a-time loop: the same records, value for value."""
+    one-robot-at-a-time loop: the same records, value for value, the nest's energy included.
+
+    Every float is compared exactly: the reference does the same float operations in the same
+    order (the energy spent is summed step by step, dt * cost x robots; the learnt threshold is
+    theta + change * dt, then clipped), so equal leave decisions give equal values."""
     model = Model.from_config(compose(*REFERENCE_CASES[name]))
     fast = trial.run(model, [3, 4])
     assert_eventful(fast)
+    if name in LEARNING:
+        assert any(not np.array_equal(r.robots["threshold"], r.robots["threshold_final"]) for r in fast)
     for rec in fast:
         ref = reference.run_trial(model, rec.seed)
         assert (rec.delivered, rec.n_steps) == (ref.delivered, ref.n_steps)
-        for table in ("robots", "events", "trajectories", "objects"):
+        for table in ("robots", "events", "trajectories", "objects", "nest"):
             a, b = getattr(rec, table), getattr(ref, table)
             assert list(a) == list(b), f"{name}: {table} columns"
             for col in a:
                 x, y = np.asarray(a[col]), np.asarray(b[col]).astype(np.asarray(a[col]).dtype)
                 assert x.shape == y.shape, f"{name} seed {rec.seed}: {table}.{col} length"
                 assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{name} seed {rec.seed}: {table}.{col}"
+
+
+def test_the_reference_response_probability_is_the_cores_in_floating_point(reference):
+    """The reference's scalar sigmoid equals ``policies.response_probability`` bit for bit,
+    edge cases included (no stimulus: 0; zero threshold under stimulus: 1; overflow: 0), so
+    the two make the same leave decision for every uniform. The steepness is passed as the core
+    passes it, one per robot (an array): with a scalar exponent numpy takes shortcuts (x * x
+    for 2, sqrt for 0.5) that differ from pow, and from Python's **, by an ulp."""
+    rng = np.random.default_rng(0)
+    s = np.concatenate([[0.0, -1.0, 1e-300, 1e-16, 1.0, 4.0, 1e300], rng.uniform(0, 10, 200)])
+    theta = np.concatenate([[0.0, 1e-300, 0.5, 1.0, 4.0, 1e300], rng.uniform(0, 4, 200)])
+    for n in (0.5, 1.0, 2.0, 2.5, 4.0):
+        core = policies.response_probability(s[:, None], theta[None, :], np.full((s.size, theta.size), n))
+        ref = np.array([[reference._response_probability(float(a), float(b), n) for b in theta] for a in s])
+        np.testing.assert_array_equal(ref, core, err_msg=f"steepness {n}")
