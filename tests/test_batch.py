@@ -324,6 +324,9 @@ REFERENCE_CASES = dict(ALGORITHMS, **{
     # docs/model.md sec. 6: leaving on the nest's energy deficit, no P1.
     "threshold-step": THRESHOLD + SHORT,
     "threshold-sigmoid": THRESHOLD + ("algorithm.threshold.response=sigmoid",) + SHORT,
+    # zero thresholds, and deliveries worth enough to bring the deficit back to 0 (no one leaves
+    # at a deficit equal to the threshold)
+    "threshold-zero": THRESHOLD + ("algorithm.threshold.range=[0.0,0.0]", "nest.energy_per_item=3") + SHORT,
     # the default xi and phi: in 40 s some thresholds reach both bounds of the range
     "threshold-learn": THRESHOLD + ("algorithm.threshold.learn=true",) + SHORT,
     "threshold-sigmoid-learn": THRESHOLD + ("algorithm.threshold.response=sigmoid", "algorithm.threshold.learn=true",
