@@ -8,7 +8,8 @@ subset of the seeds (or of the sweep's configurations) and scaled per robot-step
 Prints a table and writes ``outputs/bench/bench.json``:
 
 * robot-steps per second of ``forage.trial.run`` for N=15 robots at B=1, 20 and 1000 trials
-  (Set II), each beside the reference on the same model, and for N=1000 and N=10000 robots in
+  (Set II), at B=20 of Set I and of Set I with ``algorithm=threshold`` (step response, learnt
+  thresholds; docs/model.md sec. 6), each beside the reference on the same model, and for N=1000 and N=10000 robots in
   one arena (side and nest radius scaled by sqrt(N/15), objects at the paper's density, 65 on
   3 m x 3 m), beside the reference's rate at N=15 (the reference is O(N^2) in robots);
 * the Set II sweep of 20 seeds through the CLI (``python -m forage +experiment=set2 -m
@@ -29,7 +30,11 @@ Prints a table and writes ``outputs/bench/bench.json``:
   reading the same rows from one Parquet file, and the peak RSS of a per-cell analysis
   (``pipelines.base.load.cell_list``, ``Cell.load``) of half the cells against all of them;
   ``--store-scale-only`` runs this section alone;
-* peak resident memory (RSS) of every measurement.
+* peak resident memory (RSS) of every measurement;
+* with ``--side-by-side PATH`` (alone: nothing else runs), the throughput cases with the forage
+  of another checkout (a ``git worktree`` of an older commit) beside this one's, alternated
+  (old, new, reference, ...), each as a ratio to this checkout's reference timed in the same
+  run; the other checkout's reference is timed too (how much the reference itself changed).
 
 The goals are printed beside the figures as targets, met or NOT MET; they are not assertions.
 Every measurement runs in its own interpreter (so its peak RSS is its own) and is repeated
@@ -47,6 +52,7 @@ import os
 import platform
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -58,6 +64,9 @@ sys.path.insert(0, str(REPO / "bench"))
 import store_scale  # noqa: E402  (bench/store_scale.py: the "store at scale" section)
 
 SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
+# Set I under response thresholds on the nest's energy (docs/model.md sec. 6), the step response
+# with learnt thresholds: the threshold algorithm's every per-step cost.
+THRESHOLD = ("+experiment=set1", "algorithm=threshold", "algorithm.threshold.learn=true")
 MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
 CONTACT_RADIUS = 0.08   # 2 robot radii + clearance (docs/model.md)
 
@@ -90,16 +99,22 @@ def _overrides(robots: int, duration: float) -> list[str]:
 
 
 def _model(overrides):
-    """The Model the CLI would run for these overrides (composed by Hydra as the CLI does)."""
+    """The Model the CLI would run for these overrides (composed by Hydra as the CLI does), from
+    the conf/ of the checkout whose forage is imported: an editable install maps ``forage.conf``
+    to the installed checkout's conf/ whichever forage comes first on the path (``--side-by-side``);
+    an installed wheel has no checkout around it, and its own ``forage.conf``."""
     import copy
 
-    from hydra import compose, initialize_config_module
+    from hydra import compose, initialize_config_dir, initialize_config_module
     from omegaconf import OmegaConf
 
     import forage.__main__  # noqa: F401  registers the schema
     from forage.config import Model, from_dict
 
-    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+    conf = Path(forage.__main__.__file__).resolve().parents[1] / "conf"
+    init = (initialize_config_dir(version_base="1.3", config_dir=str(conf)) if (conf / "config.yaml").is_file()
+            else initialize_config_module(version_base="1.3", config_module="forage.conf"))
+    with init:
         cfg = compose("config", overrides=list(overrides))
     return Model.from_config(from_dict(copy.deepcopy(OmegaConf.to_container(cfg, resolve=True))))
 
@@ -116,11 +131,12 @@ def _cpu_s() -> float:
 
 def child_trial(spec: dict) -> dict:
     """forage's ``trial.run`` (or the reference) on each job: (overrides, seeds)."""
+    import forage
     from forage import trial
 
     jobs = [(_model(j["overrides"]), list(j["seeds"])) for j in spec["jobs"]]
     if spec.get("reference"):
-        sys.path.insert(0, str(REPO / "bench"))
+        sys.path.insert(0, str(Path(spec.get("checkout", REPO)) / "bench"))   # that checkout's reference
         import reference
         run = reference.run
     else:
@@ -132,7 +148,7 @@ def child_trial(spec: dict) -> dict:
     wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
     steps = sum(m.n_steps * m.n_robots * len(s) for m, s in jobs)
     return {"robot_steps": steps, "wall_s": wall, "cpu_s": cpu, "rate": steps / wall, "cpu_rate": steps / cpu,
-            "delivered": delivered, "rss_mb": _rss_mb()}
+            "delivered": delivered, "rss_mb": _rss_mb(), "forage": str(Path(forage.__file__).parents[1])}
 
 
 # Thresholds of neighbours.robot_path that force each robot path (where the path exists).
@@ -310,8 +326,14 @@ def child_main(spec: dict) -> None:
 # Parent side
 
 
-def _child(spec: dict) -> dict:
-    res = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True, cwd=REPO)
+def _child(spec: dict, checkout: Path | None = None) -> dict:
+    """One measurement in a fresh interpreter; ``checkout``: with that checkout's forage (and
+    reference) first on the path (``--side-by-side``), else forage as installed."""
+    env = None
+    if checkout is not None:
+        spec, env = dict(spec, checkout=str(checkout)), dict(os.environ, PYTHONPATH=str(checkout))
+    res = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], capture_output=True, text=True,
+                         cwd=REPO, env=env)
     if res.returncode != 0:
         raise RuntimeError(res.stderr.strip()[-3000:])
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -412,6 +434,55 @@ def measure_reproduce() -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def throughput_cases(q: float = 1.0) -> dict:
+    """name -> (robots, trials, overrides) of the ``trial.run`` rows; ``q`` scales durations
+    (``--quick``). N=15 rows are timed beside the reference on the same model."""
+    return {
+        "n15_b1": (15, 1, _overrides(15, 300.0 * q)),
+        "n15_b20": (15, 20, _overrides(15, 300.0)),    # the mission's batch: Set II, seeds 0..19
+        "n15_b1000": (15, 1000, _overrides(15, 60.0 * q)),
+        "set1_b20": (15, 20, ["+experiment=set1", f"timing.duration={180.0 * q}"]),
+        "threshold_b20": (15, 20, [*THRESHOLD, f"timing.duration={180.0 * q}"]),
+        "n1000": (1000, 1, _overrides(1000, 100.0 * q)),
+        "n10000": (10000, 1, _overrides(10000, 40.0 * q)),
+    }
+
+
+def side_by_side(old: Path, repeat: int, q: float) -> dict:
+    """Every throughput case with the forage (and conf/) of checkout ``old`` and with this one's,
+    alternated with this checkout's reference (N=15: on the same model, 3 seeds; larger N: the
+    reference of Set II at N=15) and ``old``'s. Per case: each side's best rate as a ratio to
+    the reference, new / old of the best rates, and the median and range of new / old pair by
+    pair (the runs of one alternation, seconds apart); a case ``old`` cannot run has no old side."""
+    out: dict = {"old": str(old), "cases": {}}
+    for name, (robots, batch, overrides) in throughput_cases(q).items():
+        job = {"overrides": overrides, "seeds": list(range(batch))}
+        jobs = {"old": lambda j=job: _child({"kind": "trial", "jobs": [j]}, old),
+                "new": lambda j=job: _child({"kind": "trial", "jobs": [j]}, REPO)}
+        if robots == 15:
+            ref_job = dict(job, seeds=list(range(min(batch, 3))))
+            jobs["reference"] = lambda j=ref_job: _child({"kind": "trial", "jobs": [j], "reference": True}, REPO)
+            jobs["reference_old"] = lambda j=ref_job: _child({"kind": "trial", "jobs": [j], "reference": True}, old)
+        r = best_of(jobs, repeat)
+        ref = r.get("reference", out["cases"].get("n15_b20", {}).get("runs", {}).get("reference"))
+        row = {"runs": r}
+        for side in ("old", "new"):
+            row[f"{side}_vs_reference"] = _ratio(r[side], ref)
+        row["new_over_old"] = _ratio(r["new"], r["old"])
+        if "error" not in r["old"] and "error" not in r["new"]:
+            pairs = sorted(o / n for o, n in zip(r["old"]["repeats"], r["new"]["repeats"]))   # same robot-steps
+            row["new_over_old_paired"] = statistics.median(pairs)
+            row["paired_range"] = [pairs[0], pairs[-1]]
+        if "reference_old" in r:
+            row["reference_new_over_old"] = _ratio(r["reference"], r["reference_old"])
+        out["cases"][name] = row
+        cells = "  ".join(f"{k} {v:.2f}" if not isinstance(v, list) else f"({v[0]:.2f}-{v[1]:.2f})"
+                          for k, v in row.items() if k != "runs" and v is not None)
+        print(f"  {name:16s} {cells}" + ("" if row["old_vs_reference"] is not None else "  (the old code cannot run it)"),
+              flush=True)
+    return out
+
+
 def _ratio(a, b, key: str = "rate"):
     if a is None or b is None or "error" in a or "error" in b:
         return None
@@ -428,6 +499,9 @@ def main() -> int:
     ap.add_argument("--no-store-scale", action="store_true", help="skip the store at scale (4-7 min on 2 cores)")
     ap.add_argument("--store-scale-only", action="store_true",
                     help="run only the store at scale (bench.json then holds only its results)")
+    ap.add_argument("--side-by-side", metavar="PATH",
+                    help="only time the trial.run rows with the forage of checkout PATH beside this one's "
+                         "(e.g. git worktree add /tmp/old <commit>); writes side_by_side.json")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -435,6 +509,18 @@ def main() -> int:
         return 0
     repeat = 1 if args.quick else args.repeat
     q = 0.1 if args.quick else 1.0
+    if args.side_by_side:
+        load0, t0 = os.getloadavg(), time.perf_counter()
+        print(f"side by side with {args.side_by_side}, best of {repeat}, ratios of rates:", flush=True)
+        doc = side_by_side(Path(args.side_by_side).resolve(), repeat, q)
+        doc["load"] = [load0, os.getloadavg()]
+        print(f"load average {load0[0]:.2f} before, {doc['load'][1][0]:.2f} after; "
+              f"took {time.perf_counter() - t0:.0f} s", flush=True)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "side_by_side.json").write_text(json.dumps(doc, indent=2))
+        failed = [k for k, row in doc["cases"].items() if "error" in row["runs"].get("new", {})]
+        return 1 if failed else 0
     load0 = os.getloadavg()
     t_start = time.perf_counter()
     results: dict = {}
@@ -452,15 +538,8 @@ def main() -> int:
     if core:
         # forage.trial.run, each N=15 case beside the reference on the same model (3 seeds at most),
         # forage and reference alternated.
-        cases = {
-            "n15_b1": (15, 1, 300.0 * q),
-            "n15_b20": (15, 20, 300.0),          # the mission's batch: Set II, seeds 0..19
-            "n15_b1000": (15, 1000, 60.0 * q),
-            "n1000": (1000, 1, 100.0 * q),
-            "n10000": (10000, 1, 40.0 * q),
-        }
-        for name, (robots, batch, duration) in cases.items():
-            job = {"overrides": _overrides(robots, duration), "seeds": list(range(batch))}
+        for name, (robots, batch, overrides) in throughput_cases(q).items():
+            job = {"overrides": overrides, "seeds": list(range(batch))}
             jobs = {name: lambda j=job: _child({"kind": "trial", "jobs": [j]})}
             if robots == 15:
                 ref_job = dict(job, seeds=list(range(min(batch, 3))))
@@ -470,6 +549,9 @@ def main() -> int:
                  "" if robots == 15 else "; vs the reference at N=15")
         ref15 = results["reference_n15_b20"]
         show("reference N=15", ref15, extra=", 3 seeds of Set II")
+        if "error" not in results["threshold_b20"] and "error" not in results["set1_b20"]:
+            print(f"  {'threshold/set1':16s} {results['threshold_b20']['rate'] / results['set1_b20']['rate']:7.3f} "
+                  f"rate, B=20 (the same robot-steps: same N and duration)", flush=True)
 
         # Through the CLI: the mission's sweep and the mixed sweep, each alternated with the
         # reference on the same models (for the mixed sweep: seed 0 of each configuration).
