@@ -10,8 +10,8 @@ Prints a table and writes ``outputs/bench/bench.json``:
 * robot-steps per second of ``forage.trial.run`` for N=15 robots at B=1, 20 and 1000 trials
   (Set II), at B=20 of Set I and of Set I with ``algorithm=threshold`` (step response, learnt
   thresholds; docs/model.md sec. 6), each beside the reference on the same model, and for
-  N=1000 and N=10000 robots in one arena (side and nest radius scaled by sqrt(N/15), objects at the paper's density, 65 on
-  3 m x 3 m), beside the reference's rate at N=15 (the reference is O(N^2) in robots);
+  N=1000 and N=10000 robots in one arena (side and nest radius scaled by sqrt(N/15), objects
+  at the paper's density, 65 on 3 m x 3 m), beside the reference's rate at N=15 (the reference is O(N^2) in robots);
 * the Set II sweep of 20 seeds through the CLI (``python -m forage +experiment=set2 -m
   'seed=range(20)'``: a fresh interpreter, imports and writes included, into a temporary store)
   and the mixed sweep of 600 runs (``+experiment=set1 -m 'seed=range(100)'
