@@ -89,7 +89,7 @@ def _columns(table: str, cols: dict, per_run: dict) -> dict:
     run's value from ``per_run`` repeated on every row."""
     n = len(next(iter(cols.values())))
     out = {}
-    optional = getattr(store, "OPTIONAL", {}).get(table, ())
+    optional = store.OPTIONAL.get(table, ())
     for name, dtype in _fields(table):
         if name in cols:
             out[name] = cols[name]
@@ -115,9 +115,8 @@ def tables(cfg: ForageConfig, model: Model, rec: trial.TrialRecord, run_id: str,
                                           kind=_named(trial.EVENT_KINDS, ev["kind"])), per_run),
         "trajectories": _columns("trajectories", dict(tr, t=tr["step"] * dt, phase=_named(PHASES, tr["phase"])), per_run),
         "objects": _columns("objects", dict(ob, t=ob["step"] * dt, kind=_named(trial.OBJECT_EVENTS, ob["kind"])), per_run),
+        "nest": _columns("nest", dict(ne, t=ne["step"] * dt), per_run),
     }
-    if "nest" in store.SCHEMAS:
-        out["nest"] = _columns("nest", dict(ne, t=ne["step"] * dt), per_run)
     row = dict(
         per_run, config=json.dumps(model_dict(cfg), sort_keys=True), config_hash=run_id,
         schema_version=store.SCHEMA_VERSION, created_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),

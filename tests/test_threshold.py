@@ -11,6 +11,8 @@
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -290,3 +292,51 @@ def test_thresholds_on_another_algorithm_are_named():
     with pytest.raises(ConfigError) as err:
         from_dict(d)
     assert err.value.key == "algorithm.threshold" and "apply only to algorithm=threshold" in err.value.rule
+
+
+# ---------------------------------------------------------------------------------------------
+# From the command line to the store
+
+
+def test_the_threshold_sweep_writes_the_nest_table(forage_cli, tmp_path, quiet):
+    """The issue's command, reduced (3 seeds, 30 s): the runs, their thresholds and the nest
+    table are in the store, and the stored energy is the one recomputed from the stored events;
+    a run of the original algorithm in the same store reads its threshold columns as null."""
+    from forage import store
+
+    root = tmp_path / "store"
+    res = forage_cli("+experiment=set1", "algorithm=threshold", "-m", "seed=range(3)", *SHORT, f"store.root={root}",
+                     cwd=tmp_path)
+    quiet(res, tmp_path)
+    forage_cli("+experiment=set1", "experiment=plain", *SHORT, f"store.root={root}", cwd=tmp_path)
+    runs = store.read(root, "runs").set_index("run_id")
+    nest = store.read(root, "nest")
+    assert sorted(runs.algorithm) == ["original", "threshold", "threshold", "threshold"]
+    assert set(nest.run_id) == set(runs.index)
+    assert list(nest.columns[:8]) == ["run_id", "seed", "step", "t", "energy", "robots_out", "on_floor", "experiment"]
+    robots = store.read(root, "robots")
+    events = store.read(root, "events")
+    for rid, run in runs.iterrows():
+        rb, ev = robots[robots.run_id == rid], events[events.run_id == rid].sort_values("seq")
+        ne = nest[nest.run_id == rid].sort_values("step")
+        if run.algorithm == "original":
+            assert rb.threshold.isna().all() and ev.threshold.isna().all()
+            continue
+        assert rb.threshold.between(0, 4).all() and rb.p1_initial.isna().all()
+        np.testing.assert_array_equal(rb.threshold, rb.threshold_final)          # no learning
+        np.testing.assert_array_equal(ev.threshold.to_numpy(), rb.set_index("robot").threshold[ev.robot].to_numpy())
+        # The energy from the stored events by a plain loop (docs/model.md sec. 6.1).
+        cfg = json.loads(run.config)
+        dt, n = cfg["timing"]["dt"], cfg["swarm"]["robots"]
+        out = spent = delivered = 0
+        energy = {0: 10.0}
+        by_step = ev.groupby("step")
+        kinds = {s: (g.kind.tolist(), g.object_type.tolist()) for s, g in by_step}
+        for t in range(1, int(run.n_steps) + 1):
+            for k, otype in zip(*kinds.get(t, ([], []))):
+                out += (k == "leave") - (k == "arrive")
+                delivered += k == "arrive" and otype > 0
+            spent += dt * (0.005 * (n - out) + 0.02 * out)
+            energy[t] = 10.0 + delivered - spent
+        np.testing.assert_allclose(ne.energy.to_numpy(), [energy[s] for s in ne.step], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ne.t.to_numpy(), ne.step.to_numpy() * dt)

@@ -152,12 +152,17 @@ def test_a_failing_cell_of_a_mixed_batch_fails_alone(configs, tmp_path, monkeypa
         runs.execute(configs(tmp_path / "again"))
 
 
-def test_tables_take_their_columns_from_the_store_schemas(configs, tmp_path):
+def test_tables_take_their_columns_from_the_store_schemas(configs, compose, tmp_path):
     cfg = configs(tmp_path, ("fast",), (0,))[0]
     model = Model.from_config(cfg)
     rec = trial.run(model, [0])[0]
     built = runs.tables(cfg, model, rec, "abc", 0.1, runs.provenance.collect())
     assert set(built) == set(store.TABLES)
+    for t in store.TABLES:   # the optional columns: algorithm=threshold only
+        assert list(built[t]) == [c for c in store.SCHEMAS[t].names if c not in store.OPTIONAL.get(t, ())], t
+    cfg = compose(*SMALL, "algorithm=threshold", f"store.root={tmp_path}")
+    model = Model.from_config(cfg)
+    built = runs.tables(cfg, model, trial.run(model, [0])[0], "abc", 0.1, runs.provenance.collect())
     for t in store.TABLES:
         assert list(built[t]) == store.SCHEMAS[t].names, t
 
