@@ -32,6 +32,17 @@ E (``ENERGY_PER_ITEM``) follows the energy convention of the ARGoS foraging exam
 (argos3-examples, ``experiments/foraging.argos``): a gain of 1000 per item and a cost of 1 per
 walking robot per control step at 10 steps per second, i.e. 100 robot-seconds outside per item;
 forage's control step is the same 0.1 s. net_energy > 0: the items repaid the time spent out.
+
+**The nest's risk of running dry** (``dry_risk``, ``read_dry``). Every run also records the
+nest's energy E (docs/model.md sec. 6; store table ``nest``) at every trajectory sample
+(``record.every``). At a read-out time u the window is the samples with 0 < t <= u, each standing
+for the ``record.every`` seconds that end at it: ``dry_fraction`` is the share of those samples
+with E <= 0 (the share of the window's time the nest is dry, at the resolution of the sampling
+interval), ``first_dry_s`` the time of the first sample with E <= 0 (t = 0 included; NaN: never
+dry up to u; the nest first ran dry in the interval that ends there), ``nest_energy`` E at the window's last sample,
+``sample_s`` the run's sampling interval. This is the nest model's energy, not ``net_energy``:
+with the nest's costs c_r (resting) and c_o (out) per robot-second and e per item,
+E(t) = E0 - c_r N t + e delivered - (c_o - c_r) robot-seconds out (docs/analysis.md).
 """
 from __future__ import annotations
 
@@ -56,6 +67,8 @@ RUN_COLUMNS = ["experiment", "seed", "n_robots", "config"]   # added by ``read``
 STAGE = {"leave": 0, "pickup_success": 1, "timeout": 1, "arrive": 2}
 EVENT_COLUMNS = ["run_id", "robot", "seq", "step", "kind", "object_type"]
 RUNS_COLUMNS = ["run_id", "seed", "config", "n_steps", "dt", "n_robots", "delivered_1", "delivered_2"]
+DRY_COLUMNS = ["run_id", "until", "nest_energy", "dry_fraction", "first_dry_s", "sample_s"]
+NEST_COLUMNS = ["run_id", "t", "energy"]
 
 
 def from_events(events: pd.DataFrame, n_steps: pd.Series, dt: pd.Series,
@@ -240,3 +253,77 @@ def read(root, experiment: str, run_ids: Optional[Sequence[str]] = None,
                          f"arrive events but delivered_1 + delivered_2 = {counted[j]} in the runs table")
     log.debug("efficiency: %d runs of %s read in %d chunk(s)", len(runs), experiment, len(frames))
     return out[COLUMNS + RUN_COLUMNS]
+
+
+def dry_risk(nest: pd.DataFrame, until: Sequence[float]) -> pd.DataFrame:
+    """The nest's risk of running dry in each run's window [0, u] for each read-out time u.
+
+    Args:
+        nest: run_id, t, energy: the samples of the store's ``nest`` table (other columns ignored),
+            each run's including t = 0.
+        until: read-out times (s); a time past a run's last sample is its whole run.
+    Returns:
+        ``DRY_COLUMNS``, runs in order of first appearance, then read-outs in the order of
+        ``until`` (module docstring). A window without a sample after t = 0 has NaN throughout.
+    Raises:
+        ValueError: a non-finite energy or time, a run's sample times not strictly increasing
+            or without t = 0, a negative or non-finite read-out time.
+    """
+    u = np.asarray(until, float).ravel()
+    if not np.isfinite(u).all() or (u < 0).any():
+        raise ValueError(f"until: read-out times must be finite and >= 0, got {list(u)}")
+    d = nest[NEST_COLUMNS].copy()
+    bad = ~(np.isfinite(d["t"].to_numpy(float)) & np.isfinite(d["energy"].to_numpy(float)))
+    if bad.any():
+        r = d[bad].iloc[0]
+        raise ValueError(f"run {r.run_id}: non-finite nest sample (t {r.t}, energy {r.energy})")
+    runs = pd.Index(pd.unique(d["run_id"]))
+    d["_run"] = runs.get_indexer(d["run_id"])
+    d = d.sort_values(["_run", "t"], kind="stable")
+    by = d.groupby("_run", sort=True)
+    step = by["t"].diff()
+    broken = (step <= 0) | (step.isna() & (d["t"] != 0))
+    if broken.any():
+        raise ValueError(f"run {d.loc[broken.idxmax(), 'run_id']}: nest sample times must start at 0 and increase strictly")
+    sample_s = step.groupby(d["_run"]).median().reindex(range(len(runs)))
+    d["dry"] = d["energy"] <= 0
+    frames = []
+    for k, ui in enumerate(u):
+        w = d[(d["t"] > 0) & (d["t"] <= ui + 1e-9)].groupby("_run", sort=True)
+        frames.append(pd.DataFrame({
+            "run_id": runs, "until": ui, "_run": np.arange(len(runs)), "_k": k,
+            "nest_energy": w["energy"].last().reindex(range(len(runs))).to_numpy(),
+            "dry_fraction": w["dry"].mean().reindex(range(len(runs))).to_numpy(float),
+            "first_dry_s": d[d["dry"] & (d["t"] <= ui + 1e-9)].groupby("_run")["t"].min().reindex(range(len(runs))).to_numpy(),
+            "sample_s": sample_s.to_numpy()}))
+    if not frames:
+        return pd.DataFrame(columns=DRY_COLUMNS)
+    out = pd.concat(frames, ignore_index=True).sort_values(["_run", "_k"], kind="stable")
+    return out[DRY_COLUMNS].reset_index(drop=True)
+
+
+def read_dry(root, experiment: str, run_ids: Sequence[str], until: Sequence[float], chunk: int = 500) -> pd.DataFrame:
+    """``dry_risk`` of the given runs of an experiment, from the store's ``nest`` table (strict
+    reads, ``chunk`` runs at a time).
+
+    Raises:
+        MissingData: the store raises ``store.StoreError`` (no ``nest`` table, a corrupt or
+            incomplete run), or a run has no nest samples (made before the nest's energy was
+            recorded: delete and rerun it).
+    """
+    wanted = list(dict.fromkeys(run_ids))
+    frames = []
+    for i in range(0, len(wanted), chunk):
+        part = wanted[i:i + chunk]
+        try:
+            nest = store.read(root, "nest", filters=[("experiment", "==", experiment), ("run_id", "in", part)],
+                              columns=NEST_COLUMNS, strict=True)
+        except store.StoreError as e:
+            raise MissingData(f"the nest's energy of experiment '{experiment}' in {root}: {e}") from e
+        missing = sorted(set(part) - set(nest["run_id"]))
+        if missing:
+            raise MissingData(f"store {root}: run(s) {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''} of "
+                              f"experiment '{experiment}' have no nest samples (made before the nest's energy was "
+                              f"recorded?): delete and rerun them")
+        frames.append(dry_risk(nest, until))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=DRY_COLUMNS)

@@ -18,8 +18,8 @@ import pandas as pd
 from ...analyses import efficiency
 from ...base import cli, files, paths, plotting
 from ...base.compose import compose
-from .design import CELL, EXPERIMENT, N_ROBOTS, SEEDS, SELECTION_SEEDS, SPAN, SPEEDS, SUPPLIES, Design
-from .gain import gain, select, settle_times, table
+from .design import CELL, EXPERIMENT, N_ROBOTS, SEEDS, SELECTION_SEEDS, SPAN, SPEEDS, SUPPLIES, THRESHOLDS, Design
+from .gain import dry, gain, select, settle_times, table
 from .section import plot_efficiency, plot_map, section, supply_order, tidy
 
 log = logging.getLogger(__name__)
@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 def run(root: str, seeds: int = SEEDS, selection_seeds: int = SELECTION_SEEDS, n_robots=N_ROBOTS, speeds=SPEEDS,
         supplies=SUPPLIES, unit: Optional[float] = None, n_jobs: Optional[int] = None,
         energy_per_item: float = efficiency.ENERGY_PER_ITEM) -> dict:
-    """Stage 1 (adaptive rules, p_initial, the grid on held-out seeds), the selection of the best
+    """Stage 1 (adaptive rules, response thresholds, p_initial, the grid on held-out seeds), the selection of the best
     fixed P1 from the store, stage 2 (the best P1 on the scored seeds). Complete runs are skipped."""
     from forage import runs
     from forage.config import from_dict
@@ -46,7 +46,7 @@ def run(root: str, seeds: int = SEEDS, selection_seeds: int = SELECTION_SEEDS, n
 
 
 def analyse(root, out, energy_per_item: float = efficiency.ENERGY_PER_ITEM, seed: int = 0) -> dict:
-    """efficiency.parquet, gain.parquet, the figures and section.md in ``<out>/adaptation``."""
+    """efficiency.parquet, gain.parquet, dry.parquet, the figures and section.md in ``<out>/adaptation``."""
     d = paths.adaptation_dir(out)
     start = time.perf_counter()
     eff = table(root, energy_per_item)
@@ -55,12 +55,17 @@ def analyse(root, out, energy_per_item: float = efficiency.ENERGY_PER_ITEM, seed
     g = gain(eff, p_initial, seed=seed, best=best)
     settle = settle_times(root, eff)
     g = g.merge(settle[CELL + ["settle_s"]], on=CELL, how="left")
-    written = {"efficiency": files.write_parquet(eff, d / "efficiency.parquet"), "gain": files.write_parquet(g, d / "gain.parquet")}
+    dry_ = dry(eff, best, p_initial)
+    written = {"efficiency": files.write_parquet(eff, d / "efficiency.parquet"), "gain": files.write_parquet(g, d / "gain.parquet"),
+               "dry": files.write_parquet(dry_, d / "dry.parquet")}
     t = tidy(eff, best, p_initial)
-    written["efficiency_figure"] = plotting.save(plot_efficiency(t, "efficiency", SPAN), d / "efficiency.png")
-    written["net_energy_figure"] = plotting.save(plot_efficiency(t, "net_energy", SPAN), d / "net_energy.png")
+    for metric in ("efficiency", "net_energy", "dry_fraction"):
+        name = {"dry_fraction": "dry"}.get(metric, metric)
+        written[f"{name}_figure"] = plotting.save(plot_efficiency(t, metric, SPAN), d / f"{name}.png")
     written["map"] = plotting.save(plot_map(g, supply_order(eff)), d / "map.png")
-    written["section"] = files.write_text(d / "section.md", section(g, settle, eff["duration"].max() / SPAN))
+    for name in THRESHOLDS:
+        written[f"map_{name}"] = plotting.save(plot_map(g, supply_order(eff), name), d / f"map_{name}.png")
+    written["section"] = files.write_text(d / "section.md", section(g, settle, eff["duration"].max() / SPAN, dry_))
     log.info("adaptation: %d rows analysed into %s in %.1f s", len(eff), d, time.perf_counter() - start)
     return written
 

@@ -11,6 +11,9 @@ crowding and scarcity (docs/analysis.md, "When adaptation pays"):
 - supply (``SUPPLIES``): the paper's respawn, and ``supply=rate`` at 0.01, 0.05 and 0.25 objects
   per second per type from an empty floor (``supply.initial=0``), scarce to plentiful;
 - allocations: ``vdr`` (Algorithm 1) and ``constant`` on the scored seeds 0..``--seeds``-1;
+  the response thresholds of ``algorithm=threshold`` (``THRESHOLDS``, composed by Hydra as a group
+  choice with the model's defaults: ``threshold_step``, ``threshold_sigmoid``, and
+  ``threshold_learn``, the sigmoid response with learning) on the same seeds;
   ``fixed`` at every P1 of ``P1_GRID`` (p_initial = 0.04 among them) on ``--selection-seeds``
   held-out seeds (``SELECTION_SEED`` on), and on the scored seeds at p_initial and at the best
   P1 of each cell and read-out, chosen on the held-out seeds (stage 2 of ``run``);
@@ -48,6 +51,12 @@ SUPPLIES = (("respawn", None), ("rate", 0.01), ("rate", 0.05), ("rate", 0.25))  
 # p_initial) and 0.5 s between them.
 P1_GRID = (0.0, 0.00005, 0.0002, 0.001, 0.005, 0.02, 0.04, 0.2, 1.0)
 ADAPTIVE = ("vdr", "constant")
+# algorithm=threshold (docs/model.md sec. 6), the model's defaults but for these overrides. Learning
+# goes with the sigmoid response, as in Theraulaz et al. (1998), whose rule forage implements: it
+# differs from threshold_sigmoid by learning alone (docs/analysis.md, "When adaptation pays").
+THRESHOLDS = {"threshold_step": {"response": "step", "learn": False},
+              "threshold_sigmoid": {"response": "sigmoid", "learn": False},
+              "threshold_learn": {"response": "sigmoid", "learn": True}}
 FACTORS = (1, 5)                          # read-outs, in multiples of the paper's duration
 SPAN = max(FACTORS)
 SELECTION_SEED = 1000                     # held-out seeds SELECTION_SEED, +1, ...: never scored
@@ -56,11 +65,14 @@ BOOTSTRAP = 2000
 CELL = ["supply", "supply_rate", "n_robots", "speed", "duration"]
 # (allocation, baseline) pairs of gain.parquet, each on both metrics.
 COMPARISONS = (("vdr", "fixed_p_initial"), ("vdr", "best_fixed"), ("constant", "fixed_p_initial"),
-               ("constant", "best_fixed"), ("fixed_p_initial", "best_fixed"))
+               ("constant", "best_fixed"), ("fixed_p_initial", "best_fixed")) + tuple(
+    (t, b) for t in THRESHOLDS for b in ("best_fixed", "vdr"))
 METRICS = {"efficiency": "ratio", "net_energy": "difference"}
 COLUMNS = ["run_id", "experiment", "t", "factor", "supply", "supply_rate", "n_robots", "speed", "duration", "rule",
            "p1_fixed", "seed", "role", "delivered", "robot_seconds_out", "robot_seconds_searching",
-           "robot_seconds_returning", "efficiency", "net_energy", "energy_per_item"]
+           "robot_seconds_returning", "efficiency", "net_energy", "energy_per_item",
+           # The nest's energy (analyses.efficiency.dry_risk), added with algorithm=threshold.
+           "nest_energy", "dry_fraction", "first_dry_s", "nest_sample_s"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -76,7 +88,8 @@ def _config(base: dict, root: str, n: int, speed: float, supply, rule: str, p1: 
     if name == "rate":
         d["supply"] = {"name": "rate", "rate": rate, "initial": 0}
     lv = d["algorithm"]["leave"]
-    lv["rule"] = rule
+    if rule not in THRESHOLDS:      # a threshold config has no P1: composed as it is
+        lv["rule"] = rule
     if p1 is not None:
         # A fixed P1 outside the VDR's bounds widens them (the fixed rule never reads them), so
         # P1 = p_initial is exactly Set I's config with rule=fixed.
@@ -95,6 +108,7 @@ class Design:
                  n_robots: Sequence[int] = N_ROBOTS, speeds: Sequence[float] = SPEEDS, supplies=SUPPLIES,
                  grid: Sequence[float] = P1_GRID, unit: Optional[float] = None):
         self.base = compose(EXPERIMENT)
+        self.bases = {name: _compose_threshold(choice) for name, choice in THRESHOLDS.items()}
         self.unit = float(unit) if unit is not None else self.base["timing"]["duration"] / SPAN
         self.root, self.seeds, self.selection = str(root), range(seeds), range(SELECTION_SEED, SELECTION_SEED + selection_seeds)
         self.n_robots, self.speeds, self.supplies, self.grid = list(n_robots), list(speeds), list(supplies), list(grid)
@@ -107,13 +121,15 @@ class Design:
 
     def _make(self, cell, rule, p1, seeds):
         n, v, s = cell
-        return [_config(self.base, self.root, n, v, s, rule, p1, seed, self.unit) for seed in seeds]
+        base = self.bases.get(rule, self.base)
+        return [_config(base, self.root, n, v, s, rule, p1, seed, self.unit) for seed in seeds]
 
     def stage1(self) -> list[dict]:
-        """Adaptive rules and fixed P1 = p_initial on the scored seeds; the grid on the held-out ones."""
+        """Adaptive rules, response thresholds and fixed P1 = p_initial on the scored seeds; the grid
+        on the held-out ones."""
         out = []
         for cell in self.cells():
-            for rule in ADAPTIVE:
+            for rule in ADAPTIVE + tuple(THRESHOLDS):
                 out += self._make(cell, rule, None, self.seeds)
             out += self._make(cell, "fixed", self.p_initial, self.seeds)
             for p1 in self.grid:
@@ -142,3 +158,24 @@ def cell_rows(frame: pd.DataFrame, key: dict) -> pd.Series:
         else:
             m &= np.isclose(frame[k].astype(float), float(v))
     return m
+
+
+def _compose_threshold(choice: dict) -> dict:
+    """The study's config with ``algorithm=threshold`` and ``choice`` (``THRESHOLDS``) as Hydra
+    composes them on the command line (``base.compose.compose`` takes an experiment name only)."""
+    overrides = [f"algorithm.threshold.{k}={str(v).lower()}" for k, v in choice.items()]
+    import forage.__main__  # noqa: F401  (registers the schema forage_schema with Hydra)
+    from hydra import compose as hydra_compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+        cfg = hydra_compose("config", overrides=[f"+experiment={EXPERIMENT}", "algorithm=threshold", *overrides])
+        return OmegaConf.to_container(cfg, resolve=True)
+
+
+def threshold_allocation(th: dict) -> str:
+    """The name in ``THRESHOLDS`` of a stored ``algorithm.threshold``; ValueError for any other."""
+    for name, choice in THRESHOLDS.items():
+        if all(th.get(k) == v for k, v in choice.items()):
+            return name
+    raise ValueError(f"algorithm.threshold {th} is none of the study's allocations {list(THRESHOLDS)}")

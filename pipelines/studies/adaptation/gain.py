@@ -1,6 +1,7 @@
 """The adaptation study from the store: the efficiency table (``analyses.efficiency`` at each
-read-out), the best fixed P1 of each cell (chosen on the held-out seeds), the gains of each
-allocation against the baselines and how long the VDR takes to settle."""
+read-out, with the nest's risk of running dry), the best fixed P1 of each cell (chosen on the
+held-out seeds), the gains of each allocation against the baselines, the dry risk per allocation
+(``dry``) and how long the VDR takes to settle."""
 from __future__ import annotations
 
 import json
@@ -19,7 +20,7 @@ from ...base.load import MissingData
 from ...stats import bootstrap, pvalues
 from ...stats.pvalues import ALPHA
 from .design import (ADAPTIVE, BOOTSTRAP, CELL, COLUMNS, COMPARISONS, EXPERIMENT, FACTORS, METRICS, SELECTION_SEED,
-                     SPAN, cell_rows)
+                     SPAN, THRESHOLDS, cell_rows, threshold_allocation)
 
 
 def _labels(config: str) -> dict:
@@ -29,13 +30,16 @@ def _labels(config: str) -> dict:
     if isinstance(rate, list):
         rate = rate[0] if rate[0] == rate[1] else math.nan
     lv = c["algorithm"]["leave"]
+    # algorithm=threshold has no P1 (its leave block is the experiment's, unread): its allocation.
+    rule = threshold_allocation(c["algorithm"]["threshold"]) if c["algorithm"]["name"] == "threshold" else lv["rule"]
     return {"supply": sp["name"], "supply_rate": None if rate is None else float(rate),
-            "speed": float(c["robot"]["speed"]), "duration": float(c["timing"]["duration"]), "rule": lv["rule"],
-            "p1_fixed": float(lv["p_initial"]) if lv["rule"] == "fixed" else math.nan}
+            "speed": float(c["robot"]["speed"]), "duration": float(c["timing"]["duration"]), "rule": rule,
+            "p1_fixed": float(lv["p_initial"]) if rule == "fixed" else math.nan}
 
 
 def table(root, energy_per_item: float = efficiency.ENERGY_PER_ITEM, run_ids=None) -> pd.DataFrame:
-    """``COLUMNS``: one row per run of the experiment and read-out (1x and 5x the paper's duration)."""
+    """``COLUMNS``: one row per run of the experiment and read-out (1x and 5x the paper's duration),
+    the nest's dry risk in the window up to the read-out (``efficiency.dry_risk``) included."""
     filters = [("experiment", "==", EXPERIMENT)] + ([("run_id", "in", list(run_ids))] if run_ids is not None else [])
     try:
         runs = store.read(root, "runs", filters=filters, columns=["run_id", "config"], strict=True)
@@ -48,9 +52,12 @@ def table(root, energy_per_item: float = efficiency.ENERGY_PER_ITEM, run_ids=Non
     frames = []
     for duration, ids in labels.groupby("duration").groups.items():
         until = [duration * f / SPAN for f in FACTORS]
-        frames.append(efficiency.read(root, EXPERIMENT, list(ids), until=until, energy_per_item=energy_per_item))
+        e = efficiency.read(root, EXPERIMENT, list(ids), until=until, energy_per_item=energy_per_item)
+        dry = efficiency.read_dry(root, EXPERIMENT, list(ids), until).rename(columns={"sample_s": "nest_sample_s"})
+        e["factor"] = (e["t"] * SPAN / duration).round().astype(np.int64)
+        dry["factor"] = (dry.pop("until") * SPAN / duration).round().astype(np.int64)
+        frames.append(e.merge(dry, on=["run_id", "factor"], how="left", validate="one_to_one"))
     eff = pd.concat(frames, ignore_index=True).drop(columns=["config"]).merge(labels, left_on="run_id", right_index=True)
-    eff["factor"] = (eff["t"] * SPAN / eff["duration"]).round().astype(np.int64)
     eff["role"] = np.where(eff["seed"] >= SELECTION_SEED, "selection", "scored")
     eff["experiment"] = EXPERIMENT
     return eff[COLUMNS].sort_values(["supply", "supply_rate", "speed", "n_robots", "rule", "p1_fixed", "seed", "t"],
@@ -95,7 +102,8 @@ def _allocations(g: pd.DataFrame, best_p1: float, p_initial: float) -> dict:
     fixed = scored[scored["rule"] == "fixed"]
     return {"vdr": scored[scored["rule"] == "vdr"], "constant": scored[scored["rule"] == "constant"],
             "fixed_p_initial": fixed[np.isclose(fixed["p1_fixed"], p_initial)],
-            "best_fixed": fixed[np.isclose(fixed["p1_fixed"], best_p1)]}
+            "best_fixed": fixed[np.isclose(fixed["p1_fixed"], best_p1)],
+            **{name: scored[scored["rule"] == name] for name in THRESHOLDS}}
 
 
 def scored(eff: pd.DataFrame, best: pd.DataFrame, p_initial: float):
@@ -151,10 +159,29 @@ def gain(eff: pd.DataFrame, p_initial: float, seed: int = 0, alpha: float = ALPH
             out[f"{c}_verdict"] = np.where(sig & up, "higher", np.where(sig, "lower", "no difference"))
     # How much of the gap between the default fixed P1 and the best one a rule closes, in net energy.
     gap = out["net_energy_best_fixed"] - out["net_energy_fixed_p_initial"]
-    for a_name in ADAPTIVE:
+    for a_name in ADAPTIVE + tuple(THRESHOLDS):
         closed = (out[f"net_energy_{a_name}"] - out["net_energy_fixed_p_initial"]) / gap
         out[f"{a_name}_gap_closed"] = closed.where(gap > 0)
     return out
+
+
+DRY = ["runs", "dry_fraction_mean", "ever_dry_share", "first_dry_median_s", "nest_energy_mean", "nest_sample_s"]
+
+
+def dry(eff: pd.DataFrame, best: pd.DataFrame, p_initial: float) -> pd.DataFrame:
+    """The nest's risk of running dry per cell, read-out and allocation (the scored runs of
+    ``scored``). Columns: CELL, factor, allocation, ``DRY``: the mean over the runs of the share of
+    the window dry, the share of the runs (seeds) ever dry in it, the median first time dry over
+    the runs that ran dry (NaN: none did), the mean nest energy at the read-out, the sampling
+    interval (the resolution of all of them)."""
+    rows = []
+    for key, _, alloc in scored(eff, best, p_initial):
+        for name, a in alloc.items():
+            rows.append(dict(zip(CELL + ["factor"], key), allocation=name, runs=len(a),
+                             dry_fraction_mean=a["dry_fraction"].mean(), ever_dry_share=a["first_dry_s"].notna().mean(),
+                             first_dry_median_s=a["first_dry_s"].median(), nest_energy_mean=a["nest_energy"].mean(),
+                             nest_sample_s=a["nest_sample_s"].max()))
+    return pd.DataFrame(rows, columns=CELL + ["factor", "allocation"] + DRY)
 
 
 def settle_time(t, p, band: float = 0.1) -> tuple[float, float, float]:

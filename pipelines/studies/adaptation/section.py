@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 
 from ...stats.pvalues import ALPHA
-from .design import ADAPTIVE, BOOTSTRAP, COMPARISONS, METRICS
+from .design import ADAPTIVE, BOOTSTRAP, COMPARISONS, METRICS, THRESHOLDS
 from .gain import scored
 
 
@@ -20,7 +20,7 @@ def supply_order(eff: pd.DataFrame) -> list[str]:
 
 
 def tidy(eff: pd.DataFrame, best: pd.DataFrame, p_initial: float) -> pd.DataFrame:
-    """The scored runs of the four allocations, one row per run and read-out, labelled."""
+    """The scored runs of every allocation (``gain.scored``), one row per run and read-out, labelled."""
     parts = [a.assign(allocation=name.replace("_", " "))
              for _, _, alloc in scored(eff, best, p_initial) for name, a in alloc.items()]
     out = pd.concat(parts, ignore_index=True)
@@ -48,21 +48,22 @@ def plot_efficiency(t: pd.DataFrame, metric: str, factor: int):
         ax.minorticks_off()
     grid.set_titles("{row_name} m/s, {col_name}")
     grid.set_axis_labels("robots N (3 m arena)", {"efficiency": "items per robot-second out",
-                                                  "net_energy": "net energy (robot-seconds)"}[metric])
+                                                  "net_energy": "net energy (robot-seconds)",
+                                                  "dry_fraction": "share of the run the nest is dry"}[metric])
     grid.figure.suptitle(f"{metric.replace('_', ' ')} at {factor}x the paper's duration; grey band: best fixed P1 "
                          f"(held-out selection), mean and 95 % CI over runs", y=1.03)
     return grid.figure
 
 
-def plot_map(gain_: pd.DataFrame, order: list[str]):
-    """vdr / best fixed efficiency ratio and net-energy verdict over N x supply, per speed and read-out."""
+def plot_map(gain_: pd.DataFrame, order: list[str], allocation: str = "vdr"):
+    """``allocation`` / best fixed efficiency ratio and net-energy verdict over N x supply, per speed and read-out."""
     import matplotlib.pyplot as plt
     import seaborn as sns
 
     d = gain_.assign(supply_label=[supply_label(s, r) for s, r in zip(gain_["supply"], gain_["supply_rate"])])
-    c = "vdr_vs_best_fixed_efficiency"
+    c = f"{allocation}_vs_best_fixed_efficiency"
     mark = {"higher": "+", "lower": "-", "no difference": ""}
-    d["text"] = [f"{r:.2f}{mark[v]}" for r, v in zip(d[f"{c}_ratio"], d["vdr_vs_best_fixed_net_energy_verdict"])]
+    d["text"] = [f"{r:.2f}{mark[v]}" for r, v in zip(d[f"{c}_ratio"], d[f"{allocation}_vs_best_fixed_net_energy_verdict"])]
 
     def heat(data, **kw):
         m = data.pivot(index="supply_label", columns="n_robots", values=f"{c}_ratio").reindex(order)
@@ -74,7 +75,7 @@ def plot_map(gain_: pd.DataFrame, order: list[str]):
     grid.map_dataframe(heat)
     grid.set_titles("read at {row_name}x the paper's duration, {col_name} m/s")
     grid.set_axis_labels("robots N", "supply")
-    grid.figure.suptitle("efficiency of vdr / best fixed P1 (colour, number); net energy of vdr against the best "
+    grid.figure.suptitle(f"efficiency of {allocation} / best fixed P1 (colour, number); net energy of {allocation} against the best "
                          "fixed P1: + higher, - lower (Holm-adjusted Mann-Whitney, alpha 0.05); blank: the best fixed P1 is 0 "
                        "(no robot out, efficiency undefined)", y=1.05, fontsize=9)
     return grid.figure
@@ -90,11 +91,37 @@ def _where(rows: pd.DataFrame) -> str:
 
 
 NAMES = {"vdr": "the VDR", "constant": "the constant-delta rule", "fixed_p_initial": "fixed P1 = p_initial",
-         "best_fixed": "the best fixed P1"}
+         "best_fixed": "the best fixed P1", "threshold_step": "the step threshold (threshold_step)",
+         "threshold_sigmoid": "the sigmoid threshold (threshold_sigmoid)",
+         "threshold_learn": "the learnt sigmoid threshold (threshold_learn)"}
 
 
-def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float) -> str:
-    """Markdown of "When adaptation pays": one computed sentence per comparison and metric."""
+def dry_table(dry_: pd.DataFrame, paper_duration: float) -> list[str]:
+    """Markdown lines: the nest's risk of running dry per allocation and read-out, over the cells."""
+    every = dry_["nest_sample_s"].max()
+    lines = ["### The nest's risk of running dry", "",
+             f"The nest's energy E (docs/model.md sec. 6, the model's default costs) in every run, from the store's "
+             f"`nest` table, sampled every {every:g} s (`record.every`): the resolution of the share of the window "
+             f"with E <= 0 and of the first time E <= 0 (it fell to 0 in the {every:g} s before). Per allocation "
+             "and read-out, over the cells: the mean share of the window dry, the share of the runs that ever run "
+             "dry, the median over the cells of the median first time dry (over the runs that ran dry), the cells "
+             "where more than half the runs run dry.", "",
+             "| allocation | read-out | share of the window dry | runs ever dry | median first time dry (s) | "
+             "cells mostly dry |", "|---|---|---|---|---|---|"]
+    order = {name: i for i, name in enumerate(NAMES)}
+    d = dry_.assign(o=dry_["allocation"].map(order)).sort_values(["o", "factor"])
+    for (name, f), g in d.groupby(["allocation", "factor"], sort=False):
+        ever = (g["ever_dry_share"] * g["runs"]).sum() / g["runs"].sum()
+        first = g["first_dry_median_s"].median()
+        lines.append(f"| {name} | {f}x ({f * paper_duration:g} s) | {g['dry_fraction_mean'].mean():.2f} | "
+                     f"{100 * ever:.0f} % | {'never' if np.isnan(first) else f'{first:.0f}'} | "
+                     f"{int((g['ever_dry_share'] > 0.5).sum())} of {len(g)} |")
+    return lines + [""]
+
+
+def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float, dry_: pd.DataFrame) -> str:
+    """Markdown of "When adaptation pays": one computed sentence per comparison and metric, and the
+    table of the nest's risk of running dry (``dry_table`` of ``gain.dry``)."""
     d = gain_.assign(supply_label=[supply_label(s, r) for s, r in zip(gain_["supply"], gain_["supply_rate"])])
     n_cells = d.groupby("factor").size().max()
     lines = ["## When adaptation pays", "",
@@ -117,7 +144,7 @@ def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float) ->
                              f"{len(hi)} of {len(g)} cells, lower in {len(lo)}, no detectable difference in "
                              f"{len(g) - len(hi) - len(lo)} ({how} of the means from {est.min():.3g} to {est.max():.3g}, "
                              f"median {est.median():.3g}). Higher: {_where(hi)}. Lower: {_where(lo)}.")
-        for a_name in ADAPTIVE:
+        for a_name in ADAPTIVE + tuple(THRESHOLDS):
             closed = g[f"{a_name}_gap_closed"].dropna()
             if len(closed):
                 lines.append(f"- Of the gap in net energy between fixed P1 = p_initial and the best fixed P1, "
@@ -136,7 +163,11 @@ def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float) ->
                   f"from its final level) after a median of {s['settle_s'].median():.0f} s over the cells (range "
                   f"{s['settle_s'].min():.0f}-{s['settle_s'].max():.0f} s; the paper's duration is {paper_duration:g} s); "
                   f"it never settles within the run in {settle['settle_s'].isna().sum()} cells.", ""]
+    lines += dry_table(dry_, paper_duration)
     lines += ["![efficiency against N](../adaptation/efficiency.png)", "",
               "![net energy against N](../adaptation/net_energy.png)", "",
+              "![the nest's dry share against N](../adaptation/dry.png)", "",
               "![vdr / best fixed over N x supply](../adaptation/map.png)", ""]
+    for name in THRESHOLDS:
+        lines += [f"![{name} / best fixed over N x supply](../adaptation/map_{name}.png)", ""]
     return "\n".join(lines) + "\n"
