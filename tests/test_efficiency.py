@@ -1,11 +1,13 @@
 """pipelines.efficiency: robot-seconds searching and returning, deliveries, efficiency, per run and read-out."""
+import math
 import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from forage import runs, store
+from forage import runs, store, trial
+from forage.config import Model
 from pipelines.analyses import efficiency
 from pipelines.base.load import MissingData
 
@@ -210,3 +212,95 @@ def test_a_runs_table_that_disagrees_with_the_events_is_an_error(small_store, mo
     with pytest.raises(ValueError, match="delivered_1 \\+ delivered_2"):
         efficiency.read(small_store, "set1")
     assert len(efficiency.read(small_store, "set1", until=[30.0])) == 2   # only the full duration is checked
+
+
+# ---------------------------------------------------------------------------------------------
+# The nest's risk of running dry
+
+
+def _nest(rows):
+    """A hand-made nest table: (run_id, t, energy)."""
+    return pd.DataFrame(rows, columns=["run_id", "t", "energy"]).assign(robots_out=0)   # a column to ignore
+
+
+def test_dry_risk_of_a_hand_made_nest_table():
+    nest = _nest([("b", 0, 5.0), ("b", 10, -1.0), ("b", 20, 2.0), ("b", 30, 0.0), ("b", 40, 0.5),
+                  ("a", 20, 1.0), ("a", 0, 10.0), ("a", 10, 4.0),            # out of order: sorted by t
+                  ("c", 0, 0.0), ("c", 10, 1.0)])                              # dry at the start
+    got = efficiency.dry_risk(nest, [25.0, 40.0, 5.0, 1000.0])
+    assert list(got.columns) == efficiency.DRY_COLUMNS
+    assert got["run_id"].tolist() == ["b"] * 4 + ["a"] * 4 + ["c"] * 4         # first appearance, then read-outs
+    b = got[got["run_id"] == "b"].set_index("until")
+    # Window (0, 25]: samples 10 and 20, one dry; (0, 40]: 10, 20, 30, 40, two dry (E = 0 counts).
+    assert b["dry_fraction"].tolist()[:2] == [0.5, 0.5] and b.loc[1000.0, "dry_fraction"] == 0.5
+    assert b.loc[25.0, "first_dry_s"] == 10.0 and b.loc[25.0, "nest_energy"] == 2.0 and b.loc[40.0, "nest_energy"] == 0.5
+    assert np.isnan(b.loc[5.0, "dry_fraction"]) and np.isnan(b.loc[5.0, "nest_energy"])   # no sample after t = 0
+    assert (got["sample_s"] == 10.0).all()
+    a = got[got["run_id"] == "a"].set_index("until")
+    assert (a["dry_fraction"].dropna() == 0).all() and a["first_dry_s"].isna().all() and a.loc[1000.0, "nest_energy"] == 1.0
+    c = got[got["run_id"] == "c"].set_index("until")
+    assert (c["first_dry_s"] == 0.0).all() and c.loc[40.0, "dry_fraction"] == 0.0    # dry at t = 0, not after
+    assert efficiency.dry_risk(nest.iloc[:0], [10.0]).empty
+
+
+@pytest.mark.parametrize("rows, match", [
+    ([("a", 0, 1.0), ("a", 10, np.nan)], "non-finite"),
+    ([("a", 10, 1.0), ("a", 20, 1.0)], "start at 0"),
+    ([("a", 0, 1.0), ("a", 10, 1.0), ("a", 10, 0.0)], "increase strictly"),
+])
+def test_a_bad_nest_table_is_refused(rows, match):
+    with pytest.raises(ValueError, match=match):
+        efficiency.dry_risk(_nest(rows), [10.0])
+    with pytest.raises(ValueError, match="until"):
+        efficiency.dry_risk(_nest([("a", 0, 1.0)]), [np.inf])
+
+
+def nest_from_events(events: pd.DataFrame, n_robots: int, n_steps: int, dt: float, nest, every: int) -> list:
+    """The obvious version of the nest's energy: a plain loop over the steps, robots out from the
+    leave and arrive events (a robot leaving at step a and arriving at b is out at the end of
+    steps a..b-1), deliveries from the arrive events carrying an object, the configured costs.
+    Returns (t, E) at steps 0, every, 2 every, ..."""
+    change = np.zeros(n_steps + 2, np.int64)
+    items = np.zeros(n_steps + 2, np.int64)
+    for step, kind, otype in zip(events["step"], events["kind"], events["object_type"]):
+        if kind == "leave":
+            change[step] += 1
+        elif kind == "arrive":
+            change[step] -= 1
+            items[step] += otype > 0
+    energy, out, samples = nest.energy_initial, 0, [(0.0, nest.energy_initial)]
+    for s in range(1, n_steps + 1):
+        out += change[s]
+        energy += nest.energy_per_item * items[s] - dt * (nest.cost_resting * (n_robots - out) + nest.cost_out * out)
+        if s % every == 0:
+            samples.append((s * dt, energy))
+    return samples
+
+
+def _dry_loop(samples, until):
+    """The dry share and first time dry by a loop over the (t, E) samples."""
+    window = [(t, e) for t, e in samples if 0 < t <= until + 1e-9]
+    first = next((t for t, e in samples if t <= until + 1e-9 and e <= 0), math.nan)
+    return sum(e <= 0 for _, e in window) / len(window), first
+
+
+@pytest.mark.parametrize("overrides", [("algorithm=threshold",), ("algorithm=threshold", "algorithm.threshold.response=sigmoid",
+                                                                  "algorithm.threshold.learn=true"), ()])
+def test_the_dry_risk_agrees_with_the_event_log_and_the_configured_costs(compose, overrides):
+    # 40 robots in Set I for 120 s: the nest runs dry within the run at the model's default costs.
+    cfg = compose("+experiment=set1", *overrides, "swarm.robots=40", "timing.duration=120", "record.every=2.0")
+    model = Model.from_config(cfg)
+    dt, every = cfg.timing.dt, model.record_every
+    ever = []
+    for rec in trial.run(model, [0, 1]):
+        ev = pd.DataFrame(rec.events).assign(kind=lambda d: np.asarray(trial.EVENT_KINDS)[d["kind"]])
+        nest = pd.DataFrame(rec.nest).assign(run_id="r", t=lambda d: d["step"] * dt)
+        want = nest_from_events(ev, 40, rec.n_steps, dt, cfg.nest, every)
+        np.testing.assert_allclose(nest["energy"], [e for _, e in want], rtol=0, atol=1e-9)
+        got = efficiency.dry_risk(nest, [30.0, 61.0, 120.0])
+        for r in got.itertuples():
+            frac, first = _dry_loop(want, r.until)
+            assert r.dry_fraction == pytest.approx(frac) and r.sample_s == pytest.approx(every * dt)
+            assert (math.isnan(first) and math.isnan(r.first_dry_s)) or r.first_dry_s == pytest.approx(first)
+        ever.append(got["first_dry_s"].notna().any())
+    assert any(ever)      # the case the test is for: the nest runs dry
