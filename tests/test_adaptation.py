@@ -1,17 +1,19 @@
 """The adaptation study (pipelines.adaptation): the design, the held-out choice of the best fixed
 P1, efficiency recomputed from the event log by an independent loop, gains and the report section."""
 import math
+from dataclasses import asdict
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from forage import store
-from forage.config import config_hash, from_dict
+from forage.config import NestConfig, ThresholdConfig, config_hash, from_dict
 from pipelines.base import compose, nested
 from pipelines.report import page
 from pipelines.studies.adaptation import cli, design, gain, section
 from pipelines.stats import pvalues
+from test_efficiency import _dry_loop, nest_from_events   # the obvious nest energy, from the event log
 from test_efficiency import _loop as obvious_loop  # the independent loop over the event log
 
 UNIT = 20.0         # read-out unit of the reduced runs (s): they last 5 x UNIT
@@ -24,7 +26,7 @@ def test_design_holds_the_arena_fixed_and_scores_on_other_seeds_than_it_selects_
     set1 = compose.compose("set1")
     runs = d.stage1()
     cells = len(design.N_ROBOTS) * len(design.SPEEDS) * len(design.SUPPLIES)
-    per_cell = 3 * design.SEEDS + len(design.P1_GRID) * design.SELECTION_SEEDS
+    per_cell = (3 + len(design.THRESHOLDS)) * design.SEEDS + len(design.P1_GRID) * design.SELECTION_SEEDS
     assert len(runs) == cells * per_cell
     assert {c["arena"]["side"] for c in runs} == {3.0} and {tuple(c["swarm"]["objects"]) for c in runs} == {(30, 35)}
     assert {c["swarm"]["robots"] for c in runs} == set(design.N_ROBOTS)
@@ -44,6 +46,26 @@ def test_design_holds_the_arena_fixed_and_scores_on_other_seeds_than_it_selects_
     assert config_hash(from_dict(c)) == config_hash(from_dict(ref))
     for c in runs[:: max(1, len(runs) // 200)]:
         from_dict(c)       # every config validates
+    # The response thresholds: the model's defaults but the response and learning, on the scored
+    # seeds, and otherwise the VDR's config of the same cell and seed.
+    th = [c for c in runs if c["algorithm"]["name"] == "threshold"]
+    assert len(th) == cells * len(design.THRESHOLDS) * design.SEEDS and max(c["seed"] for c in th) < design.SELECTION_SEED
+    defaults = asdict(ThresholdConfig())
+    for name, choice in design.THRESHOLDS.items():
+        mine = [c for c in th if design.threshold_allocation(c["algorithm"]["threshold"]) == name]
+        assert len(mine) == cells * design.SEEDS
+        assert all(c["algorithm"]["threshold"] == {**defaults, **choice} for c in mine)
+    assert {design.threshold_allocation(c["algorithm"]["threshold"]) for c in th} == set(design.THRESHOLDS)
+    assert design.THRESHOLDS["threshold_learn"] == {"response": "sigmoid", "learn": True}
+    assert all(c["nest"] == asdict(NestConfig()) for c in runs)     # the model's default nest, every run
+    key = lambda c: (c["swarm"]["robots"], c["robot"]["speed"], str(c["supply"]), c["seed"])
+    vdr = {key(c): c for c in runs
+           if c["algorithm"]["name"] != "threshold" and c["algorithm"]["leave"]["rule"] == "vdr"}
+    for c in th[:: 97]:
+        twin = vdr[key(c)]
+        assert {k: v for k, v in c.items() if k != "algorithm"} == {k: v for k, v in twin.items() if k != "algorithm"}
+    with pytest.raises(ValueError, match="none of the study's allocations"):
+        design.threshold_allocation({**defaults, "response": "pkg.mod:fn"})
 
 
 def test_the_best_fixed_p1_is_chosen_on_the_held_out_seeds_only():
@@ -68,7 +90,6 @@ def reduced(tmp_path_factory):
     return root, out
 
 
-@pytest.mark.slow
 def test_efficiency_table_recomputed_from_the_event_log(reduced):
     root, out = reduced
     eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
@@ -95,9 +116,42 @@ def test_efficiency_table_recomputed_from_the_event_log(reduced):
     # The rate supply starts empty: fewer deliveries at 1x than under respawn, on average.
     one = eff[eff["factor"] == 1].groupby("supply")["delivered"].mean()
     assert one["rate"] < one["respawn"]
+    assert set(eff["rule"]) == {"vdr", "constant", "fixed", *design.THRESHOLDS}
+    assert (eff.groupby("rule")["seed"].max().drop("fixed") < design.SELECTION_SEED).all()
 
 
-@pytest.mark.slow
+def test_the_dry_risk_recomputed_from_the_event_log_and_the_configured_costs(reduced):
+    root, out = reduced
+    eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
+    assert eff[["nest_energy", "dry_fraction", "nest_sample_s"]].notna().all().all() and (eff["nest_sample_s"] == 10.0).all()
+    runs = store.read(root, "runs", filters=[("experiment", "==", "adaptation")]).set_index("run_id")
+    ev = store.read(root, "events", filters=[("experiment", "==", "adaptation"), ("kind", "in", ["leave", "arrive"])])
+    nest = NestConfig()                     # the study runs the model's default nest
+    sample = pd.concat([eff[eff["rule"].isin(design.THRESHOLDS)].groupby(["rule", "supply", "factor"]).head(2),
+                        eff[eff["rule"] == "vdr"].groupby(["supply", "factor"]).head(1),
+                        eff[eff["first_dry_s"].notna()].head(3)])
+    assert sample["first_dry_s"].notna().any()          # the case the check is for: a nest that ran dry
+    for r in sample.itertuples():
+        run = runs.loc[r.run_id]
+        every = round(10.0 / run["dt"])
+        want = nest_from_events(ev[ev["run_id"] == r.run_id], int(run["n_robots"]), int(run["n_steps"]), float(run["dt"]),
+                                nest, every)
+        frac, first = _dry_loop(want, r.t)
+        assert r.dry_fraction == pytest.approx(frac), r.run_id
+        assert (math.isnan(first) and math.isnan(r.first_dry_s)) or r.first_dry_s == pytest.approx(first)
+        assert r.nest_energy == pytest.approx([e for t, e in want if t <= r.t + 1e-9][-1], abs=1e-9)
+    # docs/analysis.md: the nest's energy is the study's metric at E = e / (c_o - c_r), shifted by
+    # the cost of resting, E(t) = E0 - c_r N t + e delivered - (c_o - c_r) (robot-seconds out +
+    # dt x robots out at t: the nest charges a robot out from the step it leaves in).
+    nt = store.read(root, "nest", filters=[("experiment", "==", "adaptation")], columns=["run_id", "t", "robots_out"])
+    e = eff.merge(nt, on=["run_id", "t"], how="left", validate="one_to_one")
+    assert e["robots_out"].notna().all()
+    dc = nest.cost_out - nest.cost_resting
+    want = (nest.energy_initial - nest.cost_resting * e["n_robots"] * e["t"] + nest.energy_per_item * e["delivered"]
+            - dc * (e["robot_seconds_out"] + 0.1 * e["robots_out"]))
+    np.testing.assert_allclose(e["nest_energy"], want, atol=1e-6)
+
+
 def test_gain_table_is_computed_from_the_efficiency_table(reduced):
     root, out = reduced
     eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
@@ -118,6 +172,15 @@ def test_gain_table_is_computed_from_the_efficiency_table(reduced):
                             abs_tol=1e-9)
         if not math.isnan(got):
             assert r.vdr_vs_best_fixed_efficiency_low <= got <= r.vdr_vs_best_fixed_efficiency_high
+        for name in design.THRESHOLDS:
+            th = scored[scored["rule"] == name]
+            assert getattr(r, f"runs_{name}") == 3 and set(th["seed"]) == {0, 1, 2}
+            for base, runs_ in (("vdr", vdr), ("best_fixed", best)):
+                c = f"{name}_vs_{base}_net_energy"
+                assert math.isclose(getattr(r, f"{c}_difference"), th["net_energy"].mean() - runs_["net_energy"].mean(),
+                                    abs_tol=1e-9)
+                assert getattr(r, f"{c}_low") <= getattr(r, f"{c}_difference") <= getattr(r, f"{c}_high")
+                assert getattr(r, f"{c}_verdict") in {"higher", "lower", "no difference"}
     for f, gf in g.groupby("factor"):
         np.testing.assert_allclose(gf["vdr_vs_best_fixed_net_energy_p_holm"],
                                    pvalues.holm(gf["vdr_vs_best_fixed_net_energy_p"].to_numpy()))
@@ -126,7 +189,6 @@ def test_gain_table_is_computed_from_the_efficiency_table(reduced):
     assert set(g["vdr_vs_best_fixed_net_energy_verdict"]) <= {"higher", "lower", "no difference"}
 
 
-@pytest.mark.slow
 def test_section_and_report_show_the_study(reduced, tmp_path):
     root, out = reduced
     md = (out / "adaptation" / "section.md").read_text()
@@ -138,6 +200,25 @@ def test_section_and_report_show_the_study(reduced, tmp_path):
     g = pd.read_parquet(out / "adaptation" / "gain.parquet")
     n_hi = int((g[g["factor"] == 5]["vdr_vs_best_fixed_net_energy_verdict"] == "higher").sum())
     assert f"the VDR against the best fixed P1, net energy: higher in {n_hi} of 4 cells" in md
+    for name in design.THRESHOLDS:
+        assert f"{section.NAMES[name]} against the best fixed P1, net energy" in md
+        assert f"{section.NAMES[name]} against the VDR, efficiency" in md
+        assert (out / "adaptation" / f"map_{name}.png").stat().st_size > 10_000
+        n_lo = int((g[g["factor"] == 5][f"{name}_vs_vdr_net_energy_verdict"] == "lower").sum())
+        assert f"{section.NAMES[name]} against the VDR, net energy: higher in " in md and f"lower in {n_lo}," in md
+    assert (out / "adaptation" / "dry.png").stat().st_size > 10_000
+    # The dry table: per allocation and read-out, from the efficiency table's scored runs.
+    eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
+    dry = pd.read_parquet(out / "adaptation" / "dry.parquet")
+    assert set(dry["allocation"]) == {"vdr", "constant", "fixed_p_initial", "best_fixed", *design.THRESHOLDS}
+    assert len(dry) == 7 * len(g) and (dry["runs"] == 3).all()
+    assert "### The nest's risk of running dry" in md and "sampled every 10 s" in md
+    for name in design.THRESHOLDS:
+        for f in (1, 5):
+            runs_ = eff[(eff["rule"] == name) & (eff["factor"] == f)]
+            share = runs_.groupby(["supply", "n_robots"])["dry_fraction"].mean().mean()
+            ever = runs_["first_dry_s"].notna().mean()
+            assert f"| {name} | {f}x ({f * UNIT:g} s) | {share:.2f} | {100 * ever:.0f} % |" in md
     assert page.adaptation_section(out) == md
     assert page.adaptation_section(tmp_path) == page.NO_ADAPTATION
 
@@ -146,7 +227,9 @@ def test_verdicts_find_a_real_difference_and_none_where_there_is_none():
     rng = np.random.default_rng(0)
     rows = []
     for n, shift in ((5, 300.0), (10, 0.0)):
-        for rule, p1, mu in (("vdr", None, 1000 + shift), ("constant", None, 1000.0), ("fixed", 0.04, 1000.0)):
+        for rule, p1, mu in (("vdr", None, 1000 + shift), ("constant", None, 1000.0), ("fixed", 0.04, 1000.0),
+                             ("threshold_step", None, 1000 - shift), ("threshold_sigmoid", None, 1000.0),
+                             ("threshold_learn", None, 1000 + shift)):
             for seed in range(20):
                 v = rng.normal(mu, 50)
                 rows.append({"supply": "respawn", "supply_rate": None, "n_robots": n, "speed": 0.1, "duration": 100.0,
@@ -161,6 +244,12 @@ def test_verdicts_find_a_real_difference_and_none_where_there_is_none():
     assert g.loc[10, "vdr_vs_best_fixed_net_energy_verdict"] == "no difference"
     assert g.loc[5, "fixed_p_initial_vs_best_fixed_net_energy_difference"] == 0.0
     assert g["vdr_gap_closed"].isna().all()          # the best fixed P1 is p_initial: no gap to close
+    assert g.loc[5, "threshold_step_vs_best_fixed_net_energy_verdict"] == "lower"
+    assert g.loc[5, "threshold_step_vs_vdr_net_energy_verdict"] == "lower"
+    assert g.loc[5, "threshold_learn_vs_best_fixed_net_energy_verdict"] == "higher"
+    assert g.loc[5, "threshold_learn_vs_vdr_net_energy_verdict"] == "no difference"
+    assert (g.loc[10, [f"{t}_vs_{b}_net_energy_verdict" for t in design.THRESHOLDS for b in ("vdr", "best_fixed")]]
+            == "no difference").all()
 
 
 def test_a_rejected_config_writes_nothing(tmp_path, capsys):

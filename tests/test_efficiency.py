@@ -304,3 +304,20 @@ def test_the_dry_risk_agrees_with_the_event_log_and_the_configured_costs(compose
             assert (math.isnan(first) and math.isnan(r.first_dry_s)) or r.first_dry_s == pytest.approx(first)
         ever.append(got["first_dry_s"].notna().any())
     assert any(ever)      # the case the test is for: the nest runs dry
+
+
+def test_read_dry_is_dry_risk_of_the_stores_nest_table(small_store, tmp_path):
+    ids = store.read(small_store, "runs", filters=[("experiment", "==", "set2")])["run_id"].tolist()
+    nest = store.read(small_store, "nest", filters=[("experiment", "==", "set2")])
+    got = efficiency.read_dry(small_store, "set2", ids, [30.0, 60.0], chunk=1)
+    want = efficiency.dry_risk(nest[nest["run_id"].isin(ids)], [30.0, 60.0])
+    pd.testing.assert_frame_equal(got.sort_values(["run_id", "until"]).reset_index(drop=True),
+                                  want.sort_values(["run_id", "until"]).reset_index(drop=True))
+    assert set(got["run_id"]) == set(ids) and got["nest_energy"].notna().all()
+    # A run whose nest file is gone: the strict read refuses it.
+    broken = tmp_path / "broken"
+    shutil.copytree(small_store, broken)
+    for f in (broken / "nest" / "experiment=set2").glob("*.parquet"):
+        f.unlink()
+    with pytest.raises(MissingData, match="nest"):
+        efficiency.read_dry(broken, "set2", ids, [60.0])
