@@ -1,4 +1,4 @@
-"""When does adaptation pay? The VDR against the best fixed allocation, with crowding and object supply (beyond the paper).
+"""When does adaptation pay? The VDR and response thresholds against the best fixed allocation, with crowding and object supply (beyond the paper).
 
     python -m pipelines.adaptation run --store outputs/store [--seeds 20] [--selection-seeds 3]
     python -m pipelines.adaptation analyse --store outputs/store [--out outputs] [--energy-per-item 100]

@@ -123,7 +123,7 @@ def gain(eff: pd.DataFrame, p_initial: float, seed: int = 0, alpha: float = ALPH
     the means with a run-bootstrap 95 % interval, a two-sided Mann-Whitney p, its Holm adjustment
     across the cells (family: comparison, metric, read-out) and the verdict: 'higher', 'lower'
     (adjusted p < alpha, by the sign of the difference of the means) or 'no difference'; and per
-    adaptive rule ``<rule>_gap_closed``: (its net energy - fixed p_initial's) / (best fixed's - fixed
+    adaptive rule and threshold allocation ``<rule>_gap_closed``: (its net energy - fixed p_initial's) / (best fixed's - fixed
     p_initial's), the share of the gap to the best fixed P1 it closes (null where there is no gap).
     ``best``: ``select(eff)``, computed here if not given."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 16]))
