@@ -502,7 +502,8 @@ def _validate_algorithm(cfg: ForageConfig) -> None:
         _resolve("algorithm.assign", alg.assign, rules.get_assignment)
     elif alg.pickup is not None:
         raise ConfigError("algorithm.pickup", "<set>", "pick-up probabilities apply only to algorithm=modified "
-                          "(select it with algorithm=modified or +experiment=set2)")
+                          "(select it with algorithm=modified or +experiment=set2"
+                          + ("; Set II's environment with thresholds: add algorithm.pickup=null)" if alg.name == "threshold" else ")"))
     elif alg.assign != AlgorithmConfig.assign:
         raise ConfigError("algorithm.assign", alg.assign, "the type assignment applies only to the modified algorithm "
                           "(select it with algorithm=modified or +experiment=set2)")

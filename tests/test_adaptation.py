@@ -20,8 +20,6 @@ UNIT = 20.0         # read-out unit of the reduced runs (s): they last 5 x UNIT
 REDUCED = ["--n-robots", "2", "10", "--speeds", "0.1", "--supplies", "respawn", "rate:0.1",
            "--seeds", "3", "--selection-seeds", "2", "--paper-duration", str(UNIT), "--n-jobs", "1"]
 
-# The store's nest table lands from another branch (store-nest); until then the tests reading it skip.
-NEEDS_NEST = pytest.mark.skipif("nest" not in store.TABLES, reason="the store has no nest table yet")
 
 
 def test_design_holds_the_arena_fixed_and_scores_on_other_seeds_than_it_selects_on():
@@ -93,7 +91,6 @@ def reduced(tmp_path_factory):
     return root, out
 
 
-@NEEDS_NEST
 def test_efficiency_table_recomputed_from_the_event_log(reduced):
     root, out = reduced
     eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
@@ -124,7 +121,6 @@ def test_efficiency_table_recomputed_from_the_event_log(reduced):
     assert (eff.groupby("rule")["seed"].max().drop("fixed") < design.SELECTION_SEED).all()
 
 
-@NEEDS_NEST
 def test_the_dry_risk_recomputed_from_the_event_log_and_the_configured_costs(reduced):
     root, out = reduced
     eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
@@ -157,7 +153,6 @@ def test_the_dry_risk_recomputed_from_the_event_log_and_the_configured_costs(red
     np.testing.assert_allclose(e["nest_energy"], want, atol=1e-6)
 
 
-@NEEDS_NEST
 def test_gain_table_is_computed_from_the_efficiency_table(reduced):
     root, out = reduced
     eff = pd.read_parquet(out / "adaptation" / "efficiency.parquet")
@@ -195,7 +190,6 @@ def test_gain_table_is_computed_from_the_efficiency_table(reduced):
     assert set(g["vdr_vs_best_fixed_net_energy_verdict"]) <= {"higher", "lower", "no difference"}
 
 
-@NEEDS_NEST
 def test_section_and_report_show_the_study(reduced, tmp_path):
     root, out = reduced
     md = (out / "adaptation" / "section.md").read_text()

@@ -11,8 +11,6 @@ from forage.config import Model
 from pipelines.analyses import efficiency
 from pipelines.base.load import MissingData
 
-# The store's nest table lands from another branch (store-nest); until then the tests reading it skip.
-NEEDS_NEST = pytest.mark.skipif("nest" not in store.TABLES, reason="the store has no nest table yet")
 
 
 def _events(rows):
@@ -309,7 +307,6 @@ def test_the_dry_risk_agrees_with_the_event_log_and_the_configured_costs(compose
     assert any(ever)      # the case the test is for: the nest runs dry
 
 
-@NEEDS_NEST
 def test_read_dry_is_dry_risk_of_the_stores_nest_table(small_store, tmp_path):
     ids = store.read(small_store, "runs", filters=[("experiment", "==", "set2")])["run_id"].tolist()
     nest = store.read(small_store, "nest", filters=[("experiment", "==", "set2")])

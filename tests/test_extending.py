@@ -146,7 +146,7 @@ def test_the_leave_policy_example_runs_and_replays(policy_guide, tmp_path, forag
     argv = [a if not a.startswith("store.root=") else f"store.root={root}" for a in argv[3:]]
     forage_cli(*argv, "timing.duration=60", "record.every=0.1", cwd=tmp_path)
     runs = store.read(root, "runs")
-    assert len(runs) == 4 and set(runs.experiment) == {"quorum"} and set(runs.algorithm) == {"threshold"}
+    assert len(runs) == 4 and set(runs.experiment) == {"set1"} and set(runs.algorithm) == {"threshold"}
     checked, left = _decisions_replayed(root, my_policies.quorum)
     assert left > 10 and checked > 10 * left
     # The quorum is not the plain step response: replayed with it, some decision differs.

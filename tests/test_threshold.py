@@ -301,17 +301,22 @@ def test_thresholds_on_another_algorithm_are_named():
 def test_the_threshold_sweep_writes_the_nest_table(forage_cli, tmp_path, quiet):
     """The issue's command, reduced (3 seeds, 30 s): the runs, their thresholds and the nest
     table are in the store, and the stored energy is the one recomputed from the stored events;
-    a run of the original algorithm in the same store reads its threshold columns as null."""
+    a run of the modified algorithm in the same store reads its threshold columns as null; Set II's
+    environment runs with thresholds once its pick-up probabilities are dropped."""
     from forage import store
 
     root = tmp_path / "store"
     res = forage_cli("+experiment=set1", "algorithm=threshold", "-m", "seed=range(3)", *SHORT, f"store.root={root}",
                      cwd=tmp_path)
     quiet(res, tmp_path)
-    forage_cli("+experiment=set1", "experiment=plain", *SHORT, f"store.root={root}", cwd=tmp_path)
+    forage_cli("+experiment=set2", *SHORT, f"store.root={root}", cwd=tmp_path)
+    bad = forage_cli("+experiment=set2", "algorithm=threshold", *SHORT, f"store.root={root}", cwd=tmp_path, check=False)
+    assert bad.returncode == 2 and "algorithm.pickup=null" in bad.stderr
+    forage_cli("+experiment=set2", "algorithm=threshold", "algorithm.pickup=null", "timing.duration=30",
+               "timing.search_time=10", f"store.root={root}", cwd=tmp_path)
     runs = store.read(root, "runs").set_index("run_id")
     nest = store.read(root, "nest")
-    assert sorted(runs.algorithm) == ["original", "threshold", "threshold", "threshold"]
+    assert sorted(runs.algorithm) == ["modified", "threshold", "threshold", "threshold", "threshold"]
     assert set(nest.run_id) == set(runs.index)
     assert list(nest.columns[:8]) == ["run_id", "seed", "step", "t", "energy", "robots_out", "on_floor", "experiment"]
     robots = store.read(root, "robots")
@@ -319,7 +324,7 @@ def test_the_threshold_sweep_writes_the_nest_table(forage_cli, tmp_path, quiet):
     for rid, run in runs.iterrows():
         rb, ev = robots[robots.run_id == rid], events[events.run_id == rid].sort_values("seq")
         ne = nest[nest.run_id == rid].sort_values("step")
-        if run.algorithm == "original":
+        if run.algorithm == "modified":
             assert rb.threshold.isna().all() and ev.threshold.isna().all()
             continue
         assert rb.threshold.between(0, 4).all() and rb.p1_initial.isna().all()
@@ -328,6 +333,7 @@ def test_the_threshold_sweep_writes_the_nest_table(forage_cli, tmp_path, quiet):
         # The energy from the stored events by a plain loop (docs/model.md sec. 6.1).
         cfg = json.loads(run.config)
         dt, n = cfg["timing"]["dt"], cfg["swarm"]["robots"]
+        assert n == 15
         out = spent = delivered = 0
         energy = {0: 10.0}
         by_step = ev.groupby("step")

@@ -160,7 +160,7 @@ def test_tables_take_their_columns_from_the_store_schemas(configs, compose, tmp_
     assert set(built) == set(store.TABLES)
     for t in store.TABLES:   # the optional columns: algorithm=threshold only
         assert list(built[t]) == [c for c in store.SCHEMAS[t].names if c not in store.OPTIONAL.get(t, ())], t
-    cfg = compose(*SMALL, "algorithm=threshold", f"store.root={tmp_path}")
+    cfg = compose(*SMALL, "algorithm=threshold", "algorithm.pickup=null", f"store.root={tmp_path}")
     model = Model.from_config(cfg)
     built = runs.tables(cfg, model, trial.run(model, [0])[0], "abc", 0.1, runs.provenance.collect())
     for t in store.TABLES:
