@@ -55,7 +55,7 @@ baselines: install ## learning rules vs baselines over N = 5..40, $(SEEDS) seeds
 	$(BIN)/python -m pipelines.baselines run --store $(STORE) --seeds $(SEEDS)
 	$(BIN)/python -m pipelines.baselines analyse --store $(STORE) --out $(OUT)/baselines
 
-adaptation: sweeps ## when adaptation pays: VDR and response thresholds vs the best fixed P1 over N = 2..80, 4 supplies, 2 speeds, $(SEEDS) seeds (~23 min on 2 cores, extrapolated: docs/analysis.md)
+adaptation: sweeps ## when adaptation pays: VDR and response thresholds vs the best fixed P1 over N = 2..80, 4 supplies, 2 speeds, $(SEEDS) seeds (~21 min on 2 cores)
 	$(BIN)/python -m pipelines.adaptation run --store $(STORE) --seeds $(SEEDS)
 	$(BIN)/python -m pipelines.adaptation analyse --store $(STORE) --out $(OUT)
 	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)

@@ -227,6 +227,8 @@ def test_learnt_thresholds_follow_time_out_and_time_resting(compose):
                 th = min(hi, max(lo, th + (-xi if phase[t, i] != RESTING else phi) * dt))
                 hit_bounds |= {b for b, v in (("lo", lo), ("hi", hi)) if th == v}
                 assert theta[t, i] == pytest.approx(th, abs=1e-9)
+            # policies.replay_thresholds: the simulator's values, bit for bit.
+            assert policies.replay_thresholds(theta[0, i], phase[1:, i] != RESTING, dt, xi, phi, lo, hi) == theta[1:, i].tolist()
     assert hit_bounds == {"lo", "hi"}
 
 
