@@ -30,7 +30,7 @@ import numpy as np
 
 from . import neighbours, policies
 from .arena import Arena
-from .state import RESTING, RETURNING, SEARCHING, NestState, Objects, Swarm
+from .state import RESTING, RETURNING, SEARCHING, Objects, Swarm
 
 # Event kinds, in the order they are resolved within a step.
 LEAVE, PICKUP_SUCCESS, PICKUP_FAILURE, TIMEOUT, ARRIVE = range(5)
@@ -116,7 +116,7 @@ class World:
     delivered: np.ndarray        # (B, 2) int64 deliveries per trial and type
     trial: np.ndarray            # (K,) trial of each robot row
     kind_flat: np.ndarray        # (B*M,) type of each object row
-    nest: NestState = None       # robots out and energy used, per trial (docs/model.md sec. 6)
+    spent: np.ndarray = None     # (B,) energy the robots of each trial have used (docs/model.md sec. 6)
 
 
 class Contacts(NamedTuple):
@@ -172,7 +172,7 @@ def leave(par: Params, st: Swarm, world: World, t: int, u_leave, u_type):
 
 def nest_energy(par: Params, world: World) -> np.ndarray:
     """docs/model.md sec. 6: (B,) E = E0 + energy per item x deliveries - energy used."""
-    return par.nest.energy_initial + par.nest.per_item * world.delivered.sum(axis=1) - world.nest.spent
+    return par.nest.energy_initial + par.nest.per_item * world.delivered.sum(axis=1) - world.spent
 
 
 def respond(par: Params, st: Swarm, world: World, t: int, u_leave):
@@ -192,7 +192,7 @@ def respond(par: Params, st: Swarm, world: World, t: int, u_leave):
     robot = policies.Robot(threshold=st.threshold[ri], capability=st.capability[ri], trips=st.trips[ri],
                            successes=st.successes[ri], failures=st.failures[ri])
     nest = policies.Nest(energy=energy, stimulus=policies.stimulus(energy, th.reference[ri]),
-                         robots_out=world.nest.out[b], delivered=world.delivered.sum(axis=1)[b],
+                         robots_out=st.robots_out()[b], delivered=world.delivered.sum(axis=1)[b],
                          n_robots=np.full(ri.size, st.n_robots), time=(t - 1) * th.dt[ri])
     go = np.asarray(th.policy(robot, nest, u_leave[ri], th.steepness[ri]))
     if go.shape != ri.shape or go.dtype != bool:
@@ -650,17 +650,13 @@ def _put(par: Params, st: Swarm, world: World, step: int, bs, js):
         st.clear_until[near] = np.minimum(st.clear_until[near], step)
 
 
-def nest(par: Params, st: Swarm, world: World, left, arrived) -> None:
-    """Beyond the paper (docs/model.md sec. 6): the robots out of each nest after this step's
-    leaves and arrivals, the energy its robots used in the step (``cost_resting`` per resting
-    robot, ``cost_out`` per robot out, per second) and, under algorithm=threshold with
-    learning, every threshold (Theraulaz et al. 1998: ``policies.learn``)."""
-    out = world.nest.out
-    if left.size:
-        np.add.at(out, world.trial[left], 1)
-    if arrived.size:
-        np.subtract.at(out, world.trial[arrived], 1)
-    world.nest.spent += par.nest.dt_resting * (st.n_robots - out) + par.nest.dt_out * out
+def nest(par: Params, st: Swarm, world: World) -> None:
+    """Beyond the paper (docs/model.md sec. 6): the energy the robots of each nest used in this
+    step, with the phases after its leaves and arrivals (``cost_resting`` per resting robot,
+    ``cost_out`` per robot out, per second) and, under algorithm=threshold with learning, every
+    threshold (Theraulaz et al. 1998: ``policies.learn``)."""
+    out = st.robots_out()
+    world.spent += par.nest.dt_resting * (st.n_robots - out) + par.nest.dt_out * out
     th = par.threshold
     if th is not None and th.learn:
         st.threshold = policies.learn(st.threshold, st.phase != RESTING, th.dt, th.xi, th.phi, th.lo, th.hi)
@@ -702,4 +698,4 @@ def step(par: Params, st: Swarm, world: World, t: int, u) -> None:
             deliver(par, st, world, t, world.trial[ai[d]], aobj[d].astype(np.int64))   # Sec. III-A
     if u.supply is not None:
         appear(par, st, world, t, u.supply)                             # supply=rate (docs/model.md)
-    nest(par, st, world, left, ai)                                      # docs/model.md sec. 6
+    nest(par, st, world)                                                # docs/model.md sec. 6

@@ -52,6 +52,10 @@ class Swarm:
     clear_until: np.ndarray
     robot_clear_until: np.ndarray
 
+    def robots_out(self) -> np.ndarray:
+        """(B,) robots of each trial out of the nest (searching or returning)."""
+        return (self.phase != RESTING).reshape(self.n_trials, self.n_robots).sum(axis=1)
+
     @property
     def x(self):
         return self.xy[0]
@@ -96,11 +100,3 @@ class Objects:
     kind: np.ndarray       # (M,) int8 type 1 or 2, the same in every trial
     on_floor: np.ndarray   # (B, M) bool (False while carried)
 
-
-@dataclass
-class NestState:
-    """The nest of each of the B trials (docs/model.md sec. 6). Its energy is
-    ``E0 + per_item * delivered - spent`` (``phases.nest_energy``)."""
-
-    out: np.ndarray        # (B,) int64 robots out of the nest (searching or returning)
-    spent: np.ndarray      # (B,) float energy the robots have used so far

@@ -32,7 +32,7 @@ from .arena import Arena
 from .config import Model
 from .phases import (ARRIVE, EVENT_KINDS, LEAVE, OBJECT_EVENTS, PICKED, PICKUP_FAILURE,  # noqa: F401
                      PICKUP_SUCCESS, PLACED, TIMEOUT, NestParams, Params, RuleParams, ThresholdParams, World)
-from .state import RESTING, NestState, Objects, Swarm
+from .state import RESTING, Objects, Swarm
 
 # Columns of the per-step uniform draws.
 U_LEAVE, U_TYPE, U_NOISE, U_BOUNCE, U_PICK = range(5)
@@ -377,9 +377,8 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
     if m0.threshold:
         threshold = np.concatenate([rng.uniform(*m.cfg.algorithm.threshold.range, size=N)
                                     for rng, m in zip(streams.policy, models)])
-    p1 = np.repeat([float(m.cfg.algorithm.leave.p_initial) for m in models], N)
-    if m0.threshold:
-        p1 = np.full(K, np.nan)   # no P1: the robots respond to the nest (docs/model.md sec. 6)
+    # No P1 under algorithm=threshold: the robots respond to the nest (docs/model.md sec. 6).
+    p1 = np.repeat([np.nan if m.threshold else float(m.cfg.algorithm.leave.p_initial) for m in models], N)
     if m0.modified:
         pobj = np.repeat(np.array([m.pobj_initial for m in models], float), N, axis=0)
     else:
@@ -459,7 +458,7 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
         robots=neighbours.robot_search(B, N, par.r_robot, par.step_len),
         pools=[_FloorPools(a, g, margin) for a, g in zip(arenas, streams.respawn)],
         log=log, delivered=np.zeros((B, 2), np.int64), trial=np.arange(B * N) // N, kind_flat=np.tile(objs.kind, B),
-        nest=NestState(out=np.zeros(B, np.int64), spent=np.zeros(B)),
+        spent=np.zeros(B),
     )
 
 
@@ -505,7 +504,7 @@ def run(model, seeds: Sequence[int], block: int = 128,
         if m0.threshold:
             traj["threshold"][i] = st.threshold
         nest["energy"][i] = phases.nest_energy(par, world)
-        nest["robots_out"][i] = world.nest.out
+        nest["robots_out"][i] = st.robots_out()
         nest["on_floor"][i] = objs.on_floor.sum(axis=1)
 
     record(0, 0)

@@ -14,11 +14,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from forage import policies, trial
 from forage.config import ConfigError, Model, config_hash, from_dict, model_dict
 from forage.state import RESTING
+from test_efficiency import nest_from_events   # the obvious nest energy: a plain loop over the event log
 
 KINDS = {name: i for i, name in enumerate(trial.EVENT_KINDS)}
 SHORT = ("timing.duration=30", "timing.search_time=10")
@@ -90,35 +92,19 @@ def test_response_probability_edges():
 
 
 def recompute_nest(model: Model, rec):
-    """(energy, robots out, objects on the floor) at the end of every step 0..T, by a plain
-    loop over the event and object logs: a robot leaving at step a and arriving at step b is
-    out at the end of steps a..b-1; a delivery at step b adds its energy at step b."""
-    cfg, N, T = model.cfg, model.n_robots, model.n_steps
-    dt, nest = cfg.timing.dt, cfg.nest
-    ev, ob = rec.events, rec.objects
-    change = np.zeros(T + 1, int)
-    delivered = np.zeros(T + 1, int)
-    for kind, step, otype in zip(ev["kind"], ev["step"], ev["object_type"]):
-        if kind == KINDS["leave"]:
-            change[step] += 1
-        elif kind == KINDS["arrive"]:
-            change[step] -= 1
-            delivered[step] += otype > 0
-    floor_change = np.zeros(T + 1, int)
-    for kind, step in zip(ob["kind"], ob["step"]):
-        floor_change[step] += 1 if kind == trial.PLACED else -1
-    energy, out_now, spent, items, floor = [], 0, 0.0, 0, 0
-    outs, floors = [], []
-    for t in range(T + 1):
-        out_now += change[t]
-        items += delivered[t]
-        floor += floor_change[t]
-        if t > 0:
-            spent += dt * (nest.cost_resting * (N - out_now) + nest.cost_out * out_now)
-        energy.append(nest.energy_initial + nest.energy_per_item * items - spent)
-        outs.append(out_now)
-        floors.append(floor)
-    return np.array(energy), np.array(outs), np.array(floors)
+    """(energy, robots out, objects on the floor) at the end of every step 0..T from the event and
+    object logs: the energy by the plain loop of tests/test_efficiency.py (``nest_from_events``),
+    a robot leaving at step a and arriving at step b out at the end of steps a..b-1, the floor
+    from the placements and pick-ups."""
+    T = model.n_steps
+    ev = pd.DataFrame(rec.events).assign(kind=lambda d: np.asarray(trial.EVENT_KINDS)[d["kind"]])
+    energy = [e for _, e in nest_from_events(ev, model.n_robots, T, model.cfg.timing.dt, model.cfg.nest, 1)]
+    change, floor_change = np.zeros(T + 1, int), np.zeros(T + 1, int)
+    np.add.at(change, ev["step"][ev["kind"] == "leave"], 1)
+    np.add.at(change, ev["step"][ev["kind"] == "arrive"], -1)
+    ob = rec.objects
+    np.add.at(floor_change, ob["step"], np.where(ob["kind"] == trial.PLACED, 1, -1))
+    return np.array(energy), np.cumsum(change), np.cumsum(floor_change)
 
 
 @pytest.mark.parametrize("overrides", [
@@ -333,18 +319,9 @@ def test_the_threshold_sweep_writes_the_nest_table(forage_cli, tmp_path, quiet):
         np.testing.assert_array_equal(rb.threshold, rb.threshold_final)          # no learning
         np.testing.assert_array_equal(ev.threshold.to_numpy(), rb.set_index("robot").threshold[ev.robot].to_numpy())
         # The energy from the stored events by a plain loop (docs/model.md sec. 6.1).
-        cfg = json.loads(run.config)
-        dt, n = cfg["timing"]["dt"], cfg["swarm"]["robots"]
-        assert n == 15
-        out = spent = delivered = 0
-        energy = {0: 10.0}
-        by_step = ev.groupby("step")
-        kinds = {s: (g.kind.tolist(), g.object_type.tolist()) for s, g in by_step}
-        for t in range(1, int(run.n_steps) + 1):
-            for k, otype in zip(*kinds.get(t, ([], []))):
-                out += (k == "leave") - (k == "arrive")
-                delivered += k == "arrive" and otype > 0
-            spent += dt * (0.005 * (n - out) + 0.02 * out)
-            energy[t] = 10.0 + delivered - spent
-        np.testing.assert_allclose(ne.energy.to_numpy(), [energy[s] for s in ne.step], rtol=0, atol=1e-9)
+        cfg = from_dict(json.loads(run.config))
+        dt = cfg.timing.dt
+        assert cfg.swarm.robots == 15
+        want = nest_from_events(ev, cfg.swarm.robots, int(run.n_steps), dt, cfg.nest, round(cfg.record.every / dt))
+        np.testing.assert_allclose(ne.energy.to_numpy(), [e for _, e in want], rtol=0, atol=1e-9)
         np.testing.assert_allclose(ne.t.to_numpy(), ne.step.to_numpy() * dt)
