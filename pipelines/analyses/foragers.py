@@ -18,7 +18,7 @@ import pandas as pd
 
 from ..base import plotting, text
 from ..base.load import Experiment
-from ..stats import goodness_of_fit, poisson_binomial
+from ..stats import equivalence, goodness_of_fit, poisson_binomial
 from . import classify
 
 N_BOOT_BINOMIAL = 10000
@@ -29,6 +29,12 @@ GOF_METHOD = (
     "with p_hat re-estimated in each (this accounts for the degree of freedom lost to p_hat); "
     "p = (1 + #{{T* >= T}}) / (B + 1). Beside it, the asymptotic chi-square on bins pooled to "
     "expected >= 5 with bins - 2 degrees of freedom.")
+EQUIVALENCE_METHOD = (
+    "equivalence of the dispersion index D = var / (N p_hat (1 - p_hat)) to the binomial's 1 within the margin "
+    "[1/m, m], m = {m}: two one-sided Monte-Carlo tests at alpha (TOST) against count models of any D with mean "
+    "N p_hat (beta-binomial above 1, Poisson-binomial below), {n} replicates of R runs per D with p_hat re-estimated; "
+    "the 90 % interval of D by inverting the one-sided tests over a log grid of D (the margins on it); "
+    "smallest_margin = max(high, 1 / low)")
 PB_METHOD = (
     "Poisson-binomial null: logit P(forager) = b0 + b1 capability_1 + b2 capability_2 fitted on all "
     "robots of all runs (Newton-Raphson, L2 penalty 1e-3 on the slopes); the expected histogram is the "
@@ -37,10 +43,17 @@ PB_METHOD = (
 
 
 def binomial(exp: Experiment, rng: np.random.Generator) -> tuple[pd.DataFrame, dict]:
-    """Forager counts per run (paper's midpoint rule, ordered by seed) and their Monte-Carlo binomial
-    GoF (``goodness_of_fit.binomial_gof``, ``N_BOOT_BINOMIAL`` replicates): what the binomial verdict needs."""
+    """Forager counts per run (paper's midpoint rule, ordered by seed), their Monte-Carlo binomial
+    GoF (``goodness_of_fit.binomial_gof``, ``N_BOOT_BINOMIAL`` replicates) and, drawn after it, the
+    equivalence test of their dispersion (``equivalence.equivalence`` at ``equivalence.MARGIN``,
+    key ``equivalence``, from a child stream of ``rng``): what the binomial verdict needs."""
     counts = classify.forager_counts(exp.robots)
-    return counts, goodness_of_fit.binomial_gof(counts["foragers"].to_numpy(int), exp.n_robots, rng, N_BOOT_BINOMIAL)
+    k = counts["foragers"].to_numpy(int)
+    b = goodness_of_fit.binomial_gof(k, exp.n_robots, rng, N_BOOT_BINOMIAL)
+    # a child stream: the GoF and everything drawn after it from ``rng`` keep their numbers
+    b["equivalence"] = equivalence.equivalence(k, exp.n_robots, equivalence.MARGIN, rng.spawn(1)[0])[0]
+    b["equivalence"]["method"] = EQUIVALENCE_METHOD.format(m=equivalence.MARGIN, n=equivalence.N_BOOT)
+    return counts, b
 
 
 def summarise(exp: Experiment, rng: np.random.Generator, alpha: float) -> dict:
@@ -61,6 +74,7 @@ def summarise(exp: Experiment, rng: np.random.Generator, alpha: float) -> dict:
         "gof_method": GOF_METHOD.format(n=N_BOOT_BINOMIAL), "gof_statistic": b["statistic"], "gof_pvalue": b["gof_pvalue"],
         "chi2_pooled": {"statistic": b["chi2_statistic"], "dof": b["chi2_dof"], "bins": b["chi2_bins"], "pvalue": b["chi2_pvalue"]},
         "dispersion_index": b["dispersion_index"], "dispersion_pvalue": b["dispersion_pvalue"],
+        "equivalence": b["equivalence"],
         "observed": goodness_of_fit.histogram(k, N).astype(int).tolist(),
         "binomial_expected": b["expected"].tolist(),
         "poisson_binomial": {
@@ -87,7 +101,9 @@ def summarise_fixed(exp: Experiment, rng: np.random.Generator) -> dict:
     per_run = rb.groupby("run_id", sort=False).agg(seed=("seed", "first"), foragers=("forager", "sum")).reset_index()
     k = per_run.sort_values(["seed", "run_id"], kind="stable")["foragers"].to_numpy(int)
     b = goodness_of_fit.binomial_gof(k, N, rng, N_BOOT_BINOMIAL)
+    eq = equivalence.equivalence(k, N, equivalence.MARGIN, rng.spawn(1)[0])[0]
     return {
+        "equivalence": eq,
         "method": FIXED_METHOD.format(n=N_BOOT_BINOMIAL), "threshold": exp.leave["p_initial"],
         "counts": [int(v) for v in k], "mean": float(k.mean()), "p_hat": b["p_hat"],
         "gof_statistic": b["statistic"], "gof_pvalue": b["gof_pvalue"],

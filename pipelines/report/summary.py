@@ -21,11 +21,13 @@ from ..base import files, paths, text
 from ..base.files import jsonable
 from ..base.load import Experiment
 from ..stats import bimodality
-from . import verdicts
+from . import power, verdicts
 
 STREAMS = {"p1": 1, "pobj1": 2, "pobj2": 3, "foragers": 4, "preference": 5, "foragers_fixed": 6,
            "ci_p1": 7, "ci_pobj1": 8, "ci_pobj2": 9, "ci_kappa": 10,
-           "null_p1": 11, "null_pobj1": 12, "null_pobj2": 13}
+           "null_p1": 11, "null_pobj1": 12, "null_pobj2": 13,
+           "power_task_allocation": 14, "power_subtask_type1": 15, "power_subtask_type2": 16,
+           "power_binomial_foragers": 17, "power_preferences": 18}
 
 
 def _rng(seed: int, name: str) -> np.random.Generator:
@@ -67,7 +69,10 @@ def build(exp: Experiment, seed: int = 0, with_environment: bool = False) -> dic
             "bootstrap_ci": intervals.METHOD,
             "independent_null": independent.METHOD.format(n=independent.REPLICATES),
             "multiplicity": "Holm step-down over the claims of the experiments analysed together; per claim the p-value "
-                            "named by its `test`; holm_verdict is the claim judged again with the adjusted p",
+                            "that decides its favourable verdict, named by its `test`; holm_verdict is the claim judged "
+                            "again with the adjusted p, never more favourable than the unadjusted verdict",
+            "foragers_equivalence": foragers.EQUIVALENCE_METHOD.format(m=verdicts.MARGIN, n=foragers.equivalence.N_BOOT),
+            "power": power.__doc__.split("\n\n", 1)[1].replace("\n", " "),
         },
     }
     for q in allocation.quantities(exp):
@@ -91,6 +96,8 @@ def build(exp: Experiment, seed: int = 0, with_environment: bool = False) -> dic
     if with_environment:
         s["environment"] = environment.summarise(exp)
     s["verdicts"] = verdicts.claims(exp.name, s)
+    for v in s["verdicts"]:
+        v["power"] = power.of_claim(exp, s, v, _rng(seed, f"power_{v['id']}"))
     verdicts.adjust({exp.name: s})
     return jsonable(s)
 

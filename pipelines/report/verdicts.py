@@ -6,9 +6,13 @@ Verdicts are ``reproduced``, ``not reproduced`` or, where the evidence points bo
 - Two peaks (task allocation, Sec. V-A, V-B; sub-task allocation per type): reproduced when
   the jittered dip test rejects unimodality (dip_pvalue < ALPHA) and Sarle's coefficient exceeds
   5/9; not reproduced when neither holds; inconclusive otherwise.
-- Binomial forager counts ("very similar"): reproduced when the Monte-Carlo goodness-of-fit
-  test does not reject Binomial(N, p_hat) (gof_pvalue >= ALPHA), not reproduced otherwise. With
-  20 runs the test has little power: "not rejected" is all a reproduction can show.
+- Binomial forager counts ("very similar"): an equivalence test, not a test that fails to
+  reject. The dispersion index D = var / (N p_hat (1 - p_hat)) of the counts is shown equivalent
+  to the binomial's 1 within the margin [1/m, m], m = ``equivalence.MARGIN`` (the margin at which
+  20 binomial runs are shown equivalent with 80 % probability), by two one-sided tests at ALPHA
+  (``stats.equivalence``): reproduced when both reject (D's 90 % interval lies inside the margin),
+  not reproduced when D's interval lies beyond a margin, inconclusive otherwise (and when every
+  run has 0 or N foragers). The Monte-Carlo GoF p is reported, it does not decide.
 - Preferences follow capabilities ("most of the robots that are supposed to be ... are marked
   ..."): reproduced when, for each expected class, more than RECALL of its robots take that
   class and kappa is significantly above 0 (permutation p < ALPHA); partly reproduced when only
@@ -24,26 +28,38 @@ Sturdier statistics beside these (issue 11):
   (``analyses.independent``); it does not change the verdict.
 - Forager rule: the counts under a fixed threshold (P1 > p_initial) and their GoF p are given in
   the reason; the verdict is the paper's midpoint rule's.
-- Multiplicity: each claim contributes one p-value (``TESTS``: two peaks the jittered dip p,
-  binomial the GoF p, preferences the kappa permutation p). ``adjust`` Holm-adjusts them over
-  the family of every claim of the experiments analysed together and judges each claim again
-  with its adjusted p (``holm_pvalue``, ``holm_verdict``). For the binomial claim, where
-  "reproduced" means "not rejected", the adjustment can only turn a rejection into a
-  non-rejection: it protects against false rejections, not against low power.
+- Multiplicity: verdicts are ordered ``VERDICT_ORDER`` (reproduced > partly reproduced >
+  inconclusive > not reproduced). Each claim contributes the p-value that decides its favourable
+  verdict (``TESTS``: two peaks the jittered dip p, binomial the equivalence (TOST) p, preferences
+  the kappa permutation p). ``adjust`` Holm-adjusts them over the family of every claim of the
+  experiments analysed together and judges each claim again with its adjusted p (``holm_pvalue``,
+  ``holm_verdict``). Every rule is monotone in that p (a larger p never gives a more favourable
+  verdict; a refutation is not adjusted), so a Holm verdict is never more favourable to the paper
+  than its unadjusted twin (tests/test_verdicts.py checks it for every kind).
 """
 from __future__ import annotations
 
 import math
 
 from ..base import paths, text
+from ..base.nested import get
 from ..stats.bimodality import BC_UNIFORM, MIN_SPAN, wide_enough
+from ..stats.equivalence import MARGIN
 from ..stats.pvalues import ALPHA, holm
 
 RECALL = 0.5
 THRESHOLDS = {"alpha": ALPHA, "bimodality_coefficient": BC_UNIFORM, "recall": RECALL, "min_span": MIN_SPAN,
-              "multiplicity": "holm"}
-# The p-value each kind of claim contributes to the family (a key of the claim's summary).
-TESTS = {"two_peaks": "dip_pvalue", "binomial": "gof_pvalue", "preferences": "kappa_pvalue"}
+              "equivalence_margin": MARGIN, "multiplicity": "holm"}
+# The p-value that decides each kind of claim's favourable verdict (a dotted key of its summary):
+# the p-value it contributes to the Holm family.
+TESTS = {"two_peaks": "dip_pvalue", "binomial": "equivalence.pvalue_equivalence", "preferences": "kappa_pvalue"}
+# From the most to the least favourable to the paper.
+VERDICT_ORDER = ("reproduced", "partly reproduced", "inconclusive", "not reproduced")
+
+
+def rank(verdict: str) -> int:
+    """How favourable a verdict is to the paper: 3 for reproduced down to 0 for not reproduced."""
+    return len(VERDICT_ORDER) - 1 - VERDICT_ORDER.index(verdict)
 
 LABELS = {"set1": "Set I", "set2": "Set II"}
 # Every claim id ``specs`` can give, in report order.
@@ -82,20 +98,37 @@ def two_peaks(s: dict) -> tuple[str, str]:
 
 
 def _binomial_verdict(s: dict, p) -> str:
-    return "reproduced" if p is not None and p >= ALPHA else "not reproduced"
+    eq = s["equivalence"]
+    if eq["decision"] == "undefined":
+        return "inconclusive"
+    if eq["pvalue_difference"] is not None and eq["pvalue_difference"] < ALPHA:
+        return "not reproduced"   # D's interval beyond a margin: a refutation, never adjusted
+    return "reproduced" if p is not None and p < ALPHA else "inconclusive"
+
+
+def _interval(eq: dict) -> str:
+    return (f"D = {text.number(eq['dispersion'])}, {eq['level']:.0%} interval [{text.number(eq['low'])}, "
+            f"{text.number(eq['high'])}]")
 
 
 def binomial(s: dict) -> tuple[str, str]:
     """Verdict and reason for "forager counts follow the binomial" from the foragers summary."""
-    p = s["gof_pvalue"]
-    verdict = _binomial_verdict(s, p)
-    why = (f"Monte-Carlo GoF p = {text.number(p)} ({'>=' if p >= ALPHA else '<'} {ALPHA}); p_hat = {text.number(s['p_hat'])}; "
-           f"dispersion index = {text.number(s['dispersion_index'])} (p = {text.number(s['dispersion_pvalue'])}); "
-           f"Poisson-binomial GoF p = {text.number(s['poisson_binomial']['gof_pvalue'])}; fits: {s['fits']}")
+    eq = s["equivalence"]
+    verdict = _binomial_verdict(s, eq["pvalue_equivalence"])
+    if eq["decision"] == "undefined":
+        why = f"every run has {'0' if s['p_hat'] == 0 else 'N'} foragers: no dispersion to compare"
+    else:
+        where = {"equivalent": "inside", "different": "beyond", "undecided": "across"}[eq["decision"]]
+        why = (f"dispersion index {_interval(eq)}: {where} the margin [1/{MARGIN:g}, {MARGIN:g}]; equivalence (TOST) p = "
+               f"{text.number(eq['pvalue_equivalence'])}, difference p = {text.number(eq['pvalue_difference'])}; shown "
+               f"equivalent at any margin above {text.number(eq['smallest_margin'])}")
+    why += (f"; p_hat = {text.number(s['p_hat'])}; reported, not deciding: Monte-Carlo GoF p = {text.number(s['gof_pvalue'])}, "
+            f"Poisson-binomial GoF p = {text.number(s['poisson_binomial']['gof_pvalue'])}")
     fx = s.get("fixed_threshold")
     if fx:
-        why += (f"; verdict from the paper's midpoint rule; with the fixed threshold P1 > p_initial GoF p = "
-                f"{text.number(fx['gof_pvalue'])} (p_hat = {text.number(fx['p_hat'])}, dispersion index = {text.number(fx['dispersion_index'])})")
+        why += f"; verdict from the paper's midpoint rule; with the fixed threshold P1 > p_initial GoF p = {text.number(fx['gof_pvalue'])}"
+        if "equivalence" in fx and fx["equivalence"]["decision"] != "undefined":
+            why += f", {_interval(fx['equivalence'])} ({fx['equivalence']['decision']})"
     return verdict, why
 
 
@@ -141,10 +174,20 @@ def specs(experiment: str, modified: bool) -> list[tuple]:
     return todo
 
 
+def pvalue(kind: str, s: dict):
+    """The p-value that decides a claim of ``kind``'s favourable verdict (``TESTS``), from its summary ``s``."""
+    return get(s, TESTS[kind])
+
+
 def verdict(kind: str, s: dict) -> str:
     """The verdict alone of a claim of ``kind`` from its summary ``s``, judged on the claim's own
     test p-value (``TESTS``): what ``claims`` reports, without the reasons (``studies.regime.table``)."""
-    return JUDGES[kind][1](s, s[TESTS[kind]])
+    return JUDGES[kind][1](s, pvalue(kind, s))
+
+
+def rejudge(kind: str, s: dict, p) -> str:
+    """The verdict of a claim of ``kind`` judged with the p-value ``p`` in place of its own (Holm)."""
+    return JUDGES[kind][1](s, p)
 
 
 def claims(experiment: str, summary: dict) -> list[dict]:
@@ -158,7 +201,7 @@ def claims(experiment: str, summary: dict) -> list[dict]:
         judged, why = JUDGES[kind][0](summary[key])
         out.append({"id": cid, "experiment": experiment, "claim": claim, "paper_section": sec, "figure": figure,
                     "verdict": judged, "because": why, "kind": kind, "summary_key": key,
-                    "test": f"{key}.{TESTS[kind]}", "pvalue": summary[key][TESTS[kind]]})
+                    "test": f"{key}.{TESTS[kind]}", "pvalue": pvalue(kind, summary[key])})
     return out
 
 
@@ -174,10 +217,11 @@ def adjust(summaries: dict[str, dict]) -> dict:
     for (e, v), pa in zip(rows, adj):
         pa = None if math.isnan(pa) else float(pa)
         v["holm_pvalue"] = pa
-        v["holm_verdict"] = JUDGES[v["kind"]][1](summaries[e][v["summary_key"]], pa)
+        v["holm_verdict"] = rejudge(v["kind"], summaries[e][v["summary_key"]], pa)
     for e, s in summaries.items():
         s["multiplicity"] = {
-            "method": "Holm step-down over the family; each claim judged again with its adjusted p-value",
+            "method": "Holm step-down over the family of the p-values that decide each claim's favourable verdict; "
+                      "each claim judged again with its adjusted p-value (never more favourable than unadjusted)",
             "alpha": ALPHA, "family": family, "family_size": int(sum(1 for p in raw if not math.isnan(p))),
             "changed": [v["id"] for v in s["verdicts"] if v["holm_verdict"] != v["verdict"]],
         }

@@ -62,8 +62,8 @@ def kappa_permutation_pvalue(expected, observed, groups, classes, rng: np.random
     base = np.argsort(groups, kind="stable")
     perm_o = np.empty((n_perm, len(o)), dtype=int)
     perm_o[:, base] = o[order]
-    cells = e[None, :] * K + perm_o
-    tables = np.stack([np.bincount(c, minlength=K * K) for c in cells]).reshape(n_perm, K, K).astype(float)
+    cells = e[None, :] * K + perm_o + (K * K) * np.arange(n_perm)[:, None]   # one bincount for every table
+    tables = np.bincount(cells.ravel(), minlength=n_perm * K * K).reshape(n_perm, K, K).astype(float)
     return mc_pvalue(k_obs, kappa_of_tables(tables))
 
 

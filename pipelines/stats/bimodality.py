@@ -39,6 +39,21 @@ def bimodality_coefficient(x) -> float:
     return float((g * g + 1) / (k + 3 * (n - 1) ** 2 / ((n - 2) * (n - 3))))
 
 
+def bimodality_coefficients(x) -> np.ndarray:
+    """``bimodality_coefficient`` of every row of ``x`` (K, n) at once (the same formula, for the
+    power simulations); NaN for a constant row."""
+    x = np.asarray(x, dtype=float)
+    n = x.shape[-1]
+    d = x - x.mean(axis=-1, keepdims=True)
+    m2, m3, m4 = (np.mean(d ** k, axis=-1) for k in (2, 3, 4))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g1, b2 = m3 / m2 ** 1.5, m4 / m2 ** 2 - 3
+        g = g1 * math.sqrt(n * (n - 1)) / (n - 2)                                   # scipy's bias=False skewness
+        k = ((n + 1) * b2 + 6) * (n - 1) / ((n - 2) * (n - 3))                      # and excess kurtosis
+        bc = (g * g + 1) / (k + 3 * (n - 1) ** 2 / ((n - 2) * (n - 3)))
+    return np.where(np.ptp(x, axis=-1) > 0, bc, np.nan)
+
+
 def dip_test(x) -> tuple[float, float]:
     """Hartigan's dip statistic and its tabulated p-value (H0: unimodal).
 
@@ -55,6 +70,32 @@ def dip_test(x) -> tuple[float, float]:
         return 0.0, 1.0
     dip, p = diptest.diptest(x)
     return float(dip), float(p)
+
+
+def dip_pvalues(dips, n: int) -> np.ndarray:
+    """The tabulated p-values of many dip statistics of samples of one size ``n`` at once: the
+    interpolation of ``diptest`` (critical values interpolated on sqrt(n) between the tabulated
+    sizes) done once for n, then applied to every dip (``tests/test_stats.py`` checks it equals
+    ``diptest.diptest``'s p-value)."""
+    from diptest.consts import Consts
+
+    sizes, crit, alpha = Consts._SAMPLE_SIZE, Consts._CRIT_VALS, Consts._ALPHA
+    i1 = min(int(sizes.searchsorted(n, side="left")), crit.shape[0] - 1)
+    i0 = max(0, i1 - 1)
+    n0, n1 = sizes[[i0, i1]]
+    y0 = np.sqrt(n0) * crit[i0]
+    xp = y0 if i0 == i1 else y0 + float(n - n0) / (n1 - n0) * (np.sqrt(n1) * crit[i1] - y0)
+    return 1.0 - np.interp(np.sqrt(n) * np.asarray(dips, float), xp, alpha)
+
+
+def jittered_dip_pvalues(x, noise) -> np.ndarray:
+    """``jittered_dip_pvalue`` of many samples with given jitters: the median over J of the dip
+    p-value of x (K, M) + noise (K, J, M), one tabulated interpolation for all (``dip_pvalues``)."""
+    import diptest
+
+    y = np.sort(np.asarray(x, float)[:, None, :] + noise, axis=-1)
+    dips = np.array([diptest.dipstat(row, sort_x=False) for row in y.reshape(-1, y.shape[-1])])
+    return np.median(dip_pvalues(dips, y.shape[-1]).reshape(y.shape[:2]), axis=1)
 
 
 def jittered_dip_pvalue(x, delta: float, rng: np.random.Generator, n_jitter: int = 25) -> tuple[float, np.ndarray]:
