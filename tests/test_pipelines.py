@@ -299,3 +299,31 @@ def test_pipelines_do_not_import_the_simulator():
             "assert not bad, bad\n"
             "assert 'forage.rules' in sys.modules\n")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_report_leads_with_the_verdict_table_and_folds_the_reasons(hand_out):
+    md = (paths.report_dir(hand_out) / "index.md").read_text()
+    html = (paths.report_dir(hand_out) / "index.html").read_text()
+    head = md[: md.index("Runs analysed:")]
+    assert "| claim | verdict | Holm verdict | decided by: p (Holm p) | statistic [interval] | power at these runs |" in head
+    assert "foragers.equivalence.pvalue_equivalence" in head and "shown equivalent with" in head
+    # the reasons are folded: an appendix in Markdown, a <details> in HTML, nothing dropped
+    main, appendix = md.split("\n## Appendix\n")
+    s = _summary(hand_out, "set2")
+    assert "*Why each verdict: the reasons in full: in the appendix.*" in main
+    assert "### A1. Why each verdict: the reasons in full" in appendix
+    for v in s["verdicts"]:
+        assert v["because"] in appendix and v["because"] not in main
+        assert html.count("<details><summary>Why each verdict") == 1
+        assert set(v["power"]) >= {"detectable", "runs", "target_power", "runs_needed", "runs_needed_note"}
+
+
+def test_sections_fold_structurally_and_raw_html_stays_escaped():
+    from pipelines.base import text
+
+    md = "\n".join(["## S", "", "| a |", "|---|", "| 1 |", "", *text.fold("Per cell", ["- <b>x</b> & y"]), "", "end"])
+    html = page._md_to_html(md)
+    assert "<details><summary>Per cell</summary>" in html and "</details>" in html
+    assert "&lt;b&gt;x&lt;/b&gt; &amp; y" in html and "<b>x</b>" not in html
+    main, folds = text.unfold(md)
+    assert folds == [("Per cell", "- <b>x</b> & y")] and "*Per cell: in the appendix.*" in main and "<b>x" not in main

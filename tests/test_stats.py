@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 from scipy import stats as sps
 
 from forage import rules
-from pipelines.stats import agreement, bimodality, bootstrap, goodness_of_fit, poisson_binomial, pvalues, rule_replay, streak_lengths
+from pipelines.stats import (agreement, bimodality, bootstrap, equivalence, goodness_of_fit, poisson_binomial, pvalues,
+                             rule_replay, streak_lengths)
 
 
 def rng(seed=0):
@@ -347,3 +348,86 @@ def test_longest_streaks_by_group_equals_the_loop_per_group():
     # A streak does not run on from one group into the next.
     up, down = streak_lengths.longest_streaks_by_group([True, True, True, True, False], [0, 0, 1, 1, 1], 3)
     assert up.tolist() == [2, 2, 0] and down.tolist() == [0, 1, 0]
+
+
+# --- equivalence of the dispersion index to the binomial's -------------------------------------
+
+def _decisions(p, d, m=equivalence.MARGIN, sets=600, seed=0, n=15, runs=20):
+    g = rng(seed)
+    counts = equivalence.draw_counts(n, p, d, (sets, runs), g)
+    return np.array([r["decision"] for r in equivalence.equivalence(counts, n, m, g, n_boot=500, points=0)])
+
+
+def test_count_family_has_the_mean_and_dispersion_asked_for():
+    g = rng(50)
+    for p in (0.4, 0.15):
+        for d in (0.3, 1 / equivalence.MARGIN, 1.0, equivalence.MARGIN, 6.0):
+            k = equivalence.draw_counts(15, p, d, (4000, 20), g)
+            assert k.min() >= 0 and k.max() <= 15
+            assert k.mean() / 15 == pytest.approx(p, abs=0.01)
+            assert np.nanmean(equivalence.dispersion_of(k, 15)) == pytest.approx(d, rel=0.05)
+    assert equivalence.smallest_dispersion(15, 0.4) == pytest.approx(0.0)     # 6 of 15: a count without spread
+    assert equivalence.smallest_dispersion(15, 0.3) == pytest.approx(0.5 * 0.5 / (15 * 0.3 * 0.7))
+
+
+@pytest.mark.parametrize("p", [0.4, 0.15])
+def test_equivalence_size_at_the_margins_is_at_most_alpha(p):
+    # Counts whose dispersion is exactly on a margin are declared equivalent at most alpha of the
+    # time (binomial 3-sigma allowance for 600 data sets); the old rule ("GoF does not reject")
+    # called most of them binomial.
+    for d in (equivalence.MARGIN, 1 / equivalence.MARGIN):
+        rate = np.mean(_decisions(p, d, seed=int(100 * p + 10 * d)) == "equivalent")
+        assert rate <= pvalues.ALPHA + 3 * math.sqrt(pvalues.ALPHA * (1 - pvalues.ALPHA) / 600), (p, d, rate)
+
+
+def test_equivalence_has_its_power_inside_the_margin():
+    # The margin is chosen for 80 % power at D = 1 and 20 runs (chi-square approximation); on
+    # binomial counts the test reaches at least that, and less half way to the margin.
+    at_one = np.mean(_decisions(0.4, 1.0, seed=1) == "equivalent")
+    half = np.mean(_decisions(0.4, math.sqrt(equivalence.MARGIN), seed=2) == "equivalent")
+    assert at_one >= 0.75 and 0.1 < half < at_one
+    # Far beyond the margin the test refutes; at the margin it refutes at most alpha.
+    assert np.mean(_decisions(0.4, 8.0, seed=3) == "different") > 0.8
+    assert np.mean(_decisions(0.4, equivalence.MARGIN, seed=4) == "different") <= pvalues.ALPHA + 0.027
+
+
+def test_equivalence_interval_and_decision_agree():
+    g = rng(60)
+    m = equivalence.MARGIN
+    for d in (0.2, 0.5, 1.0, 1.8, 2.6, 4.0, 9.0):
+        for k in equivalence.draw_counts(15, 0.4, d, (3, 20), g):
+            r = equivalence.equivalence(k, 15, m, g, n_boot=500)[0]
+            assert r["low"] <= r["dispersion"] <= r["high"]
+            inside, beyond = 1 / m < r["low"] and r["high"] < m, r["low"] > m or r["high"] < 1 / m
+            assert (r["decision"] == "equivalent") == inside and (r["decision"] == "different") == beyond
+            assert r["smallest_margin"] == pytest.approx(max(r["high"], 1 / r["low"], 1.0))
+            assert (r["smallest_margin"] < m) == (r["decision"] == "equivalent")
+    assert equivalence.equivalence([0, 0, 0], 15, m, g)[0]["decision"] == "undefined"
+    assert equivalence.equivalence([15, 15], 15, m, g)[0]["decision"] == "undefined"
+
+
+def test_margin_and_runs_needed_by_the_chi_square_approximation():
+    m = equivalence.margin_for_power(20, 0.05, 0.8)
+    assert equivalence.chi2_probabilities(1.0, [20], m, 0.05)[0][0] == pytest.approx(0.8, abs=1e-6)
+    # The 2.4 is the one-sided (upper margin only) answer; both margins need a wider one.
+    assert 2.6 < m < 2.7 and equivalence.MARGIN == round(m, 2)
+    assert equivalence.runs_needed(1.0, m) <= 20
+    near = [equivalence.runs_needed(d, m) for d in (1.5, 2.0, 2.3)]
+    assert near == sorted(near) and near[0] > 20
+    assert equivalence.runs_needed(m, m) is None and equivalence.runs_needed(float("nan"), m) is None
+    assert equivalence.runs_needed(8.0, m) < 20
+
+
+def test_vectorised_dip_pvalues_and_bimodality_coefficients_equal_the_scalar_ones():
+    import diptest
+
+    g = rng(70)
+    x = np.concatenate([g.normal(size=(4, 120)), g.normal(2.5, 1, size=(4, 120))], axis=1)
+    noise = g.uniform(-0.01, 0.01, size=(4, 5, 240))
+    assert bimodality.jittered_dip_pvalues(x, noise) == pytest.approx(
+        [np.median([diptest.diptest(r + e)[1] for e in jit]) for r, jit in zip(x, noise)], abs=1e-15)
+    for n in (4, 30, 300, 5000):
+        y = g.normal(size=n)
+        assert bimodality.dip_pvalues([diptest.diptest(y)[0]], n)[0] == pytest.approx(diptest.diptest(y)[1], abs=1e-15)
+    assert bimodality.bimodality_coefficients(x) == pytest.approx([bimodality.bimodality_coefficient(r) for r in x], rel=1e-12)
+    assert math.isnan(bimodality.bimodality_coefficients(np.ones((1, 10)))[0])

@@ -125,8 +125,11 @@ def plot(summary: dict, n_runs: int, caption: str):
     ax.set_ylabel("number of runs")
     ax.set_xticks(k)
     ax.legend(loc="upper left", fontsize=9)
+    eq = summary.get("equivalence") or {}
+    interval = (f" [{text.number(eq['low'])}, {text.number(eq['high'])}] ({eq['decision']} within 1/{eq['margin']:g}-{eq['margin']:g})"
+                if eq.get("decision") not in (None, "undefined") else "")
     ax.text(0.98, 0.97, f"binomial GoF p = {text.number(summary['gof_pvalue'])}\n"
-            f"dispersion index = {text.number(summary['dispersion_index'])}\n"
+            f"dispersion index D = {text.number(summary['dispersion_index'])}{interval}\n"
             f"Poisson-binomial GoF p = {text.number(summary['poisson_binomial']['gof_pvalue'])}",
             transform=ax.transAxes, ha="right", va="top", fontsize=9, bbox=dict(boxstyle="round", fc="white", alpha=0.85))
     ax.set_title(caption, fontsize=11)

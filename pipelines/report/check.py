@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..base import paths
+from ..base import paths, text
 from ..base.nested import get as lookup
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -16,9 +16,12 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 STURDY_KEYS = ("{q}_final.span", "{q}_final.span_ok", "{q}_final.bound_fraction_ci.at_min", "{q}_final.bound_fraction_ci.at_max",
                "{q}_final.independent_null.dip_empirical_pvalue", "{q}_final.independent_null.bc_empirical_pvalue",
                "{q}_final.independent_null.exceeds_independent")
-STURDY_KEYS_ALWAYS = ("foragers.fixed_threshold.counts", "foragers.fixed_threshold.gof_pvalue", "multiplicity.family")
+STURDY_KEYS_ALWAYS = ("foragers.fixed_threshold.counts", "foragers.fixed_threshold.gof_pvalue", "multiplicity.family",
+                      "foragers.equivalence.pvalue_equivalence", "foragers.equivalence.pvalue_difference",
+                      "foragers.equivalence.low", "foragers.equivalence.high", "foragers.equivalence.smallest_margin",
+                      "foragers.equivalence.decision")
 STURDY_KEYS_MODIFIED = ("preference.kappa_ci",)
-VERDICT_KEYS = ("test", "pvalue", "holm_pvalue", "holm_verdict")
+VERDICT_KEYS = ("test", "pvalue", "holm_pvalue", "holm_verdict", "power")
 
 
 def sturdy_keys(modified: bool) -> tuple[str, ...]:
@@ -85,7 +88,8 @@ def regime_problems(out) -> list[str]:
             if p := _png_problem(d / name):
                 found.append(p)
     report = paths.report_dir(out) / "index.md"
-    if report.is_file() and (d / "section.md").is_file() and (d / "section.md").read_text() not in report.read_text():
+    # the report moves the section's folds to its appendix: the rest must be there as written
+    if report.is_file() and (d / "section.md").is_file() and text.unfold((d / "section.md").read_text())[0] not in report.read_text():
         found.append(f"{report} does not hold the section {d / 'section.md'} (rerun the pipelines after the regime analysis)")
     return found
 

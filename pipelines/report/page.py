@@ -17,7 +17,7 @@ from typing import Optional
 from ..base import files, paths, text
 from . import summary
 from .figures import caption
-from .verdicts import LABELS, THRESHOLDS
+from .verdicts import LABELS, THRESHOLDS, VERDICT_ORDER
 
 
 def read_summaries(out, experiments: list[str]) -> dict[str, dict]:
@@ -72,7 +72,13 @@ def numbers(kind: str, s: dict) -> list[tuple[str, str]]:
         return [("foragers per run (by seed)", _v(f["counts"])), ("p_hat", _v(f["p_hat"])),
                 ("binomial GoF p (Monte-Carlo)", _v(f["gof_pvalue"])),
                 (f"binomial chi-square p (pooled, {f['chi2_pooled']['dof']} dof)", _v(f["chi2_pooled"]["pvalue"])),
-                ("dispersion index (1 if binomial)", _v(f["dispersion_index"])), ("dispersion p", _v(f["dispersion_pvalue"])),
+                ("dispersion index D (1 if binomial)", _v(f["dispersion_index"])), ("dispersion p", _v(f["dispersion_pvalue"])),
+                *([(f"D, {f['equivalence']['level']:.0%} interval (equivalence test, margin [1/{f['equivalence']['margin']:g}, "
+                    f"{f['equivalence']['margin']:g}])", f"[{_v(f['equivalence']['low'])}, {_v(f['equivalence']['high'])}]"),
+                   ("equivalence (TOST) p / difference p",
+                    f"{_v(f['equivalence']['pvalue_equivalence'])} / {_v(f['equivalence']['pvalue_difference'])}"),
+                   ("smallest margin shown equivalent", _v(f["equivalence"]["smallest_margin"])),
+                   ("equivalence decision", f["equivalence"]["decision"])] if "equivalence" in f else []),
                 ("Poisson-binomial GoF p", _v(pb["gof_pvalue"])), ("capability effect LR p", _v(pb["capability_lr_pvalue"])),
                 ("null(s) not rejected", f["fits"]), ("preferred by AIC", f["preferred_by_aic"]),
                 ("fixed threshold P1 > p_initial: foragers per run", _v(f["fixed_threshold"]["counts"])),
@@ -151,13 +157,81 @@ def _sources(summaries) -> list[str]:
 
 def _holm_note(summaries) -> str:
     m = next(iter(summaries.values()))["multiplicity"]
-    return (f"Holm-adjusted verdicts: each claim's p-value (column 'test') adjusted by Holm's step-down method over the "
-            f"family of {m['family_size']} claims of this report, the claim then judged again with the adjusted p; "
-            f"for the binomial claims 'reproduced' means 'not rejected', which the adjustment can only make easier.")
+    return (f"Holm: each claim's deciding p-value (the test of its favourable verdict: the dip test, the equivalence "
+            f"test of the dispersion index, kappa's permutation test) adjusted by Holm's step-down method over the "
+            f"family of {m['family_size']} claims of this report, the claim judged again with it; an adjusted verdict is "
+            f"never more favourable than the unadjusted one (order: {' > '.join(VERDICT_ORDER)}).")
+
+
+def _power_note(summaries) -> str:
+    v = next(iter(summaries.values()))["verdicts"][0]["power"]
+    return (f"Power at the runs each claim has ({v['runs']} per experiment), by simulation through the claim's own "
+            f"verdict rule on data drawn like the store's: the smallest effect reproduced with {v['target_power']:.0%} "
+            f"probability (two peaks: h, the share of the robots at each bound; preferences: w, the share that follows "
+            f"its capabilities); for the binomial claims the probability that binomial counts (D = 1) are shown "
+            f"equivalent within the margin m = {THRESHOLDS['equivalence_margin']:g}, and the smallest D refuted with 80 % "
+            f"probability. Runs needed: where a p-value leaves a verdict inconclusive (docs/analysis.md, \"Power\").")
 
 
 def _verdict_rows(summaries):
     return [v for s in summaries.values() for v in s["verdicts"]]
+
+
+def _statistic(v: dict, s: dict) -> str:
+    """The claim's deciding statistic with its interval, as the verdict table shows it."""
+    q = s[v["summary_key"]]
+    if v["kind"] == "two_peaks":
+        return (f"dip p {_v(q['dip_pvalue'])}; BC {_v(q['bimodality_coefficient'])}; at p_min / p_max "
+                f"{q['at_min']} / {q['at_max']} of {q['n']}; span {_v(q['span'])}")
+    if v["kind"] == "binomial":
+        e = q["equivalence"]
+        if e["decision"] == "undefined":
+            return "D undefined (every run 0 or N foragers)"
+        return (f"D = {_v(e['dispersion'])}, {e['level']:.0%} interval [{_v(e['low'])}, {_v(e['high'])}]; equivalent at "
+                f"any margin above {_v(e['smallest_margin'])}; GoF p {_v(q['gof_pvalue'])}")
+    r, ci = q["recall"], q.get("kappa_ci")
+    k = f"kappa {_v(q['kappa'])}" + (f" [{_v(ci['low'])}, {_v(ci['high'])}]" if ci else "")
+    return f"{k}; recall loafer / type1 / type2 {' / '.join(_v(r[c]) for c in ('loafer', 'type1', 'type2'))}"
+
+
+def _power(v: dict) -> str:
+    pw = v.get("power") or {}
+    det = pw.get("detectable")
+    if v["kind"] == "binomial":
+        shown = "n/a" if pw.get("power") is None else f"{pw['power']:.0%}"
+        return f"D = 1 shown equivalent with {shown}; D >= {_v(det)} refuted with 80 %"
+    what = "h" if v["kind"] == "two_peaks" else "w"
+    if det is None:
+        return f"80 % not reached ({what} up to {0.5 if what == 'h' else 1})"
+    seen = pw.get("observed")
+    seen = f" (observed {_v(seen['at_min'])} / {_v(seen['at_max'])})" if isinstance(seen, dict) else ""
+    return f"80 % at {what} >= {_v(det)}{seen}"
+
+
+def _runs(v: dict) -> str:
+    pw = v.get("power") or {}
+    return str(pw["runs_needed"]) if pw.get("runs_needed") else "-"
+
+
+VERDICT_COLUMNS = ("claim", "verdict", "Holm verdict", "decided by: p (Holm p)", "statistic [interval]",
+                   "power at these runs", "runs for a conclusive answer")
+
+
+def _verdict_cells(v: dict, s: dict) -> list[str]:
+    return [v["claim"], v["verdict"], v["holm_verdict"], f"{v['test']}: {_v(v['pvalue'])} ({_v(v['holm_pvalue'])})",
+            _statistic(v, s), _power(v), _runs(v)]
+
+
+def _verdicts_md(summaries) -> list[str]:
+    rows = [(v, summaries[v["experiment"]]) for v in _verdict_rows(summaries)]
+    cells = [_verdict_cells(v, s) for v, s in rows]
+    for c in cells:
+        c[1], c[2] = f"**{c[1]}**", f"**{c[2]}**"
+    reasons = [f"- {v['claim']}: {v['because']}" for v, _ in rows]
+    notes = [f"- {v['claim']}: {v['power']['runs_needed_note']}" for v, _ in rows if v.get("power")]
+    return ["## Verdicts", "", *text.markdown_table(VERDICT_COLUMNS, cells), "", _holm_note(summaries), "",
+            _power_note(summaries), "", *text.fold("Why each verdict: the reasons in full", reasons),
+            "", *text.fold("Runs needed: how each was found, or why there is none", notes)]
 
 
 NO_REGIME = ("## Where the paper's claims hold\n\nNot computed for this report: `make regime` runs the regime study "
@@ -181,10 +255,17 @@ def regime_section(out) -> str:
 
 
 def _md_to_html(md: str) -> str:
-    """The Markdown of a regime section as HTML: headings, bullets, tables, images and paragraphs."""
+    """The Markdown of a section as HTML: headings, bullets, tables, images, paragraphs, and each
+    fold (``text.fold``) as a collapsible <details>; everything else is escaped."""
     esc, parts, table = html.escape, [], []
-    inline = lambda t: re.sub(r"`([^`]+)`", r"<code>\1</code>", esc(t))
+    inline = lambda t: re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", re.sub(r"`([^`]+)`", r"<code>\1</code>", esc(t)))
     for line in md.splitlines() + [""]:
+        if (title := text.fold_title(line)) is not None or line.strip() == text.FOLD_CLOSE:
+            if table:
+                parts.append("<table>" + "".join(table) + "</table>")
+                table = []
+            parts.append(f"<details><summary>{inline(title)}</summary>" if title is not None else "</details>")
+            continue
         if line.startswith("|"):
             cells = [c.strip() for c in line.strip("|").split("|")]
             if not all(set(c) <= set("-") for c in cells):
@@ -205,14 +286,13 @@ def _md_to_html(md: str) -> str:
     return "\n".join(parts)
 
 
-def markdown(summaries: dict[str, dict], regime: Optional[str] = None) -> str:
+def _document(summaries: dict[str, dict], regime: Optional[str]) -> str:
+    """The whole report as Markdown with its folds in place."""
     lines = ["# forage: reproduction report", "",
              "Numbers are read from `analysis/<experiment>/summary.json`; verdicts are computed from them with the "
-             f"thresholds alpha = {THRESHOLDS['alpha']}, bimodality coefficient 5/9, recall {THRESHOLDS['recall']} "
-             "(docs/analysis.md).", "", "## Verdicts", "", _holm_note(summaries), "",
-             *text.markdown_table(("claim", "verdict", "test: p", "Holm p", "Holm verdict", "because"), [
-                 (v["claim"], f"**{v['verdict']}**", f"{v['test']}: {_v(v['pvalue'])}", _v(v["holm_pvalue"]),
-                  f"**{v['holm_verdict']}**", v["because"]) for v in _verdict_rows(summaries)])]
+             f"thresholds alpha = {THRESHOLDS['alpha']}, bimodality coefficient 5/9, recall {THRESHOLDS['recall']}, "
+             f"equivalence margin m = {THRESHOLDS['equivalence_margin']:g} for the dispersion index (docs/analysis.md).", "",
+             *_verdicts_md(summaries)]
     lines += ["", "Runs analysed:", ""] + [f"- {line}" for line in _sources(summaries)]
     lines += ["", (regime or NO_REGIME).rstrip("\n")]
     for heading, items in _blocks(summaries):
@@ -223,10 +303,22 @@ def markdown(summaries: dict[str, dict], regime: Optional[str] = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def markdown(summaries: dict[str, dict], regime: Optional[str] = None) -> str:
+    """The report in Markdown: every fold (``text.fold``) moved to an appendix at the end."""
+    main, folds = text.unfold(_document(summaries, regime))
+    if not folds:
+        return main
+    out = [main.rstrip("\n"), "", "## Appendix"]
+    for i, (title, body) in enumerate(folds, 1):
+        out += ["", f"### A{i}. {title}", "", body]
+    return "\n".join(out) + "\n"
+
+
 _CSS = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
         "table{border-collapse:collapse;font-size:0.9em}td,th{border:1px solid #ccc;padding:3px 6px;vertical-align:top}"
         ".fig{display:flex;gap:1.5em;align-items:flex-start;margin:1.5em 0;border-top:1px solid #eee;padding-top:1em}"
-        ".fig img{max-width:720px;width:60%}.reproduced{color:#1a7f37}.not{color:#b42318}.mid{color:#9a6700}")
+        ".fig img{max-width:720px;width:60%}.reproduced{color:#1a7f37}.not{color:#b42318}.mid{color:#9a6700}"
+        "details{margin:0.8em 0}summary{cursor:pointer;font-weight:bold}")
 
 
 def _cls(verdict: str) -> str:
@@ -238,16 +330,18 @@ def html_page(summaries: dict[str, dict], regime: Optional[str] = None) -> str:
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>forage: reproduction report</title>",
              f"<style>{_CSS}</style></head><body><h1>forage: reproduction report</h1>",
              "<p>Numbers are read from <code>analysis/&lt;experiment&gt;/summary.json</code>; verdicts are computed from "
-             f"them with alpha = {THRESHOLDS['alpha']}, bimodality coefficient 5/9, recall {THRESHOLDS['recall']} "
-             f"(docs/analysis.md).</p><h2>Verdicts</h2><p>{esc(_holm_note(summaries))}</p>"
-             "<table><tr><th>claim</th><th>verdict</th><th>test: p</th><th>Holm p</th><th>Holm verdict</th>"
-             "<th>because</th></tr>"]
+             f"them with alpha = {THRESHOLDS['alpha']}, bimodality coefficient 5/9, recall {THRESHOLDS['recall']}, "
+             f"equivalence margin m = {THRESHOLDS['equivalence_margin']:g} (docs/analysis.md).</p><h2>Verdicts</h2>",
+             "<table><tr>" + "".join(f"<th>{esc(c)}</th>" for c in VERDICT_COLUMNS) + "</tr>"]
     for v in _verdict_rows(summaries):
-        parts.append(f"<tr><td>{esc(v['claim'])}</td><td class='{_cls(v['verdict'])}'><b>{esc(v['verdict'])}</b></td>"
-                     f"<td>{esc(v['test'])}: {esc(_v(v['pvalue']))}</td><td>{esc(_v(v['holm_pvalue']))}</td>"
-                     f"<td class='{_cls(v['holm_verdict'])}'><b>{esc(v['holm_verdict'])}</b></td>"
-                     f"<td>{esc(v['because'])}</td></tr>")
-    parts.append("</table><p>Runs analysed:</p><ul>" + "".join(f"<li>{esc(x)}</li>" for x in _sources(summaries)) + "</ul>")
+        c = _verdict_cells(v, summaries[v["experiment"]])
+        parts.append("<tr>" + "".join(
+            f"<td class='{_cls(x)}'><b>{esc(x)}</b></td>" if i in (1, 2) else f"<td>{esc(x)}</td>" for i, x in enumerate(c))
+            + "</tr>")
+    parts.append("</table>")
+    md = _verdicts_md(summaries)
+    parts.append(_md_to_html("\n".join(md[md.index(_holm_note(summaries)):])))
+    parts.append("<p>Runs analysed:</p><ul>" + "".join(f"<li>{esc(x)}</li>" for x in _sources(summaries)) + "</ul>")
     parts.append(_md_to_html(regime or NO_REGIME))
     for heading, items in _blocks(summaries):
         parts.append(f"<h2>{esc(heading)}</h2>")

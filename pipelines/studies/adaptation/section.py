@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ...base import text
 from ...stats.pvalues import ALPHA
 from .design import ADAPTIVE, BOOTSTRAP, COMPARISONS, METRICS, THRESHOLDS
 from .gain import scored
@@ -119,9 +120,39 @@ def dry_table(dry_: pd.DataFrame, paper_duration: float) -> list[str]:
     return lines + [""]
 
 
+def summary_table(d: pd.DataFrame, paper_duration: float) -> list[str]:
+    """Markdown lines: per comparison, metric and read-out the cells where the first allocation is
+    higher / lower / not detectably different, the median estimate; per allocation the gap closed."""
+    rows = []
+    for a_name, b_name in COMPARISONS:
+        for metric, how in METRICS.items():
+            for f, g in d.groupby("factor"):
+                v = g[f"{a_name}_vs_{b_name}_{metric}_verdict"]
+                est = g[f"{a_name}_vs_{b_name}_{metric}_{how}"]
+                rows.append([f"{NAMES[a_name]} vs {NAMES[b_name]}", metric.replace("_", " "), f"{f}x",
+                             str(int((v == "higher").sum())), str(int((v == "lower").sum())),
+                             str(int((v == "no difference").sum())), f"{how} {est.median():.3g}"])
+    gap = []
+    for a_name in ADAPTIVE + tuple(THRESHOLDS):
+        for f, g in d.groupby("factor"):
+            closed = g[f"{a_name}_gap_closed"].dropna()
+            if len(closed):
+                gap.append([NAMES[a_name], f"{f}x", str(len(closed)), f"{100 * closed.median():.0f} %",
+                            f"{100 * closed.quantile(0.25):.0f} % - {100 * closed.quantile(0.75):.0f} %"])
+    out = ["Cells per verdict (two-sided Mann-Whitney, Holm across the cells), by comparison, metric and read-out "
+           f"(x {paper_duration:g} s):", "",
+           *text.markdown_table(("comparison", "metric", "read-out", "higher", "lower", "no difference", "median"), rows)]
+    if gap:
+        out += ["", "Gap in net energy between fixed P1 = p_initial and the best fixed P1 closed by each allocation, over "
+                "the cells with a gap:", "",
+                *text.markdown_table(("allocation", "read-out", "cells", "median closed", "quartiles"), gap)]
+    return out
+
+
 def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float, dry_: pd.DataFrame) -> str:
-    """Markdown of "When adaptation pays": one computed sentence per comparison and metric, and the
-    table of the nest's risk of running dry (``dry_table`` of ``gain.dry``)."""
+    """Markdown of "When adaptation pays": the counts table (``summary_table``) and the map first,
+    then, folded per read-out, one computed sentence per comparison and metric with its cells, the
+    settling time, the table of the nest's risk of running dry (``dry_table`` of ``gain.dry``)."""
     d = gain_.assign(supply_label=[supply_label(s, r) for s, r in zip(gain_["supply"], gain_["supply_rate"])])
     n_cells = d.groupby("factor").size().max()
     lines = ["## When adaptation pays", "",
@@ -132,30 +163,32 @@ def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float, dr
              + ". The best fixed P1 maximises the mean net energy on held-out seeds; every comparison is on the "
              "scored seeds, two-sided Mann-Whitney per cell, Holm-adjusted across the cells (alpha "
              f"{ALPHA}). Method: docs/analysis.md, \"When adaptation pays\".", ""]
+    lines += summary_table(d, paper_duration) + ["", "![vdr / best fixed over N x supply](../adaptation/map.png)", ""]
     for f, g in d.groupby("factor"):
-        lines += [f"### At {f}x the paper's duration ({f * paper_duration:g} s)", ""]
+        body = []
         for a_name, b_name in COMPARISONS:
             for metric in METRICS:
                 v = g[f"{a_name}_vs_{b_name}_{metric}_verdict"]
                 hi, lo = g[v == "higher"], g[v == "lower"]
                 how = METRICS[metric]
                 est = g[f"{a_name}_vs_{b_name}_{metric}_{how}"]
-                lines.append(f"- {NAMES[a_name]} against {NAMES[b_name]}, {metric.replace('_', ' ')}: higher in "
-                             f"{len(hi)} of {len(g)} cells, lower in {len(lo)}, no detectable difference in "
-                             f"{len(g) - len(hi) - len(lo)} ({how} of the means from {est.min():.3g} to {est.max():.3g}, "
-                             f"median {est.median():.3g}). Higher: {_where(hi)}. Lower: {_where(lo)}.")
+                body.append(f"- {NAMES[a_name]} against {NAMES[b_name]}, {metric.replace('_', ' ')}: higher in "
+                            f"{len(hi)} of {len(g)} cells, lower in {len(lo)}, no detectable difference in "
+                            f"{len(g) - len(hi) - len(lo)} ({how} of the means from {est.min():.3g} to {est.max():.3g}, "
+                            f"median {est.median():.3g}). Higher: {_where(hi)}. Lower: {_where(lo)}.")
         for a_name in ADAPTIVE + tuple(THRESHOLDS):
             closed = g[f"{a_name}_gap_closed"].dropna()
             if len(closed):
-                lines.append(f"- Of the gap in net energy between fixed P1 = p_initial and the best fixed P1, "
-                             f"{NAMES[a_name]} closes a median {100 * closed.median():.0f} % over the {len(closed)} "
-                             f"cells with a gap (quartiles {100 * closed.quantile(0.25):.0f} % and "
-                             f"{100 * closed.quantile(0.75):.0f} %).")
+                body.append(f"- Of the gap in net energy between fixed P1 = p_initial and the best fixed P1, "
+                            f"{NAMES[a_name]} closes a median {100 * closed.median():.0f} % over the {len(closed)} "
+                            f"cells with a gap (quartiles {100 * closed.quantile(0.25):.0f} % and "
+                            f"{100 * closed.quantile(0.75):.0f} %).")
         at = lambda e: g[g["best_at_edge"] == e]
-        lines.append(f"- The best fixed P1 is 0 (no fixed allocation makes foraging pay) in {len(at('zero'))} of "
-                     f"{len(g)} cells ({_where(at('zero'))}); 1 (everyone out) in {len(at('one'))} ({_where(at('one'))}); "
-                     f"the smallest positive P1 of the grid in {len(at('smallest'))} ({_where(at('smallest'))}); "
-                     f"an end of a grid without the bounds in {len(at('lowest')) + len(at('highest'))}.")
+        body.append(f"- The best fixed P1 is 0 (no fixed allocation makes foraging pay) in {len(at('zero'))} of "
+                    f"{len(g)} cells ({_where(at('zero'))}); 1 (everyone out) in {len(at('one'))} ({_where(at('one'))}); "
+                    f"the smallest positive P1 of the grid in {len(at('smallest'))} ({_where(at('smallest'))}); "
+                    f"an end of a grid without the bounds in {len(at('lowest')) + len(at('highest'))}.")
+        lines += text.fold(f"At {f}x the paper's duration ({f * paper_duration:g} s): every comparison, cell by cell", body)
         lines.append("")
     s = settle.dropna(subset=["settle_s"])
     if len(s):
@@ -166,8 +199,7 @@ def section(gain_: pd.DataFrame, settle: pd.DataFrame, paper_duration: float, dr
     lines += dry_table(dry_, paper_duration)
     lines += ["![efficiency against N](../adaptation/efficiency.png)", "",
               "![net energy against N](../adaptation/net_energy.png)", "",
-              "![the nest's dry share against N](../adaptation/dry.png)", "",
-              "![vdr / best fixed over N x supply](../adaptation/map.png)", ""]
+              "![the nest's dry share against N](../adaptation/dry.png)", ""]
     for name in THRESHOLDS:
         lines += [f"![{name} / best fixed over N x supply](../adaptation/map_{name}.png)", ""]
     return "\n".join(lines) + "\n"

@@ -147,14 +147,18 @@ def rule_text(split: dict) -> str:
     return " and ".join(f"{AXIS_LABELS.get(q, q).split(' (')[0]} {side} {text.number(t)}" for q, side, t in split["conditions"])
 
 
-def sentence(experiment: str, claim: str, counts: dict, n_cells: int, split: dict | None, default: dict) -> str:
-    """One sentence, from the numbers, on where a claim holds."""
+def sentence(experiment: str, claim: str, counts: dict, n_cells: int, split: dict | None, default: dict,
+             verdicts_: dict | None = None) -> str:
+    """One sentence, from the numbers, on where a claim holds (``verdicts_``: read-out -> verdict -> cells)."""
     where = SET_LABELS.get(experiment, experiment)
     at = ", ".join(f"{n} at {f}x" for f, n in counts.items())
     head = f"{where}, {CLAIM_LABELS[claim]}: reproduced in {at} the paper's duration, of {n_cells} design cells"
     dflt = "; in the default cell it is " + ", ".join(f"{v} at {f}x" for f, v in default.items()) if default else ""
-    power = ("; for this claim 'reproduced' means the binomial GoF test does not reject, with little power at 20 runs"
-             if claim == "binomial_foragers" else "")
+    power = ""
+    if claim == "binomial_foragers" and verdicts_ is not None:
+        power = ("; 'reproduced' means shown equivalent within the margin (equivalence test of the dispersion index): "
+                 + ", ".join(f"at {f}x refuted in {v.get('not reproduced', 0)}, undecided in {v.get('inconclusive', 0)}"
+                             for f, v in verdicts_.items()))
     if n_cells == 0:
         return f"{where}, {CLAIM_LABELS[claim]}: the design cells are not in the store (make regime){dflt}."
     if split is None:
@@ -197,15 +201,16 @@ def summarise(cells: pd.DataFrame, seed: int = 0) -> dict:
             split = (best_split(designed.rename(columns={col: "verdict"}), (x, y, *design.INPUTS), pair=(x, y))
                      if n_cells else None)
             default = {int(f): dflt.loc[f, col] for f in dflt.index}
+            per = {int(f): g[col].value_counts().to_dict() for f, g in designed.groupby("factor")}
             out["claims"].append({"experiment": experiment, "claim": claim, "cells": n_cells, "reproduced": counts,
-                                  "verdicts": {int(f): g[col].value_counts().to_dict() for f, g in designed.groupby("factor")},
-                                  "split": split, "default": default,
-                                  "sentence": sentence(experiment, claim, counts, n_cells, split, default)})
+                                  "verdicts": per, "split": split, "default": default,
+                                  "sentence": sentence(experiment, claim, counts, n_cells, split, default, per)})
         for f, r in dflt.iterrows():
             out["convergence"].append({"experiment": experiment, "factor": int(f), "t": float(r["t"]),
                                        **{c: r.get(f"{c}_verdict") for c in CLAIM_LABELS if f"{c}_verdict" in r and r[f"{c}_verdict"] is not None},
                                        **{k: r[k] for k in ("trips_per_robot", "mean_q", "p1_at_min", "p1_at_max", "p1_bc",
-                                                            "p1_dip_p", "forager_gof_p", "kappa") if k in r}})
+                                                            "p1_dip_p", "forager_gof_p", "forager_dispersion", "forager_d_low",
+                                                            "forager_d_high", "kappa") if k in r}})
         if n_cells >= 8:
             for f, g in designed.groupby("factor"):
                 t = sensitivity_indices.table(g, list(design.INPUTS), [o for o in OUTCOMES[experiment] if o in g], rng,
@@ -294,13 +299,36 @@ def _cell(key: str, v) -> str:
     return f"{v:g}" if key in ("t", "factor") else str(v)
 
 
+def counts_table(s: dict) -> list[str]:
+    """Markdown lines: per set, claim and read-out, the design cells of each verdict (and the default cell's)."""
+    rows = []
+    for c in s["claims"]:
+        if not c["cells"]:
+            continue
+        for f, v in c["verdicts"].items():
+            rows.append([SET_LABELS.get(c["experiment"], c["experiment"]), CLAIM_LABELS[c["claim"]], f"{f}x",
+                         *(str(v.get(k, 0)) for k in VERDICT_ORDER), str(c["default"].get(f, c["default"].get(int(f), "")))])
+    if not rows:
+        return []
+    return text.markdown_table(("set", "claim", "read-out", *VERDICT_ORDER, "default cell"), rows)
+
+
 def markdown(s: dict, figures: dict) -> str:
-    """The report section "Where the paper's claims hold" (figure links relative to report/)."""
+    """The report section "Where the paper's claims hold" (figure links relative to report/): the
+    counts table and the maps first, then the sentences, the convergence, the indices folded."""
+    n = max((c["cells"] for c in s["claims"]), default=0)
     lines = ["## Where the paper's claims hold", "",
              "A space-filling design over what the paper leaves unstated (`make regime`, docs/analysis.md, "
-             "\"Regime study\"); each claim's verdict per cell by the report's own rules, unadjusted. Inputs: "
+             "\"Regime study\"); each claim's verdict per cell by the report's own rules, unadjusted (the binomial claim: "
+             "shown equivalent, refuted or undecided by the equivalence test of the dispersion index). Inputs: "
              + "; ".join(f"`{k}` " + (f"{v['low']:g}-{v['high']:g}" if "low" in v else "levels " + ", ".join(f"{x:.4g}" for x in v["levels"]))
                          for k, v in s["inputs"].items()) + ".", ""]
+    table = counts_table(s)
+    if table:
+        lines += [f"Design cells ({n}) per verdict, by read-out (multiples of the paper's duration):", "", *table, ""]
+    maps = {k: v for k, v in figures.items() if k.startswith("map_")}
+    for name, path in maps.items():
+        lines += [f"![{name}](../regime/{Path(path).name})", ""]
     lines += [f"- {c['sentence']}" for c in s["claims"]]
     lines += ["", "### Convergence at the defaults", "",
               "Each claim's verdict in the default cell at 1x, 2x and 5x the paper's duration (the same runs, "
@@ -308,21 +336,24 @@ def markdown(s: dict, figures: dict) -> str:
     conv = pd.DataFrame(s["convergence"])
     if len(conv):
         ids = [c for c in CLAIM_LABELS if c in conv]
-        cols = ["experiment", "factor", "t", *ids, "trips_per_robot", "mean_q", "p1_at_min", "p1_at_max", "p1_dip_p", "p1_bc"]
+        cols = ["experiment", "factor", "t", *ids, "trips_per_robot", "mean_q", "p1_at_min", "p1_at_max", "p1_dip_p", "p1_bc",
+                "forager_dispersion", "forager_d_low", "forager_d_high"]
         cols = [c for c in cols if c in conv]
         lines += text.markdown_table(cols, [[_cell(k, v) for k, v in r.items()] for r in conv[cols].to_dict("records")])
-    for name, path in figures.items():
-        lines += ["", f"![{name}](../regime/{Path(path).name})"]
+    rest = [f"![{name}](../regime/{Path(path).name})" for name, path in figures.items() if name not in maps]
     if s["indices"]:
         top = pd.DataFrame(s["indices"]).dropna(subset=["S_corrected"])
         top = top[top["factor"] == design.FACTORS[0]].sort_values("S_corrected", ascending=False)
-        lines += ["", "Largest first-order indices at the paper's duration (bias-corrected, 95 % bootstrap interval; "
-                  "permutation p; SALib's RBD-FAST with its interval beside):", ""]
+        body = ["Largest first-order indices at the paper's duration (bias-corrected, 95 % bootstrap interval; "
+                "permutation p; SALib's RBD-FAST with its interval beside):", ""]
         for e, g in top.groupby("experiment"):
             best = g.groupby("output").head(1)
-            lines.append(f"- {SET_LABELS.get(e, e)}: " + "; ".join(
+            body.append(f"- {SET_LABELS.get(e, e)}: " + "; ".join(
                 f"{r.output}: {r.input} {r.S_corrected:.2f} [{r.S_low:.2f}, {r.S_high:.2f}] (p {r.p_value:.3g}; "
                 f"RBD-FAST {r.S_rbd:.2f} [{r.S_rbd_low:.2f}, {r.S_rbd_high:.2f}])" for r in best.itertuples()))
+        lines += ["", *text.fold("Sensitivity indices of the regime study", rest + [""] + body)]
+    elif rest:
+        lines += [""] + rest
     return "\n".join(lines) + "\n"
 
 

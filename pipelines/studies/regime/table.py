@@ -23,14 +23,19 @@ computes, per (cell, t), with the functions of the report:
   guard: ``q_at_min``, ``q_at_max`` (fraction of robots at a bound), ``q_bc``, ``q_dip_p``
   (jittered), ``q_span``;
 - ``forager_gof_p``, ``forager_p_hat``, ``forager_dispersion`` (``foragers.binomial``: the
-  paper's midpoint rule, Monte-Carlo GoF); ``kappa``, ``kappa_p``, ``recall_<class>``
+  paper's midpoint rule, Monte-Carlo GoF) and the equivalence test that decides the binomial
+  verdict (``stats.equivalence``, the report's margin): ``forager_d_low``, ``forager_d_high``
+  (D's 90 % interval), ``forager_smallest_margin``, ``forager_equivalence_p`` (TOST),
+  ``forager_difference_p``, ``forager_decision`` (equivalent, different, undecided, undefined);
+  ``kappa``, ``kappa_p``, ``recall_<class>``
   (``preference.summarise``, Set II);
 - ``<id>_verdict`` for every claim id of ``verdicts.specs`` (``task_allocation``,
   ``subtask_type1``, ``subtask_type2``, ``binomial_foragers``, ``preferences``), from
   ``verdicts.verdict``, the report's own rule; null where a claim does not apply (Set I has no
   sub-tasks or preferences). These are raw verdicts per cell: the Holm adjustment of the report
   is over its family of 7 claims, and a map of hundreds of cells is descriptive, not a family
-  of tests.
+  of tests. No power is computed per cell (the report's claims have it): a cell's binomial
+  verdict carries its interval and smallest margin instead, which say how far it is from deciding.
 
 Every Monte-Carlo test draws from its own stream ``SeedSequence([seed, experiment, cell, factor,
 statistic])``, so a cell's numbers do not depend on which other cells are in the store or on
@@ -124,7 +129,11 @@ def row(exp: Experiment, rng) -> dict:
         summaries[f"{q}_final"] = s
     _, b = foragers.binomial(exp, rng("foragers"))
     summaries["foragers"] = b
-    out.update({"forager_gof_p": b["gof_pvalue"], "forager_p_hat": b["p_hat"], "forager_dispersion": b["dispersion_index"]})
+    e = b["equivalence"]
+    out.update({"forager_gof_p": b["gof_pvalue"], "forager_p_hat": b["p_hat"], "forager_dispersion": b["dispersion_index"],
+                "forager_d_low": e["low"], "forager_d_high": e["high"], "forager_smallest_margin": e["smallest_margin"],
+                "forager_equivalence_p": e["pvalue_equivalence"], "forager_difference_p": e["pvalue_difference"],
+                "forager_decision": e["decision"]})
     if exp.modified:
         p = preference.summarise(exp, rng("preference"))
         summaries["preference"] = p
