@@ -201,6 +201,15 @@ def test_section_and_report_show_the_study(reduced, tmp_path):
     g = pd.read_parquet(out / "adaptation" / "gain.parquet")
     n_hi = int((g[g["factor"] == 5]["vdr_vs_best_fixed_net_energy_verdict"] == "higher").sum())
     assert f"the VDR against the best fixed P1, net energy: higher in {n_hi} of 4 cells" in md
+    # The section opens with its counts table and the map; the cell-by-cell lists are folded.
+    head = md[: md.index("<!-- fold: ")]
+    n_lo = int((g[g["factor"] == 5]["vdr_vs_best_fixed_net_energy_verdict"] == "lower").sum())
+    assert f"| the VDR vs the best fixed P1 | net energy | 5x | {n_hi} | {n_lo} | {4 - n_hi - n_lo} |" in head
+    assert "![vdr / best fixed over N x supply](../adaptation/map.png)" in head and "Higher: " not in head
+    from pipelines.base import text
+    main, folds = text.unfold(md)
+    assert [t for t, _ in folds] == [f"At {f}x the paper's duration ({f * UNIT:g} s): every comparison, cell by cell" for f in (1, 5)]
+    assert "Higher: " in folds[1][1] and "Higher: " not in main
     for name in design.THRESHOLDS:
         assert f"{section.NAMES[name]} against the best fixed P1, net energy" in md
         assert f"{section.NAMES[name]} against the VDR, efficiency" in md

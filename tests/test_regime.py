@@ -9,7 +9,7 @@ import pytest
 
 from forage import store
 from forage.config import Model, from_dict
-from pipelines.base import compose, load, nested
+from pipelines.base import compose, load, nested, text
 from pipelines.report import check, page, verdicts
 from pipelines.studies.regime import cli as regime_cli, design, section as regime_section, table
 from pipelines.stats import bimodality, rule_replay, streak_lengths
@@ -106,7 +106,8 @@ def test_cells_table_has_the_issues_columns(reduced):
     assert len(df) == 2 * (N_CELLS + 1) * len(design.FACTORS)
     need = ["experiment", "cell", "t", *design.INPUTS, "runs", "run_ids", "trips_per_robot", "mean_q",
             "p1_longest_success", "p1_longest_failure", "p1_streak_needed_success", "p1_streak_needed_failure",
-            "p1_at_min", "p1_at_max", "p1_bc", "p1_dip_p", "forager_gof_p", "kappa",
+            "p1_at_min", "p1_at_max", "p1_bc", "p1_dip_p", "forager_gof_p", "forager_d_low", "forager_d_high",
+            "forager_smallest_margin", "forager_equivalence_p", "forager_difference_p", "forager_decision", "kappa",
             *(f"{c}_verdict" for c in table.CLAIMS)]
     assert not [c for c in need if c not in df.columns]
     assert sorted(df["t"].unique()) == [UNIT * f for f in design.FACTORS]
@@ -153,7 +154,12 @@ def test_cells_values_recompute_from_the_store(reduced):
         # The verdicts follow from the row's own numbers by the report's rules.
         s = {"dip_pvalue": r["p1_dip_p"], "bimodality_coefficient": r["p1_bc"], "span": r["p1_span"]}
         assert r["task_allocation_verdict"] == verdicts.verdict("two_peaks", s)
-        assert r["binomial_foragers_verdict"] == verdicts.verdict("binomial", {"gof_pvalue": r["forager_gof_p"]})
+        eq = {"decision": r["forager_decision"], "pvalue_equivalence": r["forager_equivalence_p"],
+              "pvalue_difference": r["forager_difference_p"]}
+        assert r["binomial_foragers_verdict"] == verdicts.verdict("binomial", {"equivalence": eq})
+        if r["forager_decision"] != "undefined":
+            assert r["forager_d_low"] <= r["forager_dispersion"] <= r["forager_d_high"]
+            assert (r["forager_decision"] == "equivalent") == (r["forager_smallest_margin"] < verdicts.MARGIN)
 
 
 @pytest.mark.slow
@@ -194,7 +200,18 @@ def test_section_figures_and_report(reduced):
     section = (d / "section.md").read_text()
     assert section.startswith("## Where the paper's claims hold") and "Convergence at the defaults" in section
     md = (out / "report" / "index.md").read_text()
-    assert section in md and "Where the paper&#x27;s claims hold" in (out / "report" / "index.html").read_text()
+    # the section's folds (the indices) go to the report's appendix, the rest is there as written
+    main, folds = text.unfold(section)
+    assert main in md and all(body in md for _, body in folds)
+    assert "Where the paper&#x27;s claims hold" in (out / "report" / "index.html").read_text()
+    # it opens with the counts per verdict of every claim and read-out, then the maps
+    head = section[: section.index("\n- ")]
+    for c in s["claims"]:
+        for f, v in c["verdicts"].items():
+            row = (f"| {regime_section.SET_LABELS[c['experiment']]} | {regime_section.CLAIM_LABELS[c['claim']]} | {f}x | "
+                   + " | ".join(str(v.get(k, 0)) for k in regime_section.VERDICT_ORDER))
+            assert row in head
+    assert "![map_regime_set1](../regime/regime_map_regime_set1.png)" in head
     assert check.problems(out, ["set1", "set2"], regime=True) == []
 
 
