@@ -163,8 +163,13 @@ def tables(s: dict) -> dict[str, pd.DataFrame]:
                                        "rate_per_min_first_half": d[f"type{k}"]["rate_per_min_first_half"],
                                        "rate_per_min_second_half": d[f"type{k}"]["rate_per_min_second_half"],
                                        "matches_runs_table": d[f"type{k}"]["matches_runs_table"]} for k in (1, 2)])
-    out["verdicts"] = pd.DataFrame([{k: v.get(k) for k in ("claim", "verdict", "test", "pvalue", "holm_pvalue", "holm_verdict",
-                                                           "because", "figure")} for v in s["verdicts"]])
+    out["verdicts"] = pd.DataFrame([{**{k: v.get(k) for k in ("claim", "verdict", "test", "pvalue", "holm_pvalue", "holm_verdict")},
+                                     **{f"power_{k}": (v.get("power") or {}).get(k) for k in ("detectable", "power", "runs_needed")},
+                                     **{k: v.get(k) for k in ("because", "figure")}} for v in s["verdicts"]])
+    eqs = [("midpoint rule (verdict)", f.get("equivalence")), ("fixed threshold P1 > p_initial", f["fixed_threshold"].get("equivalence"))]
+    out["forager_equivalence"] = pd.DataFrame([{"counts": name, **{k: e[k] for k in (
+        "dispersion", "low", "high", "level", "smallest_margin", "pvalue_equivalence", "pvalue_difference", "decision", "margin")}}
+        for name, e in eqs if e])
     out["intervals"] = pd.DataFrame(
         [{"statistic": f"{q}_final fraction {b}", **{k: s[f"{q}_final"]["bound_fraction_ci"][b][k]
                                                        for k in ("estimate", "low", "high", "level")}}
