@@ -56,3 +56,50 @@ def draw(exp: Experiment, s: dict, out) -> dict[str, Path]:
         written["environment"] = plotting.save(environment.plot(exp, s["environment"], caption("environment", exp.name)),
                                              paths.figure_path(out, paths.ENVIRONMENT))
     return written
+
+
+VERDICTS_FIGURE = "verdicts"
+
+
+def verdict_figure(summaries: dict[str, dict]):
+    """The report's findings at a glance, from the summaries: left, each binomial claim's dispersion
+    index with its 90 % interval against the margin [1/m, m]; right, each two-peaks claim's observed
+    shares at p_min and p_max against h, the share at each bound its test detects with 80 %."""
+    import numpy as np
+
+    fig, (a, b) = plotting.figure(1, 2, size=(11, 3.6), gridspec_kw={"width_ratios": [1, 1.3]})
+    rows = [(LABELS.get(e, e), s["foragers"]["equivalence"]) for e, s in summaries.items()
+            if s.get("foragers", {}).get("equivalence", {}).get("decision") not in (None, "undefined")]
+    m = next((eq["margin"] for _, eq in rows), None)
+    if m:
+        a.axvspan(1 / m, m, color="tab:green", alpha=0.12, label=f"margin [1/{m:g}, {m:g}]")
+    a.axvline(1.0, color="0.3", ls="--", lw=0.8)
+    for i, (label, eq) in enumerate(rows):
+        a.errorbar([eq["dispersion"]], [i], xerr=[[eq["dispersion"] - eq["low"]], [eq["high"] - eq["dispersion"]]],
+                   fmt="o", color="k", capsize=4)
+        a.text(eq["high"] * 1.08, i, eq["decision"], va="center", fontsize=9)
+    a.set_xscale("log")
+    ticks = [0.25, 0.5, 1, 2, 4, 8]
+    a.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    a.minorticks_off()
+    a.set_xlim(0.2, 12)
+    a.set_yticks(range(len(rows)), [r[0] for r in rows])
+    a.set_ylim(-0.7, len(rows) - 0.3)
+    a.set_xlabel("dispersion index D of the forager counts (90 % interval)")
+    a.set_title("binomial claims: equivalence within the margin", fontsize=10)
+    a.legend(loc="lower left", fontsize=8)
+    peaks = [(f"{LABELS.get(e, e)} {v['summary_key'].removesuffix('_final')}", s[v["summary_key"]], v["power"])
+             for e, s in summaries.items() for v in s["verdicts"] if v["kind"] == "two_peaks" and v.get("power")]
+    y = np.arange(len(peaks))
+    for i, (_, q, pw) in enumerate(peaks):
+        b.scatter([q["at_min"] / q["n"]], [i + 0.12], marker="<", color="tab:blue", label="observed at p_min" if not i else None)
+        b.scatter([q["at_max"] / q["n"]], [i - 0.12], marker=">", color="tab:red", label="observed at p_max" if not i else None)
+        if pw["detectable"] is not None:
+            b.scatter([pw["detectable"]], [i], marker="|", s=300, color="k", label="detected with 80 % (h)" if not i else None)
+    b.set_yticks(y, [p[0] for p in peaks])
+    b.set_xlim(-0.01, 0.55)
+    b.set_xlabel("share of the robots at a bound")
+    b.set_title(f"two-peaks claims: observed shares and the power at {peaks[0][2]['runs'] if peaks else '?'} runs", fontsize=10)
+    b.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -14,9 +14,9 @@ import re
 from pathlib import Path
 from typing import Optional
 
-from ..base import files, paths, text
+from ..base import files, paths, plotting, text
 from . import summary
-from .figures import caption
+from .figures import VERDICTS_FIGURE, caption, verdict_figure
 from .verdicts import LABELS, THRESHOLDS, VERDICT_ORDER
 
 
@@ -229,7 +229,8 @@ def _verdicts_md(summaries) -> list[str]:
         c[1], c[2] = f"**{c[1]}**", f"**{c[2]}**"
     reasons = [f"- {v['claim']}: {v['because']}" for v, _ in rows]
     notes = [f"- {v['claim']}: {v['power']['runs_needed_note']}" for v, _ in rows if v.get("power")]
-    return ["## Verdicts", "", *text.markdown_table(VERDICT_COLUMNS, cells), "", _holm_note(summaries), "",
+    return ["## Verdicts", "", *text.markdown_table(VERDICT_COLUMNS, cells), "",
+            f"![the verdicts at a glance](../figures/{VERDICTS_FIGURE}.png)", "", _holm_note(summaries), "",
             _power_note(summaries), "", *text.fold("Why each verdict: the reasons in full", reasons),
             "", *text.fold("Runs needed: how each was found, or why there is none", notes)]
 
@@ -340,7 +341,7 @@ def html_page(summaries: dict[str, dict], regime: Optional[str] = None) -> str:
             + "</tr>")
     parts.append("</table>")
     md = _verdicts_md(summaries)
-    parts.append(_md_to_html("\n".join(md[md.index(_holm_note(summaries)):])))
+    parts.append(_md_to_html("\n".join(md[md.index(_holm_note(summaries)) - 2:])))
     parts.append("<p>Runs analysed:</p><ul>" + "".join(f"<li>{esc(x)}</li>" for x in _sources(summaries)) + "</ul>")
     parts.append(_md_to_html(regime or NO_REGIME))
     for heading, items in _blocks(summaries):
@@ -357,6 +358,7 @@ def write(out, experiments: list[str]) -> list[Path]:
     """Write report/index.md and report/index.html from the summaries on disk."""
     summary.adjust(out, experiments)
     summaries = read_summaries(out, experiments)
+    plotting.save(verdict_figure(summaries), paths.figure_path(out, VERDICTS_FIGURE))
     d = paths.report_dir(out)
     section = regime_section(out).rstrip("\n") + "\n\n" + adaptation_section(out)
     return [files.write_text(d / "index.md", markdown(summaries, section)),
