@@ -1,2 +1,3 @@
 """The report of the paper's experiments: ``summary`` (numbers and tables), ``figures``,
-``verdicts``, ``page`` (HTML and Markdown) and ``check`` (every output present)."""
+``verdicts``, ``power`` (the power beside every verdict), ``page`` (HTML and Markdown) and
+``check`` (every output present)."""

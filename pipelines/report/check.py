@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..base import paths, text
 from ..base.nested import get as lookup
+from .figures import VERDICTS_FIGURE
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # Keys of the sturdier statistics (issue 11), beside paths.REQUIRED_KEYS; {q} per learned probability.
@@ -116,9 +117,10 @@ def problems(out, experiments: list[str], regime: bool = False) -> list[str]:
             if not (paths.analysis_dir(out, e) / table).is_file():
                 found.append(f"{e}: missing table {paths.analysis_dir(out, e) / table}")
     if experiments:
-        p = _png_problem(paths.figure_path(out, paths.ENVIRONMENT))
-        if p:
-            found.append(p)
+        for name in (paths.ENVIRONMENT, VERDICTS_FIGURE):
+            p = _png_problem(paths.figure_path(out, name))
+            if p:
+                found.append(p)
     for name in ("index.html", "index.md"):
         path = paths.report_dir(out) / name
         if not path.is_file():

@@ -3,6 +3,7 @@ pandas (apart from ``sensitivity_indices.table``), no I/O.
 
 - ``bimodality``: Sarle's coefficient, Hartigan's dip test (raw, jittered), bound counts, the range guard;
 - ``goodness_of_fit``: pooled bins, Pearson, the Monte-Carlo binomial goodness of fit, dispersion;
+- ``equivalence``: the equivalence test of the dispersion index to the binomial's (TOST within a margin), its margin;
 - ``poisson_binomial``: the logistic fit of forager status and the Poisson-binomial null;
 - ``agreement``: confusion tables, accuracy, Cohen's kappa and its permutation p, Spearman;
 - ``rule_replay``: the learning rules (``forage.rules``) replayed: finals, streaks needed, independent robots;

@@ -259,7 +259,8 @@ def plot_map(cells: pd.DataFrame, experiment: str):
         ax.set_ylabel(AXIS_LABELS[AXES[claim][1]].split(" (")[0])
     g.set_titles(row_template="{row_name}", col_template="{col_name}")
     for ax, claim in zip(g.axes[0], claims):
-        ax.set_title(CLAIM_LABELS[claim], fontsize=9)
+        ax.set_title(CLAIM_LABELS[claim] + ("\n(equivalent / refuted / undecided)" if claim == "binomial_foragers" else ""),
+                     fontsize=9)
     g.figure.suptitle(f"{SET_LABELS.get(experiment, experiment)}: verdict per cell (star: default cell)\n"
                       "dashed: q = 1/2 (VDR drift zero); solid / dotted: trips for an even chance of the\n"
                       "success / failure streak that takes the rule from p_initial to p_max / p_min", y=1.06, fontsize=10)
@@ -340,7 +341,7 @@ def markdown(s: dict, figures: dict) -> str:
                 "forager_dispersion", "forager_d_low", "forager_d_high"]
         cols = [c for c in cols if c in conv]
         lines += text.markdown_table(cols, [[_cell(k, v) for k, v in r.items()] for r in conv[cols].to_dict("records")])
-    rest = [f"![{name}](../regime/{Path(path).name})" for name, path in figures.items() if name not in maps]
+    rest = [line for name, path in figures.items() if name not in maps for line in (f"![{name}](../regime/{Path(path).name})", "")]
     if s["indices"]:
         top = pd.DataFrame(s["indices"]).dropna(subset=["S_corrected"])
         top = top[top["factor"] == design.FACTORS[0]].sort_values("S_corrected", ascending=False)
@@ -351,7 +352,7 @@ def markdown(s: dict, figures: dict) -> str:
             body.append(f"- {SET_LABELS.get(e, e)}: " + "; ".join(
                 f"{r.output}: {r.input} {r.S_corrected:.2f} [{r.S_low:.2f}, {r.S_high:.2f}] (p {r.p_value:.3g}; "
                 f"RBD-FAST {r.S_rbd:.2f} [{r.S_rbd_low:.2f}, {r.S_rbd_high:.2f}])" for r in best.itertuples()))
-        lines += ["", *text.fold("Sensitivity indices of the regime study", rest + [""] + body)]
+        lines += ["", *text.fold("Sensitivity indices of the regime study", rest + body)]
     elif rest:
         lines += [""] + rest
     return "\n".join(lines) + "\n"
