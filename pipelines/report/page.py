@@ -199,13 +199,14 @@ def _power(v: dict) -> str:
     det = pw.get("detectable")
     if v["kind"] == "binomial":
         shown = "n/a" if pw.get("power") is None else f"{pw['power']:.0%}"
-        return f"D = 1 shown equivalent with {shown}; D >= {_v(det)} refuted with 80 %"
+        return f"D = 1 shown equivalent with {shown}; D >= {text.number(det, 2)} refuted with 80 %"
     what = "h" if v["kind"] == "two_peaks" else "w"
     if det is None:
         return f"80 % not reached ({what} up to {0.5 if what == 'h' else 1})"
     seen = pw.get("observed")
-    seen = f" (observed {_v(seen['at_min'])} / {_v(seen['at_max'])})" if isinstance(seen, dict) else ""
-    return f"80 % at {what} >= {_v(det)}{seen}"
+    seen = (f" (observed {text.number(seen['at_min'], 2)} / {text.number(seen['at_max'], 2)})"
+            if isinstance(seen, dict) else "")
+    return f"80 % at {what} >= {text.number(det, 2)}{seen}"
 
 
 def _runs(v: dict) -> str:

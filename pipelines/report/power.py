@@ -41,7 +41,7 @@ STEPS = 5
 N_PERM = 200
 RUN_STEPS = (40, 80, 160, 320)
 BINOMIAL_SIMULATIONS = 200
-BINOMIAL_BOOT = 1000   # replicates per margin of each simulated data set's equivalence test
+BINOMIAL_BOOT = 500   # replicates per margin of each simulated data set's equivalence test
 
 
 def _bisect(power_at, lo: float, hi: float, steps: int = STEPS):
