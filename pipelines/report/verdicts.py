@@ -1,7 +1,7 @@
 """A plain verdict per claim of the paper, computed from the summary numbers and stated thresholds.
 
-Verdicts are ``reproduced``, ``not reproduced`` or, where the evidence points both ways,
-``inconclusive`` (bimodality) or ``partly reproduced`` (preferences). The rules:
+Verdicts are ``reproduced``, ``not reproduced`` or, where the evidence points both ways or does
+not decide, ``inconclusive`` (bimodality, binomial) or ``partly reproduced`` (preferences). The rules:
 
 - Two peaks (task allocation, Sec. V-A, V-B; sub-task allocation per type): reproduced when
   the jittered dip test rejects unimodality (dip_pvalue < ALPHA) and Sarle's coefficient exceeds
