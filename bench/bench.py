@@ -109,7 +109,8 @@ def _model(overrides):
     from omegaconf import OmegaConf
 
     import forage.__main__  # noqa: F401  registers the schema
-    from forage.config import Model, from_dict
+    from forage.config import from_dict
+    from forage.model import Model
 
     conf = Path(forage.__main__.__file__).resolve().parents[1] / "conf"
     init = (initialize_config_dir(version_base="1.3", config_dir=str(conf)) if (conf / "config.yaml").is_file()

@@ -20,7 +20,8 @@ from omegaconf import OmegaConf
 
 import forage.__main__  # noqa: F401  registers the schema
 from forage import trial
-from forage.config import Model, from_dict
+from forage.config import from_dict
+from forage.model import Model
 
 CASES = {
     "set1": (["+experiment=set1"], range(6)),

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from forage.arena import Arena
-from forage.config import Model
+from forage.model import Model
 from forage.state import RESTING, RETURNING, SEARCHING
 from forage.trial import (ARRIVE, LEAVE, PICKED, PICKUP_FAILURE, PICKUP_SUCCESS, PLACED, POOL,
                           TIMEOUT, TrialRecord)

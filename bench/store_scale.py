@@ -116,7 +116,8 @@ def child_store_write(spec: dict) -> dict:
 
     import forage.__main__  # noqa: F401  registers the schema
     from forage import provenance, runs, store, trial
-    from forage.config import Model, config_hash, from_dict, model_dict
+    from forage.config import config_hash, from_dict, model_dict
+    from forage.model import Model
 
     n = spec["runs"]
     with initialize_config_module(version_base="1.3", config_module="forage.conf"):

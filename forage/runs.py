@@ -33,7 +33,8 @@ import numpy as np
 import pyarrow as pa
 
 from . import progress, provenance, store, trial
-from .config import ForageConfig, Model, config_hash, model_dict
+from .config import ForageConfig, config_hash, model_dict
+from .model import Model
 from .state import PHASES
 
 log = logging.getLogger(__name__)

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import neighbours, phases, policies, rules
 from .arena import Arena
-from .config import Model
+from .model import Model
 from .phases import (ARRIVE, EVENT_KINDS, LEAVE, OBJECT_EVENTS, PICKED, PICKUP_FAILURE,  # noqa: F401
                      PICKUP_SUCCESS, PLACED, TIMEOUT, NestParams, Params, RuleParams, ThresholdParams, World)
 from .state import RESTING, Objects, Swarm

@@ -21,7 +21,8 @@ from omegaconf import OmegaConf
 
 import forage.__main__  # noqa: F401  registers the config schema and forage's Hydra launcher
 from forage import runs, trial
-from forage.config import ForageConfig, Model, from_dict, validate
+from forage.config import ForageConfig, from_dict, validate
+from forage.model import Model
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -21,7 +21,7 @@ from hydra.types import RunMode
 
 from forage import launcher, neighbours, phases, policies, store, trial
 from forage.arena import Arena
-from forage.config import Model
+from forage.model import Model
 
 SHORT = ("timing.duration=40", "timing.search_time=10")
 ALGORITHMS = {

@@ -23,7 +23,8 @@ from omegaconf.errors import ConfigKeyError
 
 from forage import runs
 from forage.__main__ import check_overrides, composition_error, config_groups, one_line
-from forage.config import ConfigError, Model, config_hash, from_dict, model_dict, to_dict
+from forage.config import ConfigError, config_hash, from_dict, model_dict, to_dict
+from forage.model import Model
 
 SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
 

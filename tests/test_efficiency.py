@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from forage import runs, store, trial
-from forage.config import Model
+from forage.model import Model
 from pipelines.analyses import efficiency
 from pipelines.base.load import MissingData
 

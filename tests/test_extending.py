@@ -89,7 +89,8 @@ def _decisions_replayed(root, policy) -> tuple[int, int]:
     out and objects delivered at the start of the step (the nest table and the event log), each
     resting robot's threshold (trajectories) and the run's own leave uniforms."""
     from forage import policies, trial
-    from forage.config import Model, from_dict
+    from forage.config import from_dict
+    from forage.model import Model
 
     runs = store.read(root, "runs")
     checked = left = 0

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from forage import trial
-from forage.config import Model
+from forage.model import Model
 
 from test_batch import assert_eventful, assert_same_record
 

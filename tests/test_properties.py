@@ -24,7 +24,8 @@ from hypothesis import strategies as st
 
 from forage import rules, runs, store, trial
 from forage.arena import Arena
-from forage.config import ConfigError, Model, config_hash, from_dict, to_dict
+from forage.config import ConfigError, config_hash, from_dict, to_dict
+from forage.model import Model
 from forage.state import RESTING, RETURNING
 
 SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")

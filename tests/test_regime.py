@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from forage import store
-from forage.config import Model, from_dict
+from forage.config import from_dict
+from forage.model import Model
 from pipelines.base import compose, load, nested
 from pipelines.report import check, page, verdicts
 from pipelines.studies.regime import cli as regime_cli, design, section as regime_section, table

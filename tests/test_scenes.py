@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from forage import trial
-from forage.config import Model
+from forage.model import Model
 from forage.state import RESTING, RETURNING, SEARCHING
 
 SEEDS = tuple(range(16))

@@ -14,7 +14,8 @@ import pytest
 from scipy import stats
 
 from forage import trial
-from forage.config import ConfigError, Model, config_hash, model_dict
+from forage.config import ConfigError, config_hash, model_dict
+from forage.model import Model
 from conftest import compose_config, observe
 
 WINDOW = 10.0      # seconds per counting window

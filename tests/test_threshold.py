@@ -18,7 +18,8 @@ import pandas as pd
 import pytest
 
 from forage import policies, trial
-from forage.config import ConfigError, Model, config_hash, from_dict, model_dict
+from forage.config import ConfigError, config_hash, from_dict, model_dict
+from forage.model import Model
 from forage.state import RESTING
 from test_efficiency import nest_from_events   # the obvious nest energy: a plain loop over the event log
 

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats
 
 from forage import trial
-from forage.config import Model
+from forage.model import Model
 from forage.state import RESTING, SEARCHING
 from conftest import SHORT
 

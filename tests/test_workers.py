@@ -19,7 +19,7 @@ import pandas as pd
 import pytest
 
 from forage import progress, runs, store, trial
-from forage.config import Model
+from forage.model import Model
 
 SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
 # Two parameter cells of one shape, and a cell of another shape (more robots).
