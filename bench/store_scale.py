@@ -13,7 +13,7 @@ cells), both in a temporary directory. Measured, each in its own interpreter:
   wall time and robot-steps per second beside the reference on the same models (bench/reference.py,
   seeds 0-2 of each of the four cells, scaled per robot-step);
 * write time per run: ``B`` = 200 runs simulated with one ``forage.trial.run`` call, their tables
-  built with ``forage.runs.tables`` (timed on its own), then only the calls to
+  built with ``forage.records.tables`` (timed on its own), then only the calls to
   ``store.write_batch`` timed, at 100 and at 200 runs a batch, against the same runs written one
   batch per run (``store.write_run``) and against plain ``pyarrow.parquet.write_table`` of the
   same rows (one file per table, no hashes, checksums or fsync); modes alternated, best of
@@ -106,7 +106,7 @@ def _profile(fn, top: int = PROFILE_TOP) -> dict:
 
 def child_store_write(spec: dict) -> dict:
     """ms per run spent in ``store.write_batch`` at each batch size, in ``write_run`` one run a
-    batch, and in plain ``pq.write_table`` of the same rows; ``runs.tables`` timed on its own."""
+    batch, and in plain ``pq.write_table`` of the same rows; ``records.tables`` timed on its own."""
     import copy
 
     import pyarrow as pa
@@ -115,7 +115,7 @@ def child_store_write(spec: dict) -> dict:
     from omegaconf import OmegaConf
 
     import forage.__main__  # noqa: F401  registers the schema
-    from forage import provenance, runs, store, trial
+    from forage import provenance, records, runs, store, trial
     from forage.config import config_hash, from_dict, model_dict
     from forage.model import Model
 
@@ -136,7 +136,7 @@ def child_store_write(spec: dict) -> dict:
     prov = provenance.collect()
     rids = [config_hash(c) for c in cfgs]
     t0 = time.perf_counter()
-    built = [store.Run(c.experiment, rid, runs.tables(c, model, r, rid, sim_s / n, prov),
+    built = [store.Run(c.experiment, rid, records.tables(c, model, r, rid, sim_s / n, prov),
                        dict(prov, config=model_dict(c), config_hash=rid)) for c, r, rid in zip(cfgs, recs, rids)]
     tables_s = time.perf_counter() - t0
 
@@ -346,7 +346,7 @@ def measure(child, timed_command, repeat: int = 3, quick: bool = False) -> dict:
         if "error" not in out["write"]:
             ms = out["write"]["ms_per_run"]
             cells = ", ".join(f"{k.replace('_', ' ')} {v:.2f}" for k, v in ms.items())
-            _say(f"  {'store write':16s} ms/run: {cells} (runs.tables {out['write']['tables_ms_per_run']:.2f}); "
+            _say(f"  {'store write':16s} ms/run: {cells} (records.tables {out['write']['tables_ms_per_run']:.2f}); "
                  f"per run / batch of {max(WRITE_BATCHES)}: {ms['per_run'] / ms[f'batch_{max(WRITE_BATCHES)}']:.1f}x, "
                  f"batch of {max(WRITE_BATCHES)} / plain parquet: {ms[f'batch_{max(WRITE_BATCHES)}'] / ms['plain_parquet']:.2f}x")
             if max(ms[f"batch_{b}"] for b in WRITE_BATCHES if b >= 100) > 2.0:

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from forage import rules, runs, store, trial
+from forage import records, rules, runs, store, trial
 from forage.arena import Arena
 from forage.config import ConfigError, config_hash, from_dict, to_dict
 from forage.model import Model
@@ -149,7 +149,7 @@ def test_invariants_and_replay_over_generated_configs(base, data):
             c = copy.deepcopy(cfg)
             c.seed, c.store.root = rec.seed, root
             rid = config_hash(c)
-            store.write_run(root, c.experiment, rid, runs.tables(c, model, rec, rid, 0.0, _PROV), dict(_PROV, config_hash=rid))
+            store.write_run(root, c.experiment, rid, records.tables(c, model, rec, rid, 0.0, _PROV), dict(_PROV, config_hash=rid))
             flt = [("run_id", "==", rid)]
             _replay(store.read(root, "events", filters=flt), store.read(root, "robots", filters=flt), model)
 

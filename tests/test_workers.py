@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from forage import progress, runs, store, trial
+from forage import progress, records, runs, store, trial
 from forage.model import Model
 
 SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
@@ -156,13 +156,13 @@ def test_tables_take_their_columns_from_the_store_schemas(configs, compose, tmp_
     cfg = configs(tmp_path, ("fast",), (0,))[0]
     model = Model.from_config(cfg)
     rec = trial.run(model, [0])[0]
-    built = runs.tables(cfg, model, rec, "abc", 0.1, runs.provenance.collect())
+    built = records.tables(cfg, model, rec, "abc", 0.1, runs.provenance.collect())
     assert set(built) == set(store.TABLES)
     for t in store.TABLES:   # the optional columns: algorithm=threshold only
         assert list(built[t]) == [c for c in store.SCHEMAS[t].names if c not in store.OPTIONAL.get(t, ())], t
     cfg = compose(*SMALL, "algorithm=threshold", "algorithm.pickup=null", f"store.root={tmp_path}")
     model = Model.from_config(cfg)
-    built = runs.tables(cfg, model, trial.run(model, [0])[0], "abc", 0.1, runs.provenance.collect())
+    built = records.tables(cfg, model, trial.run(model, [0])[0], "abc", 0.1, runs.provenance.collect())
     for t in store.TABLES:
         assert list(built[t]) == store.SCHEMAS[t].names, t
 

@@ -256,7 +256,7 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
     visible.
 
     The batch holds the data tables its runs supply, the same for each of them: forage's runs
-    (``runs.tables``) supply all of TABLES; a writer that supplies no nest table writes a batch
+    (``records.tables``) supply all of TABLES; a writer that supplies no nest table writes a batch
     like those written before it existed (schema version 3), complete without it.
 
     Raises:
