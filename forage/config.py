@@ -18,7 +18,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-import hashlib
 import json
 import math
 import re
@@ -31,7 +30,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import (ConfigAttributeError, ConfigKeyError, ConfigTypeError, InterpolationResolutionError,
                               OmegaConfBaseException, ValidationError)
 
-from . import policies, rules
+from . import identity, policies, rules
 
 ALGORITHMS = ("original", "modified", "threshold")
 ARENA_SHAPES = ("square", "circle")
@@ -390,10 +389,9 @@ def _defaults() -> dict:
     return {"supply": d["supply"], "nest": d["nest"]}
 
 
-def config_hash(cfg: ForageConfig, n: int = 12) -> str:
-    """Short content hash of the model config including the seed: the run_id."""
-    text = json.dumps(model_dict(cfg), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:n]
+def config_hash(cfg: ForageConfig, n: int = identity.LENGTH) -> str:
+    """Short content hash of the model config including the seed: the run_id (forage.identity)."""
+    return identity.run_id(model_dict(cfg), n)
 
 
 def per_type(value: Any, key: str) -> tuple[float, float]:

@@ -33,6 +33,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from .. import identity
 from .schema import (FILE_COLUMNS, FIRST_TABLES, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED,
                      batch_path, experiment_of, experiments, files)
 from .writing import _self_hash_problem, batch_alive, batch_writer
@@ -50,12 +51,6 @@ def _file_meta(md) -> dict:
     except ValueError:
         return {}
     return meta if isinstance(meta, dict) else {}
-
-
-def _hash_config(config_json: str, n: int = 12) -> str:
-    """forage.config.config_hash of a stored ``config`` JSON (the run_id it must be stored under)."""
-    text = json.dumps(json.loads(config_json), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:n]
 
 
 def _schema_problem(table: str, schema: pa.Schema) -> Optional[str]:
@@ -501,7 +496,7 @@ def _build(root, b: Batch, want: Optional[set], full: bool, tables: tuple, check
 def _check_config(c: Copy) -> None:
     """``verify``: the stored config must hash to the run id."""
     try:
-        matches = _hash_config(c.row["config"]) == c.run_id
+        matches = identity.run_id(json.loads(c.row["config"])) == c.run_id
     except (KeyError, TypeError, ValueError):
         matches = False
     if not matches:
