@@ -31,7 +31,6 @@ import os
 import re
 import sys
 from importlib import resources
-from pathlib import Path
 from typing import Optional
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
@@ -45,8 +44,11 @@ def normalise_argv(argv: list[str]) -> list[str]:
     return (["--multirun"] if flags else []) + rest
 
 
-# Hydra finds launchers in the hydra_plugins namespace on sys.path; forage ships its own there.
-sys.path.append(str(Path(__file__).resolve().parent / "_plugins"))
+from forage import composition  # noqa: E402
+
+# The schema forage_schema, and forage's launcher plugin on sys.path (Hydra finds launchers in the
+# hydra_plugins namespace): registered before Hydra composes anything.
+composition.register()
 
 import hydra  # noqa: E402
 from hydra.core.config_store import ConfigStore  # noqa: E402
@@ -59,11 +61,10 @@ from omegaconf import DictConfig, OmegaConf  # noqa: E402
 from omegaconf.errors import OmegaConfBaseException, ValidationError  # noqa: E402
 
 from forage import launcher, progress, runs  # noqa: E402
-from forage.config import ConfigError, ForageConfig, config_error, from_dict  # noqa: E402
+from forage.config import ConfigError, config_error, from_dict  # noqa: E402
 from forage.store import StoreError  # noqa: E402
 from forage.trial import SimulationError  # noqa: E402
 
-ConfigStore.instance().store(name="forage_schema", node=ForageConfig, provider="forage")
 log = logging.getLogger("forage")
 
 # Set when Hydra first calls the task function: an AssertionError raised before it came from

@@ -1,8 +1,9 @@
 """Structured configuration of a forage run, and its validation.
 
 These dataclasses are the schema of the Hydra groups in ``conf/`` (registered with Hydra by
-``forage.__main__``, the only module that imports Hydra) and the plain parameter objects the
-simulator core reads. Field names mirror the override keys of the public interface
+``forage.composition.register``; this module imports OmegaConf, not Hydra: Hydra is imported only
+by the entry point's modules, ``forage.__main__``, ``forage.launcher`` and ``forage.composition``)
+and the plain parameter objects the simulator core reads (``forage.model.Model`` derives them). Field names mirror the override keys of the public interface
 (``algorithm.leave.p_initial``, ``swarm.robots``, ``timing.dt``, ...).
 
 Typing is OmegaConf's: ``from_dict`` merges a plain mapping into ``OmegaConf.structured(ForageConfig)``

@@ -5,8 +5,8 @@ Hydra hands a launcher every job of a sweep at once. This one
 1. composes and validates every job's config before any job runs (a bad value anywhere in the
    sweep stops it with one message and nothing written);
 2. hands them to ``forage.runs.execute``, which groups the jobs whose models share a shape key
-   (robots, objects, steps, recording, algorithm, rules, arena shape: the other values may
-   differ from trial to trial), cuts the groups into batches of at most ``max_batch`` trials,
+   (``Model.shape_key``, which says what it holds: the other values may differ from trial to
+   trial), cuts the groups into batches of at most ``max_batch`` trials,
    simulates each batch as one vectorised ``trial.run`` and writes one run per job, exactly the
    values the jobs would have written one by one. The batches run in ``n_jobs`` worker
    processes (default: every core; 1: in this process), or as one submitit job each

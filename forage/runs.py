@@ -1,8 +1,8 @@
 """Turning configs into stored runs: plan batches, simulate, convert records to tables, write.
 
 ``execute(cfgs)`` skips the runs already complete in the store, groups the others by
-``Model.shape_key()`` (what fixes array shapes and the code path: robots, objects per type,
-steps, recording, algorithm, rules, arena shape), cuts each group into batches of at most
+``Model.shape_key()`` (what fixes array shapes, the code path and the contact geometry: its
+docstring says which values), cuts each group into batches of at most
 ``max_batch`` trials (``plan``), simulates each batch with one ``trial.run`` call (one Model per
 trial, so a batch may mix parameter values) and writes one run per trial under its own config.
 
@@ -36,7 +36,8 @@ log = logging.getLogger(__name__)
 
 # Cost model of a trial, only used to decide whether worker processes pay off and to balance the
 # batches between them (measured on the 2-core development machine, docs/performance.md):
-# seconds per robot-step simulated in a batch of ~100 trials, and per run written (five files).
+# seconds per robot-step simulated in a batch of ~100 trials, and per run written (a batch of six files:
+# the runs table and the five data tables).
 STEP_S = 1.4e-6
 WRITE_S = 0.015
 # A worker costs ~0.8 s of start-up (interpreter and imports, once per pool with the forkserver):

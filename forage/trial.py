@@ -423,8 +423,8 @@ def _as_models(model, n: int) -> list[Model]:
     if len(models) != n:
         raise ValueError(f"{len(models)} models for {n} seeds")
     if len({m.shape_key() for m in models}) > 1:
-        raise ValueError("the models of one batch must share Model.shape_key() (robots, objects, steps, "
-                         "recording, algorithm, rules, arena shape, radii)")
+        raise ValueError("the models of one batch must share Model.shape_key() (see its docstring for "
+                         "what it holds)")
     return models
 
 

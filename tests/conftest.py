@@ -1,12 +1,11 @@
 """Shared fixtures: configs composed from the real ``conf/``, observed rollouts, a small store, the CLI.
 
-Configs are composed with Hydra's compose API from the package's own ``conf/`` (the same files the
+Configs are composed by ``forage.composition.compose`` from the package's own ``conf/`` (the same files the
 CLI reads), so tests use the public override keys (``timing.duration=30``, ...). Rollouts and the
 store are built once per session and shared, to keep the suite quick on a 2-core machine.
 """
 from __future__ import annotations
 
-import copy
 import functools
 import os
 import subprocess
@@ -16,11 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_module
-from omegaconf import OmegaConf
-
-import forage.__main__  # noqa: F401  registers the config schema and forage's Hydra launcher
-from forage import runs, trial
+from forage import composition, runs, trial
 from forage.config import ForageConfig, from_dict, validate
 from forage.model import Model
 
@@ -30,16 +25,9 @@ REPO = Path(__file__).resolve().parents[1]
 SHORT = ("timing.duration=30", "timing.search_time=10")
 
 
-@functools.lru_cache(maxsize=None)
-def _composed(overrides: tuple[str, ...]) -> dict:
-    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
-        cfg = compose("config", overrides=list(overrides))
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
 def compose_config(*overrides: str) -> ForageConfig:
     """The validated ForageConfig the CLI would build from these overrides (a fresh object)."""
-    return from_dict(copy.deepcopy(_composed(tuple(overrides))))
+    return from_dict(composition.compose(*overrides))
 
 
 @pytest.fixture(name="compose", scope="session")

@@ -1,17 +1,14 @@
 """The plain config dict of a forage experiment, for the studies that build designs from it.
 
-``compose(name)`` is ``+experiment=name`` composed by Hydra exactly as the CLI composes it,
-resolved to a plain dict (``base.nested`` reads and sets its values by dotted key). Only the
-design builders import this module's Hydra machinery (inside ``compose``).
+``compose(name, *overrides)`` is ``+experiment=name`` and ``overrides`` composed by Hydra exactly
+as the CLI composes them (``forage.composition.compose``), resolved to a plain dict
+(``base.nested`` reads and sets its values by dotted key).
 """
 from __future__ import annotations
 
+from forage import composition
 
-def compose(name: str) -> dict:
-    """The resolved config of ``+experiment=name`` as a plain dict."""
-    import forage.__main__  # noqa: F401  (registers the schema forage_schema with Hydra)
-    from hydra import compose as hydra_compose, initialize_config_module
-    from omegaconf import OmegaConf
 
-    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
-        return OmegaConf.to_container(hydra_compose("config", overrides=[f"+experiment={name}"]), resolve=True)
+def compose(name: str, *overrides: str) -> dict:
+    """The resolved config of ``+experiment=name *overrides`` as a plain dict (a fresh copy)."""
+    return composition.compose(f"+experiment={name}", *overrides)

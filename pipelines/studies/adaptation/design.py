@@ -162,15 +162,8 @@ def cell_rows(frame: pd.DataFrame, key: dict) -> pd.Series:
 
 def _compose_threshold(choice: dict) -> dict:
     """The study's config with ``algorithm=threshold`` and ``choice`` (``THRESHOLDS``) as Hydra
-    composes them on the command line (``base.compose.compose`` takes an experiment name only)."""
-    overrides = [f"algorithm.threshold.{k}={str(v).lower()}" for k, v in choice.items()]
-    import forage.__main__  # noqa: F401  (registers the schema forage_schema with Hydra)
-    from hydra import compose as hydra_compose, initialize_config_module
-    from omegaconf import OmegaConf
-
-    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
-        cfg = hydra_compose("config", overrides=[f"+experiment={EXPERIMENT}", "algorithm=threshold", *overrides])
-        return OmegaConf.to_container(cfg, resolve=True)
+    composes them on the command line."""
+    return compose(EXPERIMENT, "algorithm=threshold", *(f"algorithm.threshold.{k}={str(v).lower()}" for k, v in choice.items()))
 
 
 def threshold_allocation(th: dict) -> str:
