@@ -208,7 +208,7 @@ def child_threshold(spec: dict) -> dict:
         q = rng.integers(0, B * n, B * n // 6)     # about the share the clearance queries
         row = {"n": m}
         for grid in (False, True):
-            oc = neighbours.ObjectContacts(opos, on, 0.07, side / 2, cell=0.23, grid=grid)
+            oc = neighbours.object_contacts(opos, on, 0.07, side / 2, cell=0.23, grid=grid)
             best = math.inf
             for _ in range(5):
                 t0 = time.perf_counter()

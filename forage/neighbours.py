@@ -20,9 +20,10 @@ Robots: ``robot_search(B, N, radius, step_len)`` chooses the path once, from the
 * ``grid`` (N > DENSE_MAX_ROBOTS, B*N > TREE_MAX_ROBOTS): the same from a ``GridIndex`` of
   cells of side ``radius`` (``pairs_within``), every step.
 
-Objects: ``ObjectContacts``, kept current by the loop (``picked``, ``placed``): dense (M, Q)
-distances up to DENSE_MAX_OBJECTS objects a trial, else a ``GridIndex`` of the floor objects
-kept between steps. ``pairs_within`` (initial placement) uses a ``GridIndex`` too.
+Objects: ``object_contacts(opos, on_floor, radius, half, cell)`` chooses the path once, from
+the objects a trial (``object_path``), and returns an ``ObjectContacts`` kept current by the loop
+(``picked``, ``placed``): ``DenseObjects``, (M, Q) distances, up to DENSE_MAX_OBJECTS objects a
+trial, else ``GridObjects``, a ``GridIndex`` of the floor objects kept between steps. ``pairs_within`` (initial placement) uses a ``GridIndex`` too.
 """
 from __future__ import annotations
 
@@ -411,61 +412,211 @@ def _grid_contacts(xy, active, radius: float, B: int, N: int):
 # Objects
 
 
+def object_path(M: int) -> str:
+    """The path ``object_contacts`` uses for M objects a trial: "dense" or "grid"."""
+    return "grid" if M > DENSE_MAX_OBJECTS else "dense"
+
+
+def object_contacts(opos, on_floor, radius: float, half: float, cell: float = 0.0,
+                    grid=None, rebuild: int = None) -> "ObjectContacts":
+    """The contact index of the floor objects: a ``DenseObjects`` or a ``GridObjects``, chosen
+    here, once (``object_path``); both answer every query the same.
+
+    Args:
+        opos: (B, M, 2) object positions; on_floor: (B, M) bool (both copied).
+        radius: reach of a contact; half: the points lie in [-half, half]^2.
+        cell: grid cell side (>= radius); a larger cell makes ``d2min`` informative further
+            out (the lower bound a query returns when nothing is near).
+        grid: force the grid (True) or dense (False) path; None chooses by M.
+        rebuild: grid path: placements after which the index is rebuilt (GRID_REBUILD).
+    """
+    use_grid = object_path(on_floor.shape[1]) == "grid" if grid is None else bool(grid)
+    if use_grid:
+        return GridObjects(opos, on_floor, radius, half, cell, rebuild)
+    return DenseObjects(opos, on_floor, radius, half, cell)
+
+
 class ObjectContacts:
-    """The nearest floor object of query robots, dense or on a grid; see ``query``.
+    """The nearest floor object of query robots; see ``query``. Built by ``object_contacts``.
 
     Holds its own copy of the object coordinates, kept current by the trial loop: ``picked``
-    after a pick-up, ``placed`` after a respawn. Dense path: objects as (M, B) arrays, an object
-    off the floor parked far away. Grid path: objects change cells only at respawns, so one
-    ``GridIndex`` of the object cells serves many steps, plus a short list of the objects placed
-    since it was built; it is rebuilt when that list grows past ``rebuild`` entries.
+    after a pick-up, ``placed`` after a respawn. ``DenseObjects`` and ``GridObjects`` are the
+    two ways of answering.
     """
 
-    def __init__(self, opos, on_floor, radius: float, half: float, cell: float = 0.0,
-                 grid=None, rebuild: int = None):
-        """
-        Args:
-            opos: (B, M, 2) object positions; on_floor: (B, M) bool (both copied).
-            radius: reach of a contact; half: the points lie in [-half, half]^2.
-            cell: grid cell side (>= radius); a larger cell makes ``d2min`` informative further
-                out (the lower bound a query returns when nothing is near).
-            grid: force the grid (True) or dense (False) path; None chooses by M.
-        """
+    def __init__(self, opos, on_floor, radius: float, half: float, cell: float = 0.0):
         self.B, self.M = on_floor.shape
         self.radius, self.r2 = float(radius), float(radius) ** 2
         self.cell = max(float(cell), self.radius)
         self.half = float(half)
-        self.grid = self.M > DENSE_MAX_OBJECTS if grid is None else bool(grid)
-        self.rebuild = GRID_REBUILD if rebuild is None else rebuild
         self.x = np.array(opos[..., 0], float).reshape(-1)     # (B*M,) object b*M + j
         self.y = np.array(opos[..., 1], float).reshape(-1)
         self.floor = np.array(on_floor, bool).reshape(-1)
-        if not self.grid:
-            park = _PARK + _PARK_GAP * np.arange(self.B * self.M, dtype=float).reshape(self.B, self.M)
-            self._park = park.T.copy()
-            on = self.floor.reshape(self.B, self.M)
-            self._xT = np.where(on, self.x.reshape(self.B, self.M), park).T.copy()     # (M, B)
-            self._yT = np.where(on, self.y.reshape(self.B, self.M), park).T.copy()
+
+    def picked(self, b, j):
+        """Objects j of trials b (arrays of equal length) were taken off the floor."""
+        raise NotImplementedError
+
+    def placed(self, b, j, x, y):
+        """Objects j of trials b (arrays of equal length) are back on the floor at (x, y)."""
+        raise NotImplementedError
+
+    def query(self, qx, qy, qb, ignore):
+        """Contacts of Q query robots.
+
+        Args:
+            qx, qy: (Q,) positions; qb: (Q,) int64 trial of each; ignore: (Q,) local object
+                index each robot disregards (-1 none).
+        Returns:
+            any_hit: (Q,) int64 local index of the nearest floor object in reach, -1 none;
+            hit: (Q,) the same disregarding ``ignore``;
+            still: (Q,) bool, the ignored object is in reach;
+            d2min: (Q,) a lower bound of the squared distance to the nearest floor object.
+        """
+        raise NotImplementedError
+
+    def query_xy(self, qxy, qb, ignore):
+        """``query`` for query positions as (2, Q) coordinate rows."""
+        raise NotImplementedError
+
+    def occupied(self, px, py, b, dist: float):
+        """(R, K) bool: a floor object of trial b[r] lies within ``dist`` (<= cell) of each point.
+
+        Args:
+            px, py: (R, K) points; b: (R,) int trial of each row of points.
+        """
+        raise NotImplementedError
+
+    def occupied_at(self, x: float, y: float, b: int, dist: float) -> bool:
+        """``occupied`` for one point (x, y) of trial b (a respawn's first candidate)."""
+        raise NotImplementedError
+
+
+class DenseObjects(ObjectContacts):
+    """Objects as (M, B) coordinate arrays, an object off the floor parked far away: every query
+    takes the (M, Q) distances to the objects of its trials."""
+
+    def __init__(self, opos, on_floor, radius: float, half: float, cell: float = 0.0):
+        super().__init__(opos, on_floor, radius, half, cell)
+        park = _PARK + _PARK_GAP * np.arange(self.B * self.M, dtype=float).reshape(self.B, self.M)
+        self._park = park.T.copy()
+        on = self.floor.reshape(self.B, self.M)
+        self._xT = np.where(on, self.x.reshape(self.B, self.M), park).T.copy()     # (M, B)
+        self._yT = np.where(on, self.y.reshape(self.B, self.M), park).T.copy()
+
+    def picked(self, b, j):
+        self.floor[b * self.M + j] = False
+        self._xT[j, b] = self._park[j, b]
+        self._yT[j, b] = self._park[j, b]
+
+    def placed(self, b, j, x, y):
+        g = b * self.M + j
+        self.x[g], self.y[g], self.floor[g] = x, y, True
+        self._xT[j, b], self._yT[j, b] = x, y
+
+    def query(self, qx, qy, qb, ignore):
+        return self.query_xy(np.stack([qx, qy]), qb, ignore)
+
+    def query_xy(self, qxy, qb, ignore):
+        """The nearest object of a query with one in reach is the first (lowest index) object at
+        its minimum distance, so no candidate pairs are sorted."""
+        Q = qb.size
+        d2, d2min = self._dist(qxy, qb)
+        any_hit = _none_found(Q)
+        hq = (d2min < self.r2).nonzero()[0]
+        if hq.size:
+            any_hit[hq] = (d2[:, hq] == d2min[hq]).argmax(axis=0)
+        still = np.zeros(Q, bool)
+        ig = (ignore >= 0).nonzero()[0]
+        if ig.size == 0:
+            return any_hit, any_hit, still, d2min
+        still[ig] = d2[ignore[ig], ig] < self.r2
+        s = still.nonzero()[0]
+        if s.size == 0:
+            return any_hit, any_hit, still, d2min
+        # The robots still touching their ignored object: the nearest other object in reach.
+        d = d2[:, s]
+        d[ignore[s], np.arange(s.size)] = np.inf
+        m = d.min(axis=0)
+        hit = any_hit.copy()
+        hit[s] = np.where(m < self.r2, (d == m).argmax(axis=0), -1)
+        return any_hit, hit, still, d2min
+
+    def occupied(self, px, py, b, dist: float):
+        R, K = px.shape
+        if R == 1:   # one point set (a respawn): outer differences, no 3-D broadcasting
+            d2 = _sq(np.subtract.outer(self._xT[:, b[0]], px[0]), np.subtract.outer(self._yT[:, b[0]], py[0]))
+            return (d2 < dist * dist).any(axis=0)[None]
+        # (M, R*K): each trial's object column repeated for its K points (contiguous rows).
+        d2 = _sq(self._xT.take(b, axis=1).repeat(K, axis=1) - px.ravel(),
+                 self._yT.take(b, axis=1).repeat(K, axis=1) - py.ravel())
+        return (d2 < dist * dist).any(axis=0).reshape(R, K)
+
+    def occupied_at(self, x: float, y: float, b: int, dist: float) -> bool:
+        d2 = _sq_(self._xT[:, b] - x, self._yT[:, b] - y)
+        return np.count_nonzero(d2 < dist * dist) > 0
+
+    def _dist(self, qxy, qb):
+        """(M, Q) squared distances of the query points (2, Q) to the objects of their trials,
+        and their minimum over the objects (inf without objects)."""
+        dx, dy = self._xT.take(qb, axis=1), self._yT.take(qb, axis=1)
+        dx -= qxy[0]
+        dy -= qxy[1]
+        d2 = _sq_(dx, dy)
+        return d2, (d2.min(axis=0) if self.M else np.full(qb.size, np.inf))
+
+
+class GridObjects(ObjectContacts):
+    """Objects change cells only at respawns, so one ``GridIndex`` of the object cells serves
+    many steps, plus a short index of the objects placed since it was built; it is rebuilt when
+    more than ``rebuild`` objects were placed since."""
+
+    def __init__(self, opos, on_floor, radius: float, half: float, cell: float = 0.0, rebuild: int = None):
+        super().__init__(opos, on_floor, radius, half, cell)
+        self.rebuild = GRID_REBUILD if rebuild is None else rebuild
         self._index = None
         self._placed: list = []
         self._extra = None     # index of the objects placed since ``_index`` was built
 
     def picked(self, b, j):
-        """Objects j of trials b (arrays of equal length) were taken off the floor."""
         self.floor[b * self.M + j] = False
-        if not self.grid:
-            self._xT[j, b] = self._park[j, b]
-            self._yT[j, b] = self._park[j, b]
 
     def placed(self, b, j, x, y):
-        """Objects j of trials b (arrays of equal length) are back on the floor at (x, y)."""
         g = b * self.M + j
         self.x[g], self.y[g], self.floor[g] = x, y, True
-        if self.grid:
-            self._placed.extend(np.atleast_1d(g).tolist())
-            self._extra = None
+        self._placed.extend(np.atleast_1d(g).tolist())
+        self._extra = None
+
+    def query(self, qx, qy, qb, ignore):
+        Q = qx.size
+        rows, cols, d2, d2min = self._pairs_grid(qx, qy, qb)
+        any_hit = nearest_per_row(rows, cols, d2, Q)
+        ign = cols == ignore.take(rows)
+        if np.count_nonzero(ign):
+            still = np.zeros(Q, bool)
+            still[rows[ign]] = True
+            keep = ~ign
+            hit = nearest_per_row(rows[keep], cols[keep], d2[keep], Q)
         else:
-            self._xT[j, b], self._yT[j, b] = x, y
+            still, hit = np.zeros(Q, bool), any_hit
+        return any_hit, hit, still, d2min
+
+    def query_xy(self, qxy, qb, ignore):
+        return self.query(qxy[0], qxy[1], qb, ignore)
+
+    def occupied(self, px, py, b, dist: float):
+        R, K = px.shape
+        assert dist <= self.cell
+        qx, qy = px.reshape(-1), py.reshape(-1)
+        parts = self._candidates(np.stack([qx, qy], axis=1), np.repeat(b, K))
+        q, g = (np.concatenate(v) for v in zip(*parts))
+        near = _sq(self.x[g] - qx[q], self.y[g] - qy[q]) < dist * dist
+        out = np.zeros(R * K, bool)
+        out[q[near]] = True
+        return out.reshape(R, K)
+
+    def occupied_at(self, x: float, y: float, b: int, dist: float) -> bool:
+        return bool(self.occupied(np.array([[x]]), np.array([[y]]), np.array([b]), dist)[0, 0])
 
     def _grid_index(self):
         if self._index is None or len(self._placed) > self.rebuild:
@@ -494,104 +645,6 @@ class ObjectContacts:
             on = self.floor[g]
             out.append((q[on], g[on]))
         return out
-
-    def query(self, qx, qy, qb, ignore):
-        """Contacts of Q query robots.
-
-        Args:
-            qx, qy: (Q,) positions; qb: (Q,) int64 trial of each; ignore: (Q,) local object
-                index each robot disregards (-1 none).
-        Returns:
-            any_hit: (Q,) int64 local index of the nearest floor object in reach, -1 none;
-            hit: (Q,) the same disregarding ``ignore``;
-            still: (Q,) bool, the ignored object is in reach;
-            d2min: (Q,) a lower bound of the squared distance to the nearest floor object.
-        """
-        Q = qx.size
-        if not self.grid:
-            return self._query_dense(np.stack([qx, qy]), qb, ignore)
-        rows, cols, d2, d2min = self._pairs_grid(qx, qy, qb)
-        any_hit = nearest_per_row(rows, cols, d2, Q)
-        ign = cols == ignore.take(rows)
-        if np.count_nonzero(ign):
-            still = np.zeros(Q, bool)
-            still[rows[ign]] = True
-            keep = ~ign
-            hit = nearest_per_row(rows[keep], cols[keep], d2[keep], Q)
-        else:
-            still, hit = np.zeros(Q, bool), any_hit
-        return any_hit, hit, still, d2min
-
-    def occupied(self, px, py, b, dist: float):
-        """(R, K) bool: a floor object of trial b[r] lies within ``dist`` (<= cell) of each point.
-
-        Args:
-            px, py: (R, K) points; b: (R,) int trial of each row of points.
-        """
-        R, K = px.shape
-        if self.grid:
-            assert dist <= self.cell
-            qx, qy = px.reshape(-1), py.reshape(-1)
-            parts = self._candidates(np.stack([qx, qy], axis=1), np.repeat(b, K))
-            q, g = (np.concatenate(v) for v in zip(*parts))
-            near = _sq(self.x[g] - qx[q], self.y[g] - qy[q]) < dist * dist
-            out = np.zeros(R * K, bool)
-            out[q[near]] = True
-            return out.reshape(R, K)
-        if R == 1:   # one point set (a respawn): outer differences, no 3-D broadcasting
-            d2 = _sq(np.subtract.outer(self._xT[:, b[0]], px[0]), np.subtract.outer(self._yT[:, b[0]], py[0]))
-            return (d2 < dist * dist).any(axis=0)[None]
-        # (M, R*K): each trial's object column repeated for its K points (contiguous rows).
-        d2 = _sq(self._xT.take(b, axis=1).repeat(K, axis=1) - px.ravel(),
-                 self._yT.take(b, axis=1).repeat(K, axis=1) - py.ravel())
-        return (d2 < dist * dist).any(axis=0).reshape(R, K)
-
-    def occupied_at(self, x: float, y: float, b: int, dist: float) -> bool:
-        """``occupied`` for one point (x, y) of trial b (a respawn's first candidate)."""
-        if self.grid:
-            return bool(self.occupied(np.array([[x]]), np.array([[y]]), np.array([b]), dist)[0, 0])
-        d2 = _sq_(self._xT[:, b] - x, self._yT[:, b] - y)
-        return np.count_nonzero(d2 < dist * dist) > 0
-
-    def query_xy(self, qxy, qb, ignore):
-        """``query`` for query positions as (2, Q) coordinate rows."""
-        if not self.grid:
-            return self._query_dense(qxy, qb, ignore)
-        return self.query(qxy[0], qxy[1], qb, ignore)
-
-    def _query_dense(self, qxy, qb, ignore):
-        """``query`` on the (M, Q) distances: the nearest object of a query with one in reach is
-        the first (lowest index) object at its minimum distance, so no candidate pairs are sorted."""
-        Q = qb.size
-        d2, d2min = self._dist_dense(qxy, qb)
-        any_hit = _none_found(Q)
-        hq = (d2min < self.r2).nonzero()[0]
-        if hq.size:
-            any_hit[hq] = (d2[:, hq] == d2min[hq]).argmax(axis=0)
-        still = np.zeros(Q, bool)
-        ig = (ignore >= 0).nonzero()[0]
-        if ig.size == 0:
-            return any_hit, any_hit, still, d2min
-        still[ig] = d2[ignore[ig], ig] < self.r2
-        s = still.nonzero()[0]
-        if s.size == 0:
-            return any_hit, any_hit, still, d2min
-        # The robots still touching their ignored object: the nearest other object in reach.
-        d = d2[:, s]
-        d[ignore[s], np.arange(s.size)] = np.inf
-        m = d.min(axis=0)
-        hit = any_hit.copy()
-        hit[s] = np.where(m < self.r2, (d == m).argmax(axis=0), -1)
-        return any_hit, hit, still, d2min
-
-    def _dist_dense(self, qxy, qb):
-        """(M, Q) squared distances of the query points (2, Q) to the objects of their trials,
-        and their minimum over the objects (inf without objects)."""
-        dx, dy = self._xT.take(qb, axis=1), self._yT.take(qb, axis=1)
-        dx -= qxy[0]
-        dy -= qxy[1]
-        d2 = _sq_(dx, dy)
-        return d2, (d2.min(axis=0) if self.M else np.full(qb.size, np.inf))
 
     def _pairs_grid(self, qx, qy, qb):
         # An object outside the 3 x 3 block of cells around a query is at least one cell away.

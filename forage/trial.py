@@ -454,7 +454,7 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
     log.objects(g, 0, objs.pos.reshape(-1, 2)[g].copy(), PLACED)
     return World(
         arena=_row_arena(arenas, N), objects=objs,
-        index=neighbours.ObjectContacts(objs.pos, objs.on_floor, par.r_object, max(a.half for a in arenas), cell=cell),
+        index=neighbours.object_contacts(objs.pos, objs.on_floor, par.r_object, max(a.half for a in arenas), cell=cell),
         robots=neighbours.robot_search(B, N, par.r_robot, par.step_len),
         pools=[_FloorPools(a, g, margin) for a, g in zip(arenas, streams.respawn)],
         log=log, delivered=np.zeros((B, 2), np.int64), trial=np.arange(B * N) // N, kind_flat=np.tile(objs.kind, B),

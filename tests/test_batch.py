@@ -118,7 +118,7 @@ def run_with(monkeypatch, model, seeds, **knobs):
     with monkeypatch.context() as m:
         for k, v in knobs.items():
             m.setattr(next(mod for mod in (phases, trial, neighbours) if hasattr(mod, k)), k, v)
-        m.setattr(neighbours.ObjectContacts, "_pairs_grid", counting(neighbours.ObjectContacts._pairs_grid))
+        m.setattr(neighbours.GridObjects, "_pairs_grid", counting(neighbours.GridObjects._pairs_grid))
         m.setattr(neighbours, "_grid_contacts", counting(neighbours._grid_contacts))
         return trial.run(model, seeds), calls["grid"]
 

@@ -277,6 +277,20 @@ def test_the_rows_distance_bound_is_the_nearest_distance():
 # Objects
 
 
+def test_object_contacts_chooses_its_class_once_by_objects_a_trial(monkeypatch):
+    """``object_contacts`` is the one factory: the dense class up to DENSE_MAX_OBJECTS objects
+    a trial, the grid class above, either when forced; the class alone decides the path."""
+    monkeypatch.setattr(neighbours, "DENSE_MAX_OBJECTS", 4)
+    rng = np.random.default_rng(0)
+    for M, cls in ((4, neighbours.DenseObjects), (5, neighbours.GridObjects)):
+        opos, on = rng.uniform(-1, 1, (2, M, 2)), np.ones((2, M), bool)
+        assert neighbours.object_path(M) == ("grid" if cls is neighbours.GridObjects else "dense")
+        assert type(neighbours.object_contacts(opos, on, 0.1, 1.0)) is cls
+        assert type(neighbours.object_contacts(opos, on, 0.1, 1.0, grid=True)) is neighbours.GridObjects
+        assert type(neighbours.object_contacts(opos, on, 0.1, 1.0, grid=False)) is neighbours.DenseObjects
+    assert not hasattr(neighbours.object_contacts(opos, on, 0.1, 1.0), "grid")
+
+
 @pytest.mark.parametrize("grid", [False, True])
 def test_object_query_equals_all_pairs_loop(grid):
     hits = ignored = 0
@@ -284,7 +298,7 @@ def test_object_query_equals_all_pairs_loop(grid):
         pos, _, opos, on_floor, ignore, r = random_case(seed)
         B, N, _ = pos.shape
         want = brute_object(pos, opos, on_floor, r, ignore)
-        oc = neighbours.ObjectContacts(opos, on_floor, r, 3.0, grid=grid)
+        oc = neighbours.object_contacts(opos, on_floor, r, 3.0, grid=grid)
         qxy = np.ascontiguousarray(pos.reshape(-1, 2).T)
         got = oc.query_xy(qxy, np.repeat(np.arange(B), N), ignore.ravel())
         for w, g, name in zip(want, got, ("any_hit", "hit", "still")):
@@ -302,7 +316,7 @@ def test_incremental_object_index_equals_a_fresh_one(grid):
     B, M, r, half = 3, 120, 0.1, 1.0
     opos = rng.uniform(-half, half, (B, M, 2))
     on_floor = np.ones((B, M), bool)
-    oc = neighbours.ObjectContacts(opos, on_floor, r, half, cell=0.15, grid=grid, rebuild=5)
+    oc = neighbours.object_contacts(opos, on_floor, r, half, cell=0.15, grid=grid, rebuild=5)
     q = rng.uniform(-half, half, (400, 2))
     qb = rng.integers(0, B, 400)
     ign = rng.integers(-1, M, 400)
@@ -315,7 +329,7 @@ def test_incremental_object_index_equals_a_fresh_one(grid):
         opos[bp, jp] = x, y
         on_floor[bp, jp] = True
         oc.placed(np.array([bp]), np.array([jp]), np.array([x]), np.array([y]))
-        fresh = neighbours.ObjectContacts(opos, on_floor, r, half, cell=0.15, grid=grid)
+        fresh = neighbours.object_contacts(opos, on_floor, r, half, cell=0.15, grid=grid)
         a = oc.query_xy(q.T.copy(), qb, ign)
         f = fresh.query_xy(q.T.copy(), qb, ign)
         for u, v in zip(a[:3], f[:3]):
@@ -334,7 +348,7 @@ def test_object_distance_bound_is_a_lower_bound(grid):
     B, M, half = 2, 200, 1.5
     opos = rng.uniform(-half, half, (B, M, 2))
     on_floor = rng.random((B, M)) < 0.7
-    oc = neighbours.ObjectContacts(opos, on_floor, 0.07, half, cell=0.2, grid=grid)
+    oc = neighbours.object_contacts(opos, on_floor, 0.07, half, cell=0.2, grid=grid)
     q = rng.uniform(-half, half, (500, 2))
     qb = rng.integers(0, B, 500)
     *_, d2min = oc.query_xy(q.T.copy(), qb, np.full(500, -1))
@@ -361,7 +375,7 @@ def test_occupied_equals_all_pairs_loop():
                 want[b, k] |= bool(on_floor[b, j] and dx * dx + dy * dy < dist * dist)
     assert want.any() and not want.all()
     for grid in (False, True):
-        oc = neighbours.ObjectContacts(opos, on_floor, 0.1, half, cell=dist, grid=grid)
+        oc = neighbours.object_contacts(opos, on_floor, 0.1, half, cell=dist, grid=grid)
         np.testing.assert_array_equal(oc.occupied(pts[..., 0], pts[..., 1], np.arange(B), dist), want)
         for b in range(B):     # one set of points (a respawn's pool) takes its own path
             got = oc.occupied(pts[b:b + 1, :, 0], pts[b:b + 1, :, 1], np.array([b]), dist)
