@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from forage import composition, runs, trial
+from forage import composition, runs, store, trial
 from forage.config import ForageConfig, from_dict, validate
 from forage.model import Model
 
@@ -28,6 +28,23 @@ SHORT = ("timing.duration=30", "timing.search_time=10")
 def compose_config(*overrides: str) -> ForageConfig:
     """The validated ForageConfig the CLI would build from these overrides (a fresh object)."""
     return from_dict(composition.compose(*overrides))
+
+
+def assert_same_record(a: trial.TrialRecord, b: trial.TrialRecord, what: str = "") -> None:
+    """Two trial records equal: seed, steps, deliveries and every column of every data table of
+    the store (``store.HASHED``: robots, events, trajectories, objects, nest), names, dtypes and
+    values (NaN equal to NaN). A table missing from either record is a difference."""
+    where = f"{what}: " if what else ""
+    assert (a.seed, a.n_steps, a.delivered) == (b.seed, b.n_steps, b.delivered), f"{where}seed, steps, deliveries"
+    for table in store.HASHED:
+        ta, tb = getattr(a, table), getattr(b, table)
+        assert ta is not None and tb is not None, f"{where}{table} missing"
+        assert list(ta) == list(tb), f"{where}{table} columns"
+        for col in ta:
+            x, y = np.asarray(ta[col]), np.asarray(tb[col])
+            assert x.dtype == y.dtype, f"{where}{table}.{col} dtype {x.dtype} != {y.dtype}"
+            assert x.shape == y.shape, f"{where}{table}.{col} shape {x.shape} != {y.shape}"
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{where}{table}.{col} differs"
 
 
 @pytest.fixture(name="compose", scope="session")

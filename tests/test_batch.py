@@ -22,6 +22,7 @@ from hydra.types import RunMode
 from forage import launcher, neighbours, phases, policies, store, trial
 from forage.arena import Arena
 from forage.model import Model
+from conftest import assert_same_record
 
 SHORT = ("timing.duration=40", "timing.search_time=10")
 ALGORITHMS = {
@@ -30,18 +31,6 @@ ALGORITHMS = {
     "modified-trip": ("+experiment=set2", "algorithm.pickup.update=trip") + SHORT,
 }
 SEEDS = (5, 6, 7)
-
-
-def assert_same_record(a: trial.TrialRecord, b: trial.TrialRecord, what: str) -> None:
-    """Every column of every table equal, values and dtypes (NaN equal to NaN)."""
-    assert (a.seed, a.n_steps, a.delivered) == (b.seed, b.n_steps, b.delivered), what
-    for table in ("robots", "events", "trajectories", "objects"):
-        ta, tb = getattr(a, table), getattr(b, table)
-        assert list(ta) == list(tb), f"{what}: {table} columns"
-        for col in ta:
-            x, y = np.asarray(ta[col]), np.asarray(tb[col])
-            assert x.dtype == y.dtype, f"{what}: {table}.{col} dtype {x.dtype} != {y.dtype}"
-            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{what}: {table}.{col} differs"
 
 
 def assert_eventful(recs) -> None:
@@ -352,7 +341,7 @@ def test_the_vectorised_batch_equals_the_per_robot_reference(compose, reference,
     for rec in fast:
         ref = reference.run_trial(model, rec.seed)
         assert (rec.delivered, rec.n_steps) == (ref.delivered, ref.n_steps)
-        for table in ("robots", "events", "trajectories", "objects", "nest"):
+        for table in store.HASHED:   # every data table of the store
             a, b = getattr(rec, table), getattr(ref, table)
             assert list(a) == list(b), f"{name}: {table} columns"
             for col in a:

@@ -9,7 +9,8 @@ import pytest
 from forage import trial
 from forage.model import Model
 
-from test_batch import assert_eventful, assert_same_record
+from conftest import assert_same_record
+from test_batch import assert_eventful
 
 SHORT = ("timing.duration=40",)
 # One cell per line: each differs from the others in several per-trial parameters.

@@ -27,6 +27,7 @@ from forage.arena import Arena
 from forage.config import ConfigError, config_hash, from_dict, to_dict
 from forage.model import Model
 from forage.state import RESTING, RETURNING
+from conftest import assert_same_record
 
 SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
 EPS = 1e-12
@@ -161,15 +162,6 @@ _PROV = {"forage_version": "test", "git_revision": "unknown", "git_dirty": False
 # Determinism
 
 
-def _same_record(a: trial.TrialRecord, b: trial.TrialRecord) -> None:
-    assert a.seed == b.seed and a.n_steps == b.n_steps and a.delivered == b.delivered
-    for part in ("robots", "events", "trajectories", "objects"):
-        x, y = getattr(a, part), getattr(b, part)
-        assert x.keys() == y.keys()
-        for k in x:
-            np.testing.assert_array_equal(x[k], y[k], err_msg=f"{part}.{k}")
-
-
 @pytest.mark.parametrize("extra", [(), ("algorithm.pickup.update=trip",), ("+experiment=set1",)])
 def test_a_trial_does_not_depend_on_its_batch(compose, extra):
     over = [o for o in SMALL if not (o.startswith("+experiment") and any(e.startswith("+experiment") for e in extra))]
@@ -179,7 +171,7 @@ def test_a_trial_does_not_depend_on_its_batch(compose, extra):
     last = trial.run(model, [3, 11, 7], block=1)[2]
     again = trial.run(model, [7], block=1000)[0]
     for other in (first, last, again):
-        _same_record(alone, other)
+        assert_same_record(alone, other)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from scipy import stats
 from forage import trial
 from forage.config import ConfigError, config_hash, model_dict
 from forage.model import Model
-from conftest import compose_config, observe
+from conftest import assert_same_record, compose_config, observe
 
 WINDOW = 10.0      # seconds per counting window
 
@@ -112,9 +112,7 @@ def test_rate_supply_is_the_same_alone_and_in_a_mixed_batch():
     assert a.shape_key() == b.shape_key()            # the rate does not split a batch
     mixed = trial.run([a, b, a], [3, 4, 5])
     alone = trial.run(b, [4])[0]
-    for table in ("robots", "events", "trajectories", "objects"):
-        for col, v in getattr(alone, table).items():
-            np.testing.assert_array_equal(getattr(mixed[1], table)[col], v, err_msg=f"{table}.{col}")
+    assert_same_record(mixed[1], alone, "supply.rate=[0.02,0.6] in a mixed batch")
 
 
 def test_the_papers_supply_keeps_its_run_id_and_stored_config():

@@ -5,6 +5,8 @@ Invariants are checked on the state after every step of seeded runs (conftest.RO
 """
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -12,7 +14,7 @@ from scipy import stats
 from forage import trial
 from forage.model import Model
 from forage.state import RESTING, SEARCHING
-from conftest import SHORT
+from conftest import SHORT, assert_same_record
 
 NAMES = ["set1", "set2", "set2-trip", "set2-circle", "crowded", "set2-rate"]
 RESPAWN = [n for n in NAMES if n != "set2-rate"]   # supply=respawn: the object count is constant
@@ -239,15 +241,6 @@ def test_capabilities_are_drawn_in_the_configured_range(rollout, name):
 # Determinism: a trial's records depend on its seed only.
 
 
-def _assert_records_equal(a: trial.TrialRecord, b: trial.TrialRecord):
-    assert (a.seed, a.n_steps, a.delivered) == (b.seed, b.n_steps, b.delivered)
-    for part in ("robots", "events", "trajectories", "objects"):
-        da, db = getattr(a, part), getattr(b, part)
-        assert da.keys() == db.keys()
-        for k in da:
-            np.testing.assert_array_equal(da[k], db[k], err_msg=f"{part}.{k}")
-
-
 @pytest.fixture(scope="module")
 def short_model(compose):
     return Model.from_config(compose("+experiment=set2", *SHORT))
@@ -255,15 +248,30 @@ def short_model(compose):
 
 def test_same_seed_same_records(short_model):
     for a, b in zip(trial.run(short_model, [4, 9]), trial.run(short_model, [4, 9])):
-        _assert_records_equal(a, b)
+        assert_same_record(a, b)
 
 
 def test_records_do_not_depend_on_the_batch_or_block(short_model):
     alone, = trial.run(short_model, [9])
     in_batch = trial.run(short_model, [3, 9, 4])[1]
     small_blocks, = trial.run(short_model, [9], block=7)
-    _assert_records_equal(alone, in_batch)
-    _assert_records_equal(alone, small_blocks)
+    assert_same_record(alone, in_batch)
+    assert_same_record(alone, small_blocks)
+
+
+def test_a_record_comparison_fails_on_the_nest_alone(short_model):
+    """The comparison covers the nest table: records equal but for one nest energy (one ulp
+    off), or for a nest table dropped, are told apart."""
+    rec, = trial.run(short_model, [9])
+    assert_same_record(rec, copy.deepcopy(rec))
+    other = copy.deepcopy(rec)
+    other.nest["energy"][len(other.nest["energy"]) // 2] = np.nextafter(other.nest["energy"][len(other.nest["energy"]) // 2], np.inf)
+    with pytest.raises(AssertionError, match="nest.energy differs"):
+        assert_same_record(rec, other)
+    dropped = copy.deepcopy(rec)
+    dropped.nest = None
+    with pytest.raises(AssertionError, match="nest missing"):
+        assert_same_record(rec, dropped)
 
 
 def test_different_seeds_differ(short_model):

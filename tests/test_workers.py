@@ -124,7 +124,7 @@ def test_a_trial_is_the_same_at_every_position_of_a_mixed_batch(configs, tmp_pat
     cfgs = configs(tmp_path, ("slow", "fast"), (4, 5))
     models = [Model.from_config(c) for c in cfgs]
     alone = [trial.run(m, [c.seed])[0] for m, c in zip(models, cfgs)]
-    from test_batch import assert_same_record
+    from conftest import assert_same_record
 
     for shift in range(len(cfgs)):
         order = list(range(shift, len(cfgs))) + list(range(shift))
