@@ -1,8 +1,10 @@
-"""conf/ ships with the package: the CLI works from the editable install and from a plain wheel.
+"""conf/ and every package ship: the CLI and the pipelines work from the editable install and from a wheel.
 
-The wheel is built from a copy of the source tree (so the repository is not touched), installed
-with ``pip install --target`` into a scratch folder, and run from another working directory with
-only that folder on PYTHONPATH.
+The wheel is built from a copy of the source tree (so the repository is not touched) with the
+project environment's setuptools (``--no-build-isolation``: nothing is downloaded), installed
+``--no-deps`` into a fresh venv whose dependencies come from the project's environment (a ``.pth``
+file naming its site-packages), and run from a folder outside the checkout: one short run of
+``python -m forage``, ``python -m pipelines --help`` and a study's ``--help``.
 """
 from __future__ import annotations
 
@@ -10,6 +12,8 @@ import os
 import shutil
 import subprocess
 import sys
+import sysconfig
+import venv
 import zipfile
 from pathlib import Path
 
@@ -57,23 +61,55 @@ def test_editable_install_uses_conf_from_the_repository(repo, tmp_path, quiet):
     _runs_land(tmp_path, env, quiet)
 
 
+def _python_of(python: Path, *args, cwd, env) -> subprocess.CompletedProcess:
+    res = subprocess.run([str(python), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, f"{python} {' '.join(args)} failed\nstdout:\n{res.stdout}\nstderr:\n{res.stderr}"
+    return res
+
+
+def _fresh_venv(where: Path) -> Path:
+    """A venv without pip whose dependencies are the project environment's (a .pth file adds its
+    site-packages after the venv's own, and runs none of its .pth files: not the editable
+    install's finder). Returns its python."""
+    venv.EnvBuilder(with_pip=False).create(where)
+    python = where / "bin" / "python"
+    site = Path(subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               capture_output=True, text=True, check=True).stdout.strip())
+    project = {sysconfig.get_paths()[k] for k in ("purelib", "platlib")}
+    (site / "project-environment.pth").write_text("".join(f"{p}\n" for p in sorted(project)))
+    return python
+
+
 def test_wheel_installed_outside_the_repository(repo, tmp_path, quiet):
-    src, dist, site, elsewhere = (tmp_path / d for d in ("src", "dist", "site", "elsewhere"))
+    src, dist, env_dir, elsewhere = (tmp_path / d for d in ("src", "dist", "venv", "elsewhere"))
     shutil.copytree(repo, src, ignore=shutil.ignore_patterns(*NOT_SOURCE))
     elsewhere.mkdir()
-    env = _env()
-    _python("-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src), cwd=tmp_path, env=env)
+    env = _env(PIP_NO_INDEX="1")   # nothing downloaded: built and installed from what is here
+    _python("-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(dist), str(src),
+            cwd=tmp_path, env=env)
     wheel, = dist.glob("forage-*.whl")
 
-    # Every config file of conf/ is inside the wheel, as forage/conf/...
+    # Every module of forage/ and pipelines/ and every config file of conf/ (as forage/conf/...)
+    # is inside the wheel.
     names = set(zipfile.ZipFile(wheel).namelist())
+    modules = sorted(p.relative_to(repo).as_posix() for d in ("forage", "pipelines") for p in (repo / d).rglob("*.py"))
+    assert "pipelines/base/load.py" in modules and "pipelines/studies/regime/cli.py" in modules
+    assert not [m for m in modules if m not in names], "modules missing from the wheel (pyproject.toml packages)"
     confs = sorted(p.relative_to(repo / "conf").as_posix() for p in (repo / "conf").rglob("*.yaml"))
     assert confs and not [c for c in confs if f"forage/conf/{c}" not in names]
-    assert "forage/_plugins/hydra_plugins/forage_launcher/forage_launcher.py" in names
 
-    _python("-m", "pip", "install", "--no-deps", "-q", "--target", str(site), str(wheel), cwd=tmp_path, env=env)
-    env = _env(PYTHONPATH=str(site))
-    forage_file, conf_file = _imported_from(elsewhere, env)
-    assert forage_file.is_relative_to(site.resolve()), f"forage imported from {forage_file}, not the wheel"
-    assert conf_file.is_relative_to(site.resolve())
-    _runs_land(elsewhere, env, quiet)
+    python = _fresh_venv(env_dir)
+    _python("-m", "pip", "--python", str(python), "install", "--no-deps", "-q", str(wheel), cwd=tmp_path, env=env)
+    env = _env()
+    forage_file, conf_file = (Path(p).resolve() for p in _python_of(python, "-c", WHERE, cwd=elsewhere, env=env).stdout.split())
+    assert forage_file.is_relative_to(env_dir.resolve()), f"forage imported from {forage_file}, not the wheel"
+    assert conf_file.is_relative_to(env_dir.resolve())
+    root = elsewhere / "store"
+    quiet(_python_of(python, "-m", "forage", "+experiment=set2", "seed=0", *SHORT, f"store.root={root}",
+                     cwd=elsewhere, env=env), elsewhere)
+    runs = pd.read_parquet(f"{root}/runs")
+    assert list(runs.seed) == [0] and set(runs.algorithm) == {"modified"}
+    assert "usage: python -m pipelines" in _python_of(python, "-m", "pipelines", "--help", cwd=elsewhere, env=env).stdout
+    assert "usage: python -m pipelines.regime" in _python_of(python, "-m", "pipelines.regime", "--help",
+                                                             cwd=elsewhere, env=env).stdout
+    assert (env_dir / "bin" / "forage").exists()   # the console script of [project.scripts]
