@@ -229,6 +229,53 @@ def forage_cli():
     return run_forage
 
 
+def reject_in_process(*args: str, cwd, monkeypatch, capsys) -> tuple[int, str, str]:
+    """``python -m forage *args`` for a command line forage rejects, run in this process
+    (``forage.__main__.cli`` as the console script calls it): (exit status, stdout, stderr).
+
+    Only for rejections: a command that runs jobs would leave Hydra's logging set up in this
+    process. Fails the test if the command returns instead of exiting.
+    """
+    import forage.__main__ as main
+
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(sys, "argv", ["forage", *args])
+    monkeypatch.setattr(main, "_job_started", False)
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)   # cli sets it while Hydra runs
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main.cli()
+    out, err = capsys.readouterr()
+    return exit_.value.code, out, err
+
+
+@pytest.fixture
+def forage_rejects(monkeypatch, capsys):
+    """``forage_rejects(*args, cwd=...) -> (exit status, stdout, stderr)``: a rejected command
+    line in this process (``reject_in_process``)."""
+    return lambda *args, cwd: reject_in_process(*args, cwd=cwd, monkeypatch=monkeypatch, capsys=capsys)
+
+
+# The CLI reference sweep of the launcher, worker and fault tests: 4 seeds of a small Set II,
+# one batch in this process. Records do not depend on the launcher, the batching or the process
+# (docs/launchers.md), so every way of running CLI_SWEEP must write exactly these values.
+CLI_SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
+CLI_SWEEP = ("-m", "seed=range(4)")
+
+
+@pytest.fixture(scope="session")
+def cli_reference(tmp_path_factory) -> Path:
+    """The store of ``python -m forage CLI_SMALL CLI_SWEEP`` through forage's default launcher in
+    this process (n_jobs=1), written once for the session (treat as read-only)."""
+    tmp = tmp_path_factory.mktemp("cli-reference")
+    run_forage(*CLI_SMALL, *CLI_SWEEP, f"store.root={tmp / 'store'}", "hydra.launcher.n_jobs=1", cwd=tmp)
+    root = tmp / "store"
+    assert sorted(store.read(root, "runs")["seed"]) == [0, 1, 2, 3]
+    for t in store.TABLES:
+        assert len(store.read(root, t)) > 0, f"reference table {t} is empty: a comparison would be vacuous"
+    return root
+
+
 def assert_quiet(res: subprocess.CompletedProcess, *scrub: os.PathLike) -> None:
     """No warning text in the output of a run (paths under test, which may contain any word, removed)."""
     text = res.stdout + res.stderr

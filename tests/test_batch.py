@@ -12,7 +12,6 @@ from __future__ import annotations
 import importlib.util
 
 import numpy as np
-import pandas as pd
 import pytest
 from hydra import initialize_config_module
 from hydra.core.config_store import ConfigStore
@@ -264,30 +263,6 @@ def test_a_config_that_depends_on_the_seed_is_composed_job_by_job(loader_and_mas
     fast = launcher.compose_jobs(loader, master, jobs)
     assert [c["store"]["root"] for c in fast] == ["out/0", "out/1", "out/2"]
     assert "composing each job" in caplog.text
-
-
-SWEEP = ("+experiment=set2", "-m", "seed=range(3)", "timing.duration=20", "timing.search_time=5")
-VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
-
-
-def store_values(root, table: str) -> pd.DataFrame:
-    df = store.read(root, table)
-    df = df.drop(columns=[c for c in df.columns if c in VOLATILE])
-    return df.sort_values(list(df.columns), kind="stable").reset_index(drop=True)
-
-
-@pytest.mark.slow
-def test_basic_launcher_writes_the_same_store_as_the_batching_launcher(forage_cli, tmp_path):
-    roots = {}
-    for name, extra in (("batched", ("hydra/sweeper=forage",)), ("basic", ("hydra/launcher=basic",))):
-        roots[name] = tmp_path / f"store-{name}"   # not "forage": a folder of that name in the
-                                                   # working directory would shadow the package
-        forage_cli(*SWEEP, f"store.root={roots[name]}", *extra, cwd=tmp_path)
-    for table in store.TABLES:
-        ref = store_values(roots["batched"], table)
-        assert len(ref) > 0
-        pd.testing.assert_frame_equal(store_values(roots["basic"], table), ref, check_exact=True, obj=table)
-    assert sorted(store.read(roots["basic"], "runs")["seed"]) == [0, 1, 2]
 
 
 # -- against the per-robot reference --------------------------------------------------------------

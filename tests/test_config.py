@@ -373,22 +373,30 @@ CLI_BAD = [
 ]
 
 
+# Each rejection is checked in this process (``forage.__main__.cli``, what the console script
+# runs); the first also as a subprocess, the command line as a user types it.
 @pytest.mark.parametrize("args,named,rule", CLI_BAD, ids=[" ".join(c[0]) for c in CLI_BAD])
-def test_cli_rejects_with_one_line_and_writes_nothing(forage_cli, tmp_path, existing_store, args, named, rule):
+def test_cli_rejects_with_one_line_and_writes_nothing(forage_cli, forage_rejects, tmp_path, existing_store, args,
+                                                      named, rule):
     before = _snapshot(existing_store)
     given = {a.split("=")[0].lstrip("+") for a in args}
     small = [a for a in SMALL if a.split("=")[0].lstrip("+") not in given]
-    res = forage_cli(*small, *args, f"store.root={existing_store}", cwd=tmp_path, check=False)
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert res.returncode == 2, res.stdout + res.stderr
-    assert len(lines) == 1, res.stderr
+    line = (*small, *args, f"store.root={existing_store}")
+    if args == CLI_BAD[0][0]:
+        res = forage_cli(*line, cwd=tmp_path, check=False)
+        code, out, err = res.returncode, res.stdout, res.stderr
+    else:
+        code, out, err = forage_rejects(*line, cwd=tmp_path)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2, out + err
+    assert len(lines) == 1, err
     assert lines[0].startswith("forage: ") and named in lines[0] and rule in lines[0], lines[0]
-    assert "Traceback" not in res.stdout + res.stderr
+    assert "Traceback" not in out + err
     assert _snapshot(existing_store) == before
 
 
-def test_cli_rejects_before_creating_a_new_store(forage_cli, tmp_path):
+def test_cli_rejects_before_creating_a_new_store(forage_rejects, tmp_path):
     root = tmp_path / "new-store"
-    res = forage_cli(*SMALL, "-m", "seed=range(3)", "timing.search_time=30", f"store.root={root}", cwd=tmp_path, check=False)
-    assert res.returncode == 2 and "timing.search_time=30.0" in res.stderr
+    code, _, err = forage_rejects(*SMALL, "-m", "seed=range(3)", "timing.search_time=30", f"store.root={root}", cwd=tmp_path)
+    assert code == 2 and "timing.search_time=30.0" in err
     assert not root.exists()

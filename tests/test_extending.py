@@ -76,11 +76,11 @@ def test_the_worked_example_runs_and_replays(guide, tmp_path, forage_cli, monkey
         _replayed_exactly(tmp_path / "store0", rules.vdr)
 
 
-def test_a_rule_that_cannot_be_imported_is_refused(tmp_path, forage_cli):
-    res = forage_cli("+experiment=set1", "algorithm.leave.rule=my_rules:nope", f"store.root={tmp_path / 's'}",
-                     cwd=tmp_path, check=False)
-    assert res.returncode == 2
-    assert "algorithm.leave.rule" in res.stderr and "my_rules:nope" in res.stderr
+def test_a_rule_that_cannot_be_imported_is_refused(tmp_path, forage_rejects):
+    code, _, err = forage_rejects("+experiment=set1", "algorithm.leave.rule=my_rules:nope", f"store.root={tmp_path / 's'}",
+                                  cwd=tmp_path)
+    assert code == 2
+    assert "algorithm.leave.rule" in err and "my_rules:nope" in err
     assert not (tmp_path / "s").exists()
 
 

@@ -29,8 +29,7 @@ from forage import phases, rules, runs, store, trial
 from forage.arena import Arena
 from forage.config import config_hash
 
-SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
-SWEEP = ("-m", "seed=range(4)")
+from conftest import CLI_SMALL as SMALL, CLI_SWEEP as SWEEP
 # Two batches of two runs, in this process: a kill can fall before, inside or after either batch.
 BATCHED = ("hydra.launcher.max_batch=2", "hydra.launcher.n_jobs=1")
 # Columns that legitimately differ between two writes of the same run.
@@ -124,18 +123,28 @@ def assert_sound(root, n_runs: int) -> None:
     assert store.main(["verify", str(root)]) == 0
 
 
+def rerun_in_process(root, compose, caplog) -> str:
+    """The rerun of ``SMALL SWEEP BATCHED`` into ``root`` as the CLI makes it (``runs.execute`` of
+    the same configs, batches of 2, in this process; the CLI's own rerun is
+    test_sigkill_midway_then_rerun's): the log it wrote."""
+    cfgs = [compose(*SMALL, f"seed={s}", f"store.root={root}") for s in range(4)]
+    caplog.clear()
+    with caplog.at_level("INFO", logger="forage.runs"):
+        outcomes = runs.execute(cfgs, max_batch=2)
+    assert all(o.status in ("done", "skipped") for o in outcomes), outcomes
+    return caplog.text
+
+
 def visible_files_readable(root) -> None:
     for f in Path(root).glob("*/experiment=*/*.parquet"):
         pq.read_table(f)  # raises on a torn file
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory, forage_cli):
-    """An uninterrupted CLI sweep over seeds 0..3: (root, tables)."""
-    tmp = tmp_path_factory.mktemp("reference")
-    forage_cli(*SMALL, *SWEEP, f"store.root={tmp / 'store'}", cwd=tmp)
-    assert_sound(tmp / "store", 4)
-    return tmp / "store", tables_of(tmp / "store")
+def reference(cli_reference):
+    """The uninterrupted CLI sweep over seeds 0..3 (conftest.cli_reference): (root, tables)."""
+    assert_sound(cli_reference, 4)
+    return cli_reference, tables_of(cli_reference)
 
 
 def test_sigkill_midway_then_rerun(tmp_path, forage_cli, reference):
@@ -162,7 +171,7 @@ assert WRITES == ["robots", "events", "trajectories", "objects", "nest", None]
 
 @pytest.mark.parametrize("write", [pytest.param(k, marks=() if k in (2, 6, 8) else pytest.mark.slow)
                                    for k in range(1, 2 * len(WRITES) + 1)])
-def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference, write):
+def test_sigkill_during_a_file_write_then_rerun(tmp_path, compose, caplog, reference, write):
     n = len(WRITES)
     complete, torn, before = (0 if write <= n else 2), WRITES[(write - 1) % n], (write - 1) % n
     root = tmp_path / "store"
@@ -178,8 +187,7 @@ def test_sigkill_during_a_file_write_then_rerun(tmp_path, forage_cli, reference,
     assert all("no runs file (never finished)" in e for e in rep["incomplete"])
     assert sorted(rep["orphaned"]) == sorted(map(str, temps + store.leftovers(root)))
     assert len(store.read(root, "events").run_id.unique()) == complete
-    rerun = forage_cli(*SMALL, *SWEEP, *BATCHED, f"store.root={root}", cwd=tmp_path)
-    log = rerun.stdout + rerun.stderr
+    log = rerun_in_process(root, compose, caplog)
     assert ("of a batch that never finished" in log) == bool(before)
     assert ("removed orphaned temporary file" in log) == bool(torn)
     assert log.count(") already complete in") == complete and log.count(") written to") == 4 - complete
@@ -226,14 +234,14 @@ def test_two_sweeps_into_one_store_at_once(tmp_path, reference):
     assert_same_values(tables_of(root), reference[1])
 
 
-def test_same_values_alone_and_under_the_basic_launcher(tmp_path, forage_cli, reference, compose):
-    alone, basic = tmp_path / "alone", tmp_path / "basic"
+def test_same_values_alone_as_in_the_sweep(tmp_path, forage_cli, reference, compose):
+    """A single run writes the values of its seed in the sweep (the sweep under Hydra's basic
+    launcher: test_launchers.py, the one basic-launcher check)."""
+    alone = tmp_path / "alone"
     forage_cli(*SMALL, "seed=2", f"store.root={alone}", cwd=tmp_path)
-    forage_cli(*SMALL, *SWEEP, "hydra/launcher=basic", f"store.root={basic}", cwd=tmp_path)
     rid = config_hash(compose(*SMALL, "seed=2"))
     assert_same_values(tables_of(alone), reference[1], [rid])
-    assert_sound(basic, 4)
-    assert_same_values(tables_of(basic), reference[1])
+    assert_sound(alone, 1)
 
 
 def test_sweep_reports_every_failed_job(tmp_path):

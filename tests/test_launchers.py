@@ -1,8 +1,9 @@
 """Hydra launchers beyond forage's own (docs/launchers.md): same sweep, same store; and the
 progress output of long work (forage/progress.py).
 
-A sweep of 4 seeds run through forage's default launcher (one batch of 4 trials) is the
-reference; Hydra's basic launcher, joblib (worker processes) and submitit_local (separate
+A sweep of 4 seeds run through forage's default launcher (one batch of 4 trials,
+conftest.cli_reference, shared with the worker and fault tests) is the reference; Hydra's basic
+launcher (the suite's one basic-launcher check), joblib (worker processes) and submitit_local (separate
 interpreters fed by pickles, as on SLURM) run the same jobs one trial per job and must write
 the same values in every table. Columns that record when, how fast and by which command a run
 was made are ignored; everything else, including every event and trajectory sample, must match.
@@ -19,16 +20,16 @@ import pytest
 import yaml
 
 from forage import progress, store
+from conftest import CLI_SMALL, CLI_SWEEP
 
-SWEEP = ("+experiment=set2", "-m", "seed=range(4)", "timing.duration=20", "timing.search_time=5")
+SWEEP = (*CLI_SMALL, *CLI_SWEEP)
 # When, how fast and by what a run was made: differs between any two executions.
 VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
 
 
-def sweep_store(forage_cli, cwd: Path, launcher: str | None) -> Path:
-    root = cwd / f"store-{launcher or 'forage'}"
-    extra = (f"hydra/launcher={launcher}",) if launcher else ()
-    forage_cli(*SWEEP, f"store.root={root}", *extra, cwd=cwd)
+def sweep_store(forage_cli, cwd: Path, launcher: str) -> Path:
+    root = cwd / f"store-{launcher}"
+    forage_cli(*SWEEP, f"store.root={root}", f"hydra/launcher={launcher}", cwd=cwd)
     return root
 
 
@@ -40,14 +41,9 @@ def table_values(root: Path, table: str) -> pd.DataFrame:
 
 
 @pytest.fixture(scope="module")
-def reference(forage_cli, tmp_path_factory) -> Path:
-    """The sweep through forage's default launcher (batched)."""
-    root = sweep_store(forage_cli, tmp_path_factory.mktemp("forage-launcher"), None)
-    runs = store.read(root, "runs")
-    assert sorted(runs["seed"]) == [0, 1, 2, 3]
-    for t in store.TABLES:
-        assert len(store.read(root, t)) > 0, f"reference table {t} is empty: the comparison would be vacuous"
-    return root
+def reference(cli_reference) -> Path:
+    """The sweep through forage's default launcher (batched): conftest.cli_reference."""
+    return cli_reference
 
 
 @pytest.mark.slow

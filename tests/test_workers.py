@@ -21,7 +21,7 @@ import pytest
 from forage import progress, records, runs, store, trial
 from forage.model import Model
 
-SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
+from conftest import CLI_SMALL as SMALL, CLI_SWEEP
 # Two parameter cells of one shape, and a cell of another shape (more robots).
 CELLS = {"slow": ("robot.speed=0.05", "algorithm.leave.delta=0.0003"),
          "fast": ("robot.speed=0.2", "algorithm.leave.delta=0.001"),
@@ -238,15 +238,7 @@ class Terminal(io.StringIO):
 
 # -- the command line: workers, submitit ----------------------------------------------------------
 
-SWEEP = (*SMALL, "-m", "seed=range(4)")
-
-
-@pytest.fixture(scope="module")
-def cli_reference(forage_cli, tmp_path_factory) -> Path:
-    """The 4-seed sweep in this process (n_jobs=1)."""
-    tmp = tmp_path_factory.mktemp("cli-ref")
-    forage_cli(*SWEEP, f"store.root={tmp / 'store'}", "hydra.launcher.n_jobs=1", cwd=tmp)
-    return tmp / "store"
+SWEEP = (*SMALL, *CLI_SWEEP)   # the reference store of this sweep: conftest.cli_reference
 
 
 @pytest.mark.slow
@@ -291,11 +283,10 @@ def test_submitit_runs_one_job_per_batch_and_writes_the_same_store(forage_cli, c
     assert_same_store(root, cli_reference)
 
 
-def test_an_unknown_executor_is_rejected_before_any_job_runs(forage_cli, tmp_path):
-    res = forage_cli(*SWEEP, f"store.root={tmp_path / 'store'}", "hydra.launcher.executor=ray", cwd=tmp_path,
-                     check=False)
-    assert res.returncode == 2
-    assert "hydra.launcher.executor='ray': must be one of processes, submitit" in res.stderr
+def test_an_unknown_executor_is_rejected_before_any_job_runs(forage_rejects, tmp_path):
+    code, _, err = forage_rejects(*SWEEP, f"store.root={tmp_path / 'store'}", "hydra.launcher.executor=ray", cwd=tmp_path)
+    assert code == 2
+    assert "hydra.launcher.executor='ray': must be one of processes, submitit" in err
     assert not (tmp_path / "store").exists()
 
 
