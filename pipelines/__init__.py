@@ -2,7 +2,14 @@
 
 Layers, each a subpackage importing only those below it (tests/test_layers.py checks it, and
 that no module imports a higher layer, no study another study or the report's internals, and
-that there is no cycle); the simulator is never imported, only ``forage.store`` and ``forage.rules``:
+that there is no cycle). Of forage, a layer imports only the modules ``FORAGE_MODULES`` names for
+it or a layer below: every layer the store (``forage.store``, its package interface), the config
+(``forage.config``: its dataclasses and ConfigError), the learning rules (``forage.rules``) and
+Hydra composition (``forage.composition``); the studies also ``forage.runs``, to run their
+designs. tests/test_layers.py checks the imports as written (``ast``, an import inside a function
+included). At run time composing a config (``forage.composition.compose``) makes Hydra import
+its plugins, forage's launcher plugin among them, and through it ``forage.launcher`` and the
+simulator; importing any module of pipelines loads neither (tests/test_pipelines.py).
 
 - ``base``: reading the store (``load``: an experiment, its cells, the run-status check;
   ``events``: the event definitions), output paths (``paths``), figures (``plotting``: the house
@@ -29,3 +36,12 @@ documented commands ``python -m pipelines.regime`` (``.baselines``, ``.adaptatio
 ``.sensitivity``, ``.drift``, ``.animate``), thin shims here. docs/analysis.md gives the rules,
 the statistical methods (each with its module) and the verdict thresholds.
 """
+
+# The forage modules each layer may import (and each layer above it): see the docstring.
+FORAGE_MODULES = {
+    "base": ("forage.store", "forage.config", "forage.rules", "forage.composition"),
+    "stats": (),
+    "analyses": (),
+    "report": (),
+    "studies": ("forage.runs",),
+}

@@ -1,5 +1,6 @@
 """The layers of pipelines/ (its package docstring): each module imports only its own layer and
-the layers below; no study imports another study or the report's internals; no import cycle.
+the layers below; no study imports another study or the report's internals; no import cycle; of
+forage, only the modules ``pipelines.FORAGE_MODULES`` allows its layer or a layer below.
 
 Every module under pipelines/ is parsed with ``ast`` (nothing is imported), so a bad import
 fails here before it can work by accident (an import inside a function included).
@@ -11,7 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from pipelines import FORAGE_MODULES
+
 ROOT = Path(__file__).resolve().parents[1] / "pipelines"
+FORAGE_ROOT = ROOT.parent / "forage"
 LAYERS = ("base", "stats", "analyses", "report", "studies")      # bottom to top
 ENTRY = len(LAYERS)      # pipelines/__init__, __main__ and the command-line shims: above every layer
 # What a study may use of the report: its rules for judging a claim, not its summary, figures or page.
@@ -45,6 +49,39 @@ def imports(name: str, path: Path, known: set[str]) -> set[str]:
             for a in node.names:
                 found.add(f"{origin}.{a.name}" if f"{origin}.{a.name}" in known else origin)
     return {m for m in found if m in known and m != name}
+
+
+def forage_modules(root: Path = FORAGE_ROOT) -> set[str]:
+    return {module_name(p, root) for p in root.rglob("*.py")}
+
+
+def forage_imports(path: Path, known: set[str]) -> set[str]:
+    """The forage modules a pipelines file imports, as written (``from forage import store`` is
+    ``forage.store``; ``from forage.config import from_dict`` is ``forage.config``)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name.split(".")[0] == "forage"}
+        elif isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] == "forage":
+            found |= {f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in known else node.module for a in node.names}
+    return found
+
+
+def allowed_forage(name: str) -> set[str]:
+    """The forage modules a pipelines module may import: its layer's and every lower layer's
+    (the entry point and the shims: every layer's)."""
+    return {m for i, lay in enumerate(LAYERS) if i <= layer(name) for m in FORAGE_MODULES[lay]}
+
+
+def forage_problems(uses: dict[str, set[str]]) -> list[str]:
+    return [f"{a} imports {m}, which pipelines.FORAGE_MODULES does not allow its layer"
+            f" ({LAYERS[layer(a)] if layer(a) < ENTRY else 'entry point'}): {sorted(allowed_forage(a))}"
+            for a, used in sorted(uses.items()) for m in sorted(used - allowed_forage(a))]
+
+
+def forage_uses(root: Path = ROOT) -> dict[str, set[str]]:
+    known = forage_modules()
+    return {name: forage_imports(path, known) for name, path in modules(root).items()}
 
 
 def layer(name: str) -> int:
@@ -117,6 +154,35 @@ def test_every_module_is_in_a_layer():
 def test_layers_studies_and_cycles():
     found = problems(graph_of())
     assert not found, "\n".join(found)
+
+
+def test_forage_imports_are_those_of_the_layer():
+    uses = forage_uses()
+    assert set(FORAGE_MODULES) == set(LAYERS)
+    assert uses["pipelines.base.load"] == {"forage.store"}          # the parser sees them
+    assert "forage.runs" in uses["pipelines.studies.baselines"]      # inside a function too
+    found = forage_problems(uses)
+    assert not found, "\n".join(found)
+
+
+@pytest.mark.parametrize("module, bad", [
+    ("pipelines.base.load", "forage.trial"),          # the simulator
+    ("pipelines.analyses.allocation", "forage.runs"),  # runs designs: the studies only
+    ("pipelines.report.page", "forage.__main__"),     # the entry point, for its side effects
+    ("pipelines.studies.drift", "forage.store.checks"),  # the store's internals, not its interface
+])
+def test_the_forage_check_catches_a_bad_import(module, bad):
+    uses = forage_uses()
+    uses[module] = uses.get(module, set()) | {bad}
+    assert any(p.startswith(f"{module} imports {bad},") for p in forage_problems(uses)), forage_problems(uses)
+
+
+def test_a_bad_forage_import_in_a_file_is_found(tmp_path):
+    f = tmp_path / "load.py"
+    f.write_text("from forage import store\ndef f():\n    from forage.trial import run\n    import forage.__main__\n")
+    used = forage_imports(f, forage_modules())
+    assert used == {"forage.store", "forage.trial", "forage.__main__"}
+    assert len(forage_problems({"pipelines.base.load": used})) == 2
 
 
 def test_no_module_reaches_the_length_limit():
