@@ -49,8 +49,8 @@ STORAGE = list(store.STORAGE_COLUMNS)
 LOCK = ".compact.lock"
 # Batch names that sort before and after every batch written now (readers take the first
 # complete copy in that order); their writer's pid is above any pid_max (a writer long gone).
-EARLY = f"b19700101T000000-{store._HOST}-4194305-00000000"
-LATE = f"b99991231T235959-{store._HOST}-4194305-ffffffff"
+EARLY = f"b19700101T000000-{store.HOST}-4194305-00000000"
+LATE = f"b99991231T235959-{store.HOST}-4194305-ffffffff"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -129,7 +129,7 @@ def to_per_run(root: Path, experiment: str, batch: str, version: int) -> str:
                 for t2, sha in shas.items():
                     col = store.HASH_COLUMNS[t2]
                     tbl = tbl.set_column(tbl.schema.get_field_index(col), col, pa.array([sha], pa.string()))
-                writing._write_runs(tbl.replace_schema_metadata({**md, store.SELF_HASH_KEY: b"0" * 64}), dst)
+                writing.write_runs(tbl.replace_schema_metadata({**md, store.SELF_HASH_KEY: b"0" * 64}), dst)
         elif version == 1:
             pq.write_table(tbl.replace_schema_metadata(md), dst)
         else:
@@ -287,7 +287,7 @@ def test_per_run_layout(sims, tmp_path):
     rep = store.verify(root)
     assert rep["unchecked"] == sorted(f"set2/{r} (no SHA-256 recorded: written before forage recorded them)"
                                       for r in ids[2:4])
-    assert len(rep["complete"]) == 4 and not (rep["corrupt"] or rep["incomplete"] or rep["missing"])
+    assert len(rep["complete"]) == 4 and not (rep["corrupt"] or rep["incomplete"] or rep["lost"])
     clean = values(root)
     assert sorted(clean["runs"].schema_version) == [1, 1, 2, 2, store.SCHEMA_VERSION, store.SCHEMA_VERSION]
     assert set(clean["nest"].run_id) == set(ids[4:])   # the per-run layout held no nest table
@@ -413,7 +413,7 @@ def _after_kill(root: Path, clean: dict, runs_per_file: int) -> dict:
     assert_same(values(root), clean)   # nothing lost, nothing read twice
     rep = store.verify(root)
     assert sorted(rep["complete"] + [u.split(" ")[0] for u in rep["unchecked"]]) == run_keys(clean)
-    assert not (rep["corrupt"] or rep["incomplete"] or rep["missing"]), rep
+    assert not (rep["corrupt"] or rep["incomplete"] or rep["lost"]), rep
     store.compact(root, runs_per_file=runs_per_file)   # takes over the dead compact's lock
     assert_compacted(root, clean, runs_per_file)
     return left
@@ -533,12 +533,12 @@ WRITER = r"""
 import pickle, sys
 from forage import store
 from forage.store import writing
-real = writing._write_runs
+real = writing.write_runs
 def paused(table, path):
     print("data files written", flush=True)
     sys.stdin.readline()
     real(table, path)
-writing._write_runs = paused
+writing.write_runs = paused
 with open(sys.argv[2], "rb") as fh:
     batch = pickle.load(fh)
 print(store.write_batch(sys.argv[1], batch), flush=True)
@@ -585,14 +585,14 @@ def test_new_batch_is_a_live_writers_until_its_runs_file(sims, tmp_path, monkeyp
     root = small_store(tmp_path / "store", sims)
     clean = values(root)
     cleaned = []
-    real = writing._write_runs
+    real = writing.write_runs
 
     def write_runs(table, path):
         if not cleaned:
             cleaned.append(store.clean_orphans(root))
         real(table, path)
 
-    monkeypatch.setattr(writing, "_write_runs", write_runs)
+    monkeypatch.setattr(writing, "write_runs", write_runs)
     store.compact(root)
     assert cleaned == [[]]
     assert_compacted(root, clean, 1000)
@@ -603,7 +603,7 @@ def test_leftover_finished_after_the_scan_is_kept(sims, tmp_path, monkeypatch):
     writers (its writer exited meanwhile) keeps its data files."""
     root = small_store(tmp_path / "store", sims)
     clean = values(root)
-    late = f"b20000101T000000-{store._HOST}-4194305-0000late"   # a dead writer's, of a run complete elsewhere
+    late = f"b20000101T000000-{store.HOST}-4194305-0000late"   # a dead writer's, of a run complete elsewhere
     write(root, [[sims[0]["set2", 0]]], [late])
     runs_file = store.batch_path(root, "runs", "set2", late)
     aside = tmp_path / "late.parquet"
@@ -622,7 +622,7 @@ def test_leftover_finished_after_the_scan_is_kept(sims, tmp_path, monkeypatch):
     assert not aside.exists()
     assert sorted(_digest(root, late)) == sorted(store.TABLES)
     rep = store.verify(root)
-    assert not (rep["missing"] or rep["incomplete"] or rep["corrupt"]), rep
+    assert not (rep["lost"] or rep["incomplete"] or rep["corrupt"]), rep
     assert_same(values(root), clean)
     monkeypatch.undo()
     store.compact(root)
@@ -643,8 +643,8 @@ def _dead_pid() -> int:
 def test_a_held_lock_stops_compact(sims, tmp_path, holder):
     root = small_store(tmp_path / "store", sims)
     lock = root / LOCK
-    text = f"{store._HOST} {os.getpid()} {time.time():.0f}\n" if holder == "this process" else \
-        f"elsewhere-{store._HOST} {_dead_pid()} {time.time():.0f}\n"
+    text = f"{store.HOST} {os.getpid()} {time.time():.0f}\n" if holder == "this process" else \
+        f"elsewhere-{store.HOST} {_dead_pid()} {time.time():.0f}\n"
     lock.write_text(text)
     before = files_of(root)
     with pytest.raises(store.StoreError, match=re.escape(str(lock))):
@@ -662,7 +662,7 @@ def test_a_stale_lock_is_taken_over(sims, tmp_path, content):
     root = small_store(tmp_path / "store", sims)
     clean = values(root)
     lock = root / LOCK
-    lock.write_text(f"{store._HOST} {_dead_pid()} {time.time():.0f}\n" if content == "dead pid" else "")
+    lock.write_text(f"{store.HOST} {_dead_pid()} {time.time():.0f}\n" if content == "dead pid" else "")
     if content == "empty, old":
         os.utime(lock, (time.time() - 3600, time.time() - 3600))
     store.compact(root)

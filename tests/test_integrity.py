@@ -264,7 +264,7 @@ def test_flips_in_a_store_without_checksums_can_be_silent(tiny, fresh):
     for _ in range(30):
         restore = _flipped(f, int(rng.integers(8 * first, 8 * end)))
         rep = store.verify(root)
-        if not (rep["corrupt"] or rep["incomplete"] or rep["missing"]):
+        if not (rep["corrupt"] or rep["incomplete"] or rep["lost"]):
             got = _sorted(store.read(root, "trajectories"), "trajectories")
             silent += not got.equals(clean["trajectories"])
         restore()

@@ -283,7 +283,8 @@ def test_store_modules_import_only_the_layers_below_them():
         inner, outer = _imports(folder / f"{name}.py")
         above = inner - set(LAYERS[:i])
         assert not above, f"forage.store.{name} imports {sorted(above)}: only {list(LAYERS[:i])} are below it"
-        assert not outer, f"forage.store.{name} imports {sorted(outer)}: the store stands on pyarrow alone"
+        # The run-id hash (forage.identity, the standard library only) is the store's one use of forage.
+        assert outer <= {"forage.identity"}, f"forage.store.{name} imports {sorted(outer)}: the store stands on pyarrow alone"
     assert _imports(folder / "__main__.py") == ({"cli"}, set())
     # The package imports the writing side at once and the reading side at first use (store._LAZY).
     eager = _imports(folder / "__init__.py")[0]
@@ -307,5 +308,6 @@ def test_importing_the_store_imports_neither_pipelines_nor_the_simulator_nor_the
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     writer, reader = (line.split() for line in res.stdout.splitlines())
     # A simulating process writes runs and checks them; it never needs pandas or pyarrow.dataset.
-    assert writer == sorted(["forage", "forage.store"] + [f"forage.store.{m}" for m in ("schema", "writing", "checks")])
+    assert writer == sorted(["forage", "forage.identity", "forage.store"]
+                            + [f"forage.store.{m}" for m in ("schema", "writing", "checks")])
     assert "forage.store.reading" in reader and "pandas" in reader and "pyarrow.dataset" in reader

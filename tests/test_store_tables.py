@@ -102,7 +102,7 @@ def as_v3(root, experiment: str, batch: str) -> None:
     tbl = tbl.set_column(tbl.schema.get_field_index("schema_version"), "schema_version", pa.array([3] * len(tbl), pa.int64()))
     for t, sha in shas.items():
         tbl = tbl.set_column(tbl.schema.get_field_index(f"sha256_{t}"), f"sha256_{t}", pa.array([sha] * len(tbl)))
-    writing._write_runs(tbl.replace_schema_metadata({store.META_KEY: json.dumps(meta, sort_keys=True).encode(),
+    writing.write_runs(tbl.replace_schema_metadata({store.META_KEY: json.dumps(meta, sort_keys=True).encode(),
                                                      store.SELF_HASH_KEY: b"0" * 64}), f)
 
 
@@ -210,7 +210,7 @@ def test_a_batch_of_the_per_run_layout_holds_the_first_four_tables(tmp_path):
     tbl = pq.read_table(f)
     meta = tbl.schema.metadata[store.META_KEY]
     tbl = tbl.drop_columns([store.FILE_COLUMNS[t] for t in store.FIRST_TABLES])
-    writing._write_runs(tbl.replace_schema_metadata({store.META_KEY: meta, store.SELF_HASH_KEY: b"0" * 64}), f)
+    writing.write_runs(tbl.replace_schema_metadata({store.META_KEY: meta, store.SELF_HASH_KEY: b"0" * 64}), f)
     assert_clean(root, [f"set2/{run.run_id}"])
     got = values(root)
     assert got["nest"].empty and len(got["robots"]) == ROWS["robots"]
@@ -332,7 +332,7 @@ def test_a_damaged_nest_file_leaves_its_batch_out_of_every_table(tmp_path, damag
         f.write_bytes(bytes(data))
     else:
         f.unlink()
-    kind = "corrupt" if damage == "flip" else "missing"
+    kind = "corrupt" if damage == "flip" else "lost"
     rep = store.verify(root)
     assert sorted(e.split(" ")[0] for e in rep[kind]) == sorted(f"set2/{r.run_id}" for r in bad)
     assert all(str(f) in e if damage == "flip" else "nest missing" in e for e in rep[kind])

@@ -82,10 +82,10 @@ def test_clean_store_verifies(built, capsys):
     root, ids = built
     rep = store.verify(root)
     assert sorted(rep["complete"]) == sorted(f"set2/{r}" for r in ids)
-    assert rep["incomplete"] == rep["missing"] == rep["corrupt"] == rep["orphaned"] == rep["unchecked"] == []
+    assert rep["incomplete"] == rep["lost"] == rep["corrupt"] == rep["orphaned"] == rep["unchecked"] == []
     assert store.main(["verify", str(root)]) == 0
     assert capsys.readouterr().out.startswith(
-        "3 complete, 0 incomplete, 0 missing, 0 corrupt, 0 orphaned temporary files, 0 unchecked")
+        "3 complete, 0 incomplete, 0 lost, 0 corrupt, 0 orphaned temporary files, 0 unchecked")
     assert all(store.run_status(root, "set2", r, r) == "complete" for r in ids)
 
 
@@ -135,7 +135,7 @@ def _runs_value(col, val):
 
 
 @pytest.mark.parametrize("damage,reason,category", [
-    ("missing", "trajectories missing", "missing"),
+    ("missing", "trajectories missing", "lost"),
     ("no-runs", "no runs file", "incomplete"),
     ("short", "robots has 4 rows, runs says 5", "incomplete"),
     ("hash", "config hash 000000000000 !=", "incomplete"),
@@ -196,7 +196,7 @@ def test_orphans_are_only_temporaries_of_gone_writers(damaged):
     folder = _file(root, "events", ids[0]).parent
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     dead_pid = int(dead.stdout)
-    host = store._HOST
+    host = store.HOST
     names = {
         "dead": f".{ids[0]}.parquet.{host}.{dead_pid}.0123abcd.tmp",
         "alive": f".{ids[0]}.parquet.{host}.{os.getpid()}.0123abcd.tmp",
@@ -301,3 +301,32 @@ def test_read_filters_on_runs_columns_and_config_values(built):
         list(runs_df.loc[runs_df.seed == 2, "run_id"])
     with pytest.raises(store.StoreError, match="config.<key>"):
         store.read(root, "robots", filters=[("no_such_column", "==", 1)])
+
+
+def test_a_live_writers_leftovers_are_nothing_yet_in_every_status(tmp_path, compose, monkeypatch):
+    """One rule for a writer still running (docs/reliability.md, "Status words"): the data files
+    of its unfinished batch make no run incomplete (run_status, status and verify agree: the run
+    is missing, nothing is orphaned); once the writer is gone they are a batch that never
+    finished, and every status says incomplete."""
+    root = tmp_path / "store"
+    cfg = compose(*SMALL, "seed=0", f"store.root={root}")
+    rid = config_hash(cfg)
+    runs.execute([cfg])
+    runs_file, = store.files(root, "runs")
+    runs_file.unlink()   # the batch as it is before its runs file is written
+    live = store.writing.new_batch_name()   # this process's, and being written now
+    for t in store.HASHED:
+        f, = store.files(root, t)
+        f.rename(f.with_name(f"{live}.parquet"))
+    monkeypatch.setattr(store.writing, "WRITING", {live})
+    assert store.run_status(root, "set2", rid) == "missing"
+    assert store.status(root) == {}
+    assert store.scan(root).status(("set2", rid)) == "missing"
+    rep = store.verify(root)
+    assert rep["incomplete"] == rep["orphaned"] == [] and rep["complete"] == []
+    monkeypatch.setattr(store.writing, "WRITING", set())   # the writer is gone
+    assert store.run_status(root, "set2", rid) == "incomplete"
+    assert store.status(root) == {("set2", rid): "incomplete"}
+    rep = store.verify(root)
+    assert [e.split(" ")[0] for e in rep["incomplete"]] == [f"set2/{rid}"] and len(rep["orphaned"]) == len(store.HASHED)
+    assert set(store.STATUSES) == {"complete", "unchecked", "corrupt", "lost", "incomplete", "missing"}

@@ -22,8 +22,8 @@ tables, and read no nest rows. One module per duty, each importing only the ones
                  write_run); check_writable; the temporary files of dead writers (temporaries,
                  orphans, clean_orphans)
     checks       checking batches, their files and the copies of runs they hold: corrupt,
-                 missing, incomplete, unchecked or complete (scan, run_problems, run_status,
-                 status), each file checked once per process
+                 lost, incomplete, unchecked or complete, a run missing (STATUSES; scan,
+                 run_problems, run_status, status), each file checked once per process
     reading      read: the manifest, the explicit schema, the filters, one copy of each complete run
     maintenance  verify, repair (moves into the quarantine), upgrade (records an older store's
                  hashes), compact (small batches into large ones)
@@ -41,10 +41,9 @@ import importlib
 
 from .schema import (FILE_COLUMNS, FIRST_TABLES, HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SCHEMAS,
                      SELF_HASH_KEY, STORAGE_COLUMNS, STORED, TABLES, StoreError, batch_path, files)
-from .writing import (STALE_AFTER, Run, check_writable, clean_orphans, leftovers, orphans, temporaries, write_atomic,
-                      write_batch, write_run)
-from .writing import _HOST  # noqa: F401  (tests name a temporary file's writer by it)
-from .checks import run_path, run_problems, run_status, scan, status
+from .writing import (HOST, STALE_AFTER, Run, check_writable, clean_orphans, leftovers, orphans, temporaries,
+                      write_atomic, write_batch, write_run)
+from .checks import STATUSES, run_path, run_problems, run_status, scan, status
 
 # name -> submodule, imported by ``__getattr__`` at the first use of the name.
 _LAZY = {"read": "reading", "PARTITIONING": "reading", "QUARANTINE": "maintenance", "repair": "maintenance",
@@ -58,8 +57,8 @@ def __getattr__(name: str):
         return value
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
-__all__ = ["FILE_COLUMNS", "FIRST_TABLES", "HASH_COLUMNS", "HASHED", "META_KEY", "OPTIONAL", "PARTITIONING", "QUARANTINE",
-           "SCHEMA_VERSION", "SCHEMAS", "SELF_HASH_KEY", "STALE_AFTER", "STORAGE_COLUMNS", "STORED", "TABLES", "Run",
+__all__ = ["FILE_COLUMNS", "FIRST_TABLES", "HASH_COLUMNS", "HASHED", "HOST", "META_KEY", "OPTIONAL", "PARTITIONING", "QUARANTINE",
+           "SCHEMA_VERSION", "SCHEMAS", "SELF_HASH_KEY", "STALE_AFTER", "STATUSES", "STORAGE_COLUMNS", "STORED", "TABLES", "Run",
            "StoreError", "batch_path", "check_writable", "clean_orphans", "compact", "files", "leftovers", "main", "orphans",
            "read", "repair", "run_path", "run_problems", "run_status", "scan", "status", "temporaries", "upgrade", "verify",
            "write_atomic", "write_batch", "write_run"]

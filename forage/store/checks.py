@@ -7,14 +7,21 @@ the runs files' paths, so a run reads once, the same way every time. A copy's fi
 the tables its batch holds (``Batch.tables``: those its runs rows name a file of; a batch written
 before the nest table holds the other four), so such a copy is complete without a nest file.
 
-A copy is **corrupt** when a file fails one of the checks its writing makes possible (page
-checksums, the SHA-256 of each data file recorded in the runs row, the runs file's own SHA-256
-in its footer, the batch named in every file's metadata), **missing** when a file its row names
-is gone, **incomplete** when its parts disagree (row counts, config hash), **complete** otherwise;
-a copy written before the hashes were recorded is complete but **unchecked**, and
-forage.store.maintenance's ``upgrade`` records them. Data files that no runs file names are
-**leftovers** of a batch that never finished (killed before its runs file): no run of theirs is
-visible. A run's status is that of its best copy (``run_status``, ``run_problems``, ``status``).
+The status words, one set for ``Copy.kind``, ``Scan.status``, ``run_status``, ``status`` and
+``verify`` (``STATUSES``; docs/reliability.md, "Status words"). A copy is **corrupt** when a file
+fails one of the checks its writing makes possible (page checksums, the SHA-256 of each data file
+recorded in the runs row, the runs file's own SHA-256 in its footer, the batch named in every
+file's metadata), **lost** when it was finished and a file its row names is gone, **incomplete**
+when its parts disagree (row counts, config hash), **complete** otherwise; a copy written before
+the hashes were recorded is complete but **unchecked**, and forage.store.maintenance's
+``upgrade`` records them. Data files that no runs file names are **leftovers** of a batch that
+never finished (killed before its runs file): no run of theirs is visible, and the runs they
+hold are **incomplete** (a batch that never finished) unless a copy says more. A run of which
+the store holds nothing is **missing**. One rule for a writer still running: its leftovers are
+not yet anything (its runs file may yet come), so they make no run incomplete, are not orphaned
+and are not removed. A run's status is that of its best copy (``Scan.best``); ``run_status`` and
+``status`` answer whether a run needs rerunning, so they fold **unchecked** into complete and
+**lost** into incomplete (their public values: complete, corrupt, incomplete, missing).
 
 Every file is checked once per process: a batch's runs file and each data file are remembered
 with the signature (inode, size, mtime) they had when checked, and re-checked only when it changes.
@@ -36,10 +43,15 @@ import pyarrow.parquet as pq
 from .. import identity
 from .schema import (FILE_COLUMNS, FIRST_TABLES, HASH_COLUMNS, HASHED, META_KEY, SCHEMA_VERSION, SELF_HASH_KEY, STORED,
                      batch_path, experiment_of, experiments, files)
-from .writing import _self_hash_problem, batch_alive, batch_writer
+from .writing import batch_alive, batch_writer, self_hash_problem
+
+# The status words (the module docstring): of a copy (Copy.kind) and of a run (Scan.status).
+COMPLETE, UNCHECKED, CORRUPT, LOST, INCOMPLETE, MISSING = "complete", "unchecked", "corrupt", "lost", "incomplete", "missing"
+STATUSES = (COMPLETE, UNCHECKED, CORRUPT, LOST, INCOMPLETE, MISSING)
+SOUND = (COMPLETE, UNCHECKED)
 
 
-def _err(e: BaseException) -> str:
+def error_text(e: BaseException) -> str:
     text = str(e).strip().splitlines()
     return f"{type(e).__name__}: {text[0][:160] if text else ''}"
 
@@ -77,7 +89,7 @@ def _bytes(path: Path):
     except FileNotFoundError:
         return None, None
     except OSError as e:
-        return None, f"unreadable ({_err(e)})"
+        return None, f"unreadable ({error_text(e)})"
 
 
 def _signature(path: Path):
@@ -113,9 +125,8 @@ class Batch:
     name: str
     table: Optional[pa.Table] = None             # the runs rows; None if the file is damaged
     corrupt: Optional[str] = None                # "runs file <path>: <what failed>"
-    problems: list = field(default_factory=list)  # sound, but not a manifest this code can use
     run_ids: list = field(default_factory=list)   # the runs it names (recovered from its files if damaged)
-    layouts: dict = field(default_factory=dict)   # (root, table) -> _layout, computed once
+    layouts: dict = field(default_factory=dict)   # (root, table) -> table_files, computed once
     _rows: Optional[list] = None
     _row_checks: Optional[tuple] = None
     copies: dict = field(default_factory=dict)    # (root, tables) -> (data files' signatures, [Copy], all sound)
@@ -178,7 +189,7 @@ class Batch:
         return batch_writer(self.name) is None
 
 
-def _load_batch(path: Path, full: bool) -> Batch:
+def _load_batch(path: Path) -> Batch:
     exp, name = experiment_of(path), path.stem
     b = Batch(path, exp, name)
     data, why = _bytes(path)
@@ -191,14 +202,14 @@ def _load_batch(path: Path, full: bool) -> Batch:
         md = pf.metadata
         recorded = (md.metadata or {}).get(SELF_HASH_KEY)
         if recorded is not None:
-            w = _self_hash_problem(data, recorded)
+            w = self_hash_problem(data, recorded)
             if w:
                 what.append(w)
         elif any(col in md.schema.names for col in HASH_COLUMNS.values()):
             what.append("no forage_sha256 entry in its footer")
         tbl = pf.read(use_threads=False)
     except Exception as e:  # truncated, not Parquet, pages that fail to decode
-        what.append(f"unreadable ({_err(e)})")
+        what.append(f"unreadable ({error_text(e)})")
         tbl = None
     if tbl is not None:
         w = _schema_problem("runs", tbl.schema)
@@ -241,12 +252,12 @@ _batches: dict = {}   # str(path) -> (signature, Batch)
 def batch(path: Path, full: bool = False) -> Batch:
     """The batch whose runs file is ``path``, checked once per process while the file is unchanged."""
     if full:
-        return _load_batch(path, True)
+        return _load_batch(path)
     key, sig = str(path), _signature(path)
     hit = _batches.get(key)
     if hit is not None and sig is not None and hit[0] == sig:
         return hit[1]
-    b = _load_batch(path, False)
+    b = _load_batch(path)
     if sig is not None and sig == _signature(path):
         if len(_batches) > 200_000:
             _batches.clear()
@@ -282,7 +293,7 @@ def _check_data(path: Path, table: str, experiment: str, name: str, sha: Optiona
     try:
         pf = _parquet(data)
     except Exception as e:  # truncated, not Parquet
-        fc.corrupt.append(f"footer unreadable ({_err(e)})")
+        fc.corrupt.append(f"footer unreadable ({error_text(e)})")
         return fc
     md = pf.metadata
     w = _identity(_file_meta(md), table, experiment, name, run_ids)
@@ -292,7 +303,7 @@ def _check_data(path: Path, table: str, experiment: str, name: str, sha: Optiona
         try:
             w = _schema_problem(table, pf.read(use_threads=False).schema)
         except Exception as e:
-            w = f"pages fail to decode ({_err(e)})"
+            w = f"pages fail to decode ({error_text(e)})"
         if w:
             fc.corrupt.append(w)
     if md.num_rows != rows:
@@ -346,16 +357,16 @@ class Copy:
 
     @property
     def kind(self) -> str:
-        """corrupt, missing (finished, then lost files), incomplete, unchecked or complete."""
+        """corrupt, lost (finished, then a file gone), incomplete, unchecked or complete."""
         if self.corrupt:
-            return "corrupt"
+            return CORRUPT
         if self.problems:
-            return "missing" if any(p.endswith(" missing") for p in self.problems) else "incomplete"
-        return "complete" if self.checked else "unchecked"
+            return LOST if any(p.endswith(" missing") for p in self.problems) else INCOMPLETE
+        return COMPLETE if self.checked else UNCHECKED
 
     @property
     def sound(self) -> bool:
-        return self.kind in ("complete", "unchecked")
+        return self.kind in SOUND
 
 
 def file_of(root, b: Batch, row: dict, table: str) -> Path:
@@ -374,7 +385,7 @@ class _Named:
     run_ids: list
 
 
-def _layout(root, b: Batch, table: str) -> tuple[list, dict]:
+def table_files(root, b: Batch, table: str) -> tuple[list, dict]:
     """(the file of ``table`` each row of ``b`` names, file -> _Named), computed once per batch, on
     the columns (a batch written by forage names one file per table)."""
     key = (str(root), table)
@@ -418,7 +429,7 @@ def _copies(root, b: Batch, want: Optional[set], full: bool, tables: Iterable[st
         checks = _file_checks(root, b, full, tables)
         cps = _build(root, b, want, full, tables, checks)
         return cps, all(c.sound for c in cps)
-    sig = tuple(_signature(f) for t in tables for f in _layout(root, b, t)[1])
+    sig = tuple(_signature(f) for t in tables for f in table_files(root, b, t)[1])
     key = (str(root), tables)
     hit = b.copies.get(key)
     if hit is None or hit[0] != sig or None in sig:
@@ -459,7 +470,7 @@ def _file_checks(root, b: Batch, full: bool, tables: tuple) -> dict:
     if b.corrupt:
         return out
     for t in tables:
-        _, named = _layout(root, b, t)
+        _, named = table_files(root, b, t)
         out[t] = {}
         for f, n in named.items():
             fc = check_data(f, t, b.experiment, b.name, n.sha256, n.rows, n.run_ids, full)
@@ -473,7 +484,7 @@ def _build(root, b: Batch, want: Optional[set], full: bool, tables: tuple, check
                 if want is None or rid in want]
     out = [Copy(b.experiment, rid, b, index=i) for i, rid in enumerate(b.run_ids) if want is None or rid in want]
     for t in tables:
-        per_row, _ = _layout(root, b, t)
+        per_row, _ = table_files(root, b, t)
         for c in out:
             f = c.files[t] = per_row[c.index]
             fc = checks[t][f]
@@ -536,19 +547,21 @@ class Scan:
     def best(self, key) -> Optional[Copy]:
         """The copy readers take: the first sound one, else the first damaged, else the first."""
         cps = self.copies.get(key) or []
-        for rank in (("complete", "unchecked"), ("corrupt",), ("missing",), ("incomplete",)):
+        for rank in (SOUND, (CORRUPT,), (LOST,), (INCOMPLETE,)):
             for c in cps:
                 if c.kind in rank:
                     return c
         return None
 
     def status(self, key) -> str:
-        """complete, corrupt, incomplete (or missing files), or absent (nothing of the run)."""
+        """Whether a run needs rerunning: complete (unchecked too), corrupt, incomplete (lost
+        files too; nothing but a dead writer's leftovers) or missing (nothing of the run, or
+        only a live writer's leftovers)."""
         c = self.best(key)
         if c is None:
-            return "incomplete" if any(key[1] in lo.run_ids and key[0] == lo.experiment and not lo.alive
-                                       for lo in self.leftovers) else "absent"
-        return "complete" if c.sound else ("corrupt" if c.kind == "corrupt" else "incomplete")
+            return INCOMPLETE if any(key[1] in lo.run_ids and key[0] == lo.experiment and not lo.alive
+                                     for lo in self.leftovers) else MISSING
+        return COMPLETE if c.sound else (CORRUPT if c.kind == CORRUPT else INCOMPLETE)
 
 
 def scan(root, experiment: Optional[Iterable[str]] = None, run_ids: Optional[Iterable[str]] = None,
@@ -565,7 +578,7 @@ def scan(root, experiment: Optional[Iterable[str]] = None, run_ids: Optional[Ite
             b = batch(f, full)
             out.batches.append(b)
             named |= {batch_path(root, t, exp, b.name) for t in HASHED}
-            named |= {f for t in b.tables for f in _layout(root, b, t)[1]} if b.table is not None else set()
+            named |= {f for t in b.tables for f in table_files(root, b, t)[1]} if b.table is not None else set()
             cps, sound = _copies(root, b, want, full, tables)
             if cps:
                 out.groups.append((b, cps, sound))
@@ -618,21 +631,21 @@ def run_problems(root, experiment: str, run_id: str, config_hash: Optional[str] 
             and c.row.get("config_hash") != config_hash:
         return [f"config hash {c.row.get('config_hash')} != {config_hash}"]
     if c is None:
-        lost = [lo for lo in s.leftovers if not lo.alive]
-        return [f"no runs file (never finished): {lost[0].path}"] if lost else ["no runs file (never finished)"]
+        dead = [lo for lo in s.leftovers if not lo.alive]
+        if dead:
+            return [f"no runs file (never finished): {dead[0].path}"]
+        return ["its batch is still being written"] if s.leftovers else ["not in the store"]
     return c.reasons()
 
 
 def run_status(root, experiment: str, run_id: str, config_hash: Optional[str] = None) -> str:
-    """'complete', 'missing' (nothing of the run in the store), 'corrupt' (a file of its best copy
-    fails its checks) or 'incomplete' (see ``run_problems``). A sound run of an older store is
-    'complete'."""
-    s = scan(root, [experiment], [run_id])
-    got = s.status((experiment, run_id))
-    if got == "absent":
-        return "incomplete" if s.leftovers else "missing"
-    if got == "complete" and config_hash not in (None, run_id):
-        return "complete" if not run_problems(root, experiment, run_id, config_hash) else "incomplete"
+    """'complete', 'missing' (nothing of the run in the store, or only leftovers of a writer still
+    running), 'corrupt' (a file of its best copy fails its checks) or 'incomplete' (see
+    ``run_problems``; a lost file, or a batch that never finished): ``Scan.status``. A sound run of
+    an older store is 'complete'."""
+    got = scan(root, [experiment], [run_id]).status((experiment, run_id))
+    if got == COMPLETE and config_hash not in (None, run_id):
+        return COMPLETE if not run_problems(root, experiment, run_id, config_hash) else INCOMPLETE
     return got
 
 
@@ -644,5 +657,5 @@ def status(root, experiment: Optional[Iterable[str]] = None) -> dict:
     for lo in s.leftovers:
         for rid in lo.run_ids:
             if not lo.alive and (lo.experiment, rid) not in out:
-                out[lo.experiment, rid] = "incomplete"
+                out[lo.experiment, rid] = INCOMPLETE
     return dict(sorted(out.items()))

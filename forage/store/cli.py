@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Iterable, Optional
 
-from .maintenance import QUARANTINE, RUNS_PER_FILE, _repair, _verify, compact, upgrade, verify
+from .maintenance import QUARANTINE, RUNS_PER_FILE, repair_from, verify_report, compact, upgrade, verify
 from .schema import StoreError
 from .writing import clean_orphans
 
@@ -68,32 +68,32 @@ def main(argv: Optional[Iterable[str]] = None) -> int:
             print(f"refused runs fail a check: `python -m forage.store verify --repair {args.root}` moves them "
                   f"aside, then rerun their sweeps")
         return 1 if res["refused"] else 0
-    rep, checks = _verify(args.root)
+    rep, checks = verify_report(args.root)
     _print_report(rep, args.root)
-    bad = any(rep[k] for k in ("incomplete", "missing", "corrupt", "orphaned"))
+    bad = any(rep[k] for k in ("incomplete", "lost", "corrupt", "orphaned"))
     if not args.repair:
-        if rep["incomplete"] or rep["missing"] or rep["corrupt"]:
+        if rep["incomplete"] or rep["lost"] or rep["corrupt"]:
             print(f"rerun the sweep to redo these runs (complete runs are skipped); `python -m forage.store verify "
                   f"--repair {args.root}` first moves their files aside; `clean` removes orphaned temporary files")
         return 1 if bad else 0
-    dest, moved = _repair(Path(args.root), rep, checks)
+    dest, moved = repair_from(Path(args.root), rep, checks)
     for src, dst in moved:
         print(f"moved: {src} -> {dst}")
     if moved:
         batches = {(s.parent.name, s.stem) for s, _ in moved if s.suffix == ".parquet"}
         print(f"moved {len(moved)} file(s) of {len(batches)} batch(es) to {dest}; rerun the sweep to redo their runs")
     after = verify(args.root)
-    left = [f"{k}: {item}" for k in ("incomplete", "missing", "corrupt", "orphaned") for item in after[k]]
+    left = [f"{k}: {item}" for k in ("incomplete", "lost", "corrupt", "orphaned") for item in after[k]]
     for line in left:
         print(f"still {line}")
     return 1 if left else 0
 
 
 def _print_report(rep: dict, root) -> None:
-    print(f"{len(rep['complete'])} complete, {len(rep['incomplete'])} incomplete, {len(rep['missing'])} missing, "
+    print(f"{len(rep['complete'])} complete, {len(rep['incomplete'])} incomplete, {len(rep['lost'])} lost, "
           f"{len(rep['corrupt'])} corrupt, {len(rep['orphaned'])} orphaned temporary files, "
           f"{len(rep['unchecked'])} unchecked")
-    for k in ("corrupt", "incomplete", "missing", "orphaned"):
+    for k in ("corrupt", "incomplete", "lost", "orphaned"):
         for item in rep[k]:
             print(f"{k}: {item}")
     if rep["unchecked"]:

@@ -21,10 +21,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from .checks import Batch, Scan, _layout, scan
-from .schema import (HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SELF_HASH_KEY, STORED, _ZEROS,
+from .checks import Batch, Scan, table_files, scan
+from .schema import (HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SELF_HASH_KEY, STORED, ZEROS,
                      StoreError, batch_path, experiments, file_schema)
-from .writing import (_HOST, _WRITING, _pid_alive, _table, _write_runs, _writer_alive, new_batch_name, orphans,
+from .writing import (HOST, WRITING, pid_alive, arrow_table, write_runs, writer_alive, new_batch_name, orphans,
                       remove_batch, temporaries, write_tables)
 
 log = logging.getLogger(__package__)  # "forage.store": one logger for the whole store
@@ -37,24 +37,24 @@ def verify(root) -> dict:
     """Check every run in the store, reading and decoding every file in full.
 
     Returns:
-        {"complete", "unchecked", "incomplete", "missing", "corrupt", "orphaned"}: lists of runs
+        {"complete", "unchecked", "incomplete", "lost", "corrupt", "orphaned"}: lists of runs
         as ``<experiment>/<run_id>``, the non-complete ones followed by the reasons in
         parentheses. corrupt: a file fails a check (SHA-256, page checksum, footer, schema, or
         its metadata names another batch), the file and the check are named, once for every run
-        it holds; missing: a run lost a data file; incomplete: never finished (its batch has no
+        it holds; lost: a run lost a data file; incomplete: never finished (its batch has no
         runs file), or row counts or config hashes disagree; unchecked: sound, but written before
         the hashes were recorded (see ``upgrade``); orphaned: temporary files and leftovers of
         batches that never finished (paths) whose writers are no longer running (a leftover's
         runs that are complete nowhere are also listed as incomplete). A damaged copy of a run that has a sound copy elsewhere is listed
         with ``superseded by <runs file>``.
     """
-    return _verify(root)[0]
+    return verify_report(root)[0]
 
 
-def _verify(root):
+def verify_report(root):
     root = Path(root)
     found = scan(root, full=True)
-    report = {"complete": [], "unchecked": [], "incomplete": [], "missing": [], "corrupt": [],
+    report = {"complete": [], "unchecked": [], "incomplete": [], "lost": [], "corrupt": [],
               "orphaned": [str(p) for p in orphans(root)]}
     for key, cps in found.copies.items():
         best = found.best(key)
@@ -89,7 +89,7 @@ def _sound(found: Scan, key) -> bool:
 
 
 def repair(root) -> tuple[Optional[Path], list[tuple[Path, Path]]]:
-    """Move every batch holding a corrupt, incomplete or missing copy of a run, leftovers of
+    """Move every batch holding a corrupt, incomplete or lost copy of a run, leftovers of
     batches that never finished and orphaned temporary files into
     ``<root>/_quarantine/<UTC time>-<pid>/`` (same relative paths; nothing is deleted), so that
     rerunning the sweep redoes exactly the runs that are then absent. A batch holds its runs'
@@ -97,10 +97,10 @@ def repair(root) -> tuple[Optional[Path], list[tuple[Path, Path]]]:
     damages every run of its batch). Leftovers of writers still running are left alone. Returns
     the quarantine folder (None if nothing moved) and the (from, to) moves.
     """
-    return _repair(Path(root), *_verify(root))
+    return repair_from(Path(root), *verify_report(root))
 
 
-def _repair(root: Path, report: dict, found: Scan):
+def repair_from(root: Path, report: dict, found: Scan):
     dest = root / QUARANTINE / f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{os.getpid()}"
     todo, notes = [], []
     for b in found.batches:
@@ -130,7 +130,7 @@ def _repair(root: Path, report: dict, found: Scan):
 def _batch_files(root: Path, b: Batch) -> list[Path]:
     """A batch's files, its runs file first."""
     out = [b.path] + [batch_path(root, t, b.experiment, b.name) for t in HASHED]
-    out += [f for t in b.tables for f in _layout(root, b, t)[1]] if b.table is not None else []
+    out += [f for t in b.tables for f in table_files(root, b, t)[1]] if b.table is not None else []
     return [p for p in dict.fromkeys(out) if p.exists()]
 
 
@@ -168,8 +168,8 @@ def upgrade(root) -> dict:
             columns[HASH_COLUMNS[t]] = [by_id[r].sha256[t] for r in columns["run_id"]]
         meta = json.loads((old.schema.metadata or {}).get(META_KEY) or b"{}")
         meta["hashes_recorded_at"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-        _write_runs(_table("runs", columns, {META_KEY: json.dumps(meta, sort_keys=True).encode(),
-                                             SELF_HASH_KEY: _ZEROS}), b.path)
+        write_runs(arrow_table("runs", columns, {META_KEY: json.dumps(meta, sort_keys=True).encode(),
+                                             SELF_HASH_KEY: ZEROS}), b.path)
         out["upgraded"] += names
     return out
 
@@ -266,7 +266,7 @@ def _compact(root: Path, exp: str, runs_per_file: int) -> dict:
             pass
     now = time.time()
     for p in temporaries(root):  # of dead writers: a write killed before its rename
-        if p.parent.name == f"experiment={exp}" and not _writer_alive(p, now):
+        if p.parent.name == f"experiment={exp}" and not writer_alive(p, now):
             try:
                 p.unlink()
                 out["leftovers"] += 1
@@ -303,11 +303,11 @@ def _rewrite(root: Path, exp: str, copies: list, tables: tuple) -> None:
             "compacted_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     metas = {t: {META_KEY: json.dumps(dict(prov, table=t), sort_keys=True).encode()} for t in tables}
     built = {t: tbl.replace_schema_metadata(metas[t]) for t, tbl in built.items()}
-    _WRITING.add(name)  # its data files are a live writer's until its runs file is in place
+    WRITING.add(name)  # its data files are a live writer's until its runs file is in place
     try:
         write_tables(root, exp, name, built, rows, prov)
     finally:
-        _WRITING.discard(name)
+        WRITING.discard(name)
 
 
 class _lock:
@@ -334,7 +334,7 @@ class _lock:
                 raise StoreError(f"store {self.path.parent}: cannot create the compact lock {self.path}: "
                                  f"{e.strerror or e} ({type(e).__name__})") from e
             try:
-                os.write(fd, f"{_HOST} {os.getpid()} {time.time():.0f}\n".encode())
+                os.write(fd, f"{HOST} {os.getpid()} {time.time():.0f}\n".encode())
             except OSError as e:  # a full disk: no empty lock left behind
                 self.path.unlink(missing_ok=True)
                 raise StoreError(f"store {self.path.parent}: cannot write the compact lock {self.path}: "
@@ -355,7 +355,7 @@ class _lock:
             pid = int(pid)
         except ValueError:
             return not text.strip() and age > self.GRACE
-        return host == _HOST and not _pid_alive(pid)
+        return host == HOST and not pid_alive(pid)
 
     def __exit__(self, *exc):
         self.path.unlink(missing_ok=True)

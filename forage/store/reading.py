@@ -24,7 +24,7 @@ import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
-from .checks import Copy, _err, _layout, scan
+from .checks import Copy, error_text, table_files, scan
 from .schema import SCHEMAS, STORED, TABLES, StoreError
 
 # Kept for callers that read the folders themselves: the experiment column of every table is in
@@ -263,7 +263,7 @@ def _read_experiment(root, table: str, exp: str, picks: list, dnf, selected, col
     by_file: dict = {}
     held: dict = {}   # file -> every run its batch holds
     for b, cps in picks:
-        per_row, named = _layout(root, b, table)
+        per_row, named = table_files(root, b, table)
         if cps is None and len(named) == 1:
             [f] = named
             by_file[f] = set(b.id_set) if f not in by_file else by_file[f] | b.id_set
@@ -316,7 +316,7 @@ def _scan(root, table: str, fs: list, expr, cols, strict) -> Optional[pa.Table]:
         except (pa.ArrowException, OSError) as e:
             bad = {f: why for f in keep if (why := _undecodable(f))}
             if not bad:
-                raise StoreError(f"cannot read {Path(root) / table}: {_err(e)}") from e
+                raise StoreError(f"cannot read {Path(root) / table}: {error_text(e)}") from e
             _leave_out(root, table, [f"{f} ({table} file {f}: {why})" for f, why in bad.items()], strict, False)
             keep = [f for f in keep if f not in bad]
     return None
@@ -339,7 +339,7 @@ def _undecodable(f: Path) -> Optional[str]:
         pq.ParquetFile(f, page_checksum_verification=True).read(use_threads=False)
         return None
     except Exception as e:
-        return f"pages fail to decode ({_err(e)})"
+        return f"pages fail to decode ({error_text(e)})"
 
 
 _FILTER_OPS = ("==", "=", "!=", "<", "<=", ">", ">=", "in", "not in")
@@ -360,14 +360,6 @@ def _expression(conj: list, schema: pa.Schema):
         else:
             e = _OPS[op](f, val)
         out = e if out is None else out & e
-    return out
-
-
-def _disjunction(dnf, schema: pa.Schema):
-    out = None
-    for conj in dnf:
-        e = _expression(conj, schema)
-        out = e if out is None else out | e
     return out
 
 

@@ -93,7 +93,7 @@ STORED = dict(SCHEMAS, runs=pa.schema(list(SCHEMAS["runs"]) + [pa.field(c, _s) f
                                       + [pa.field(c, _s) for c in FILE_COLUMNS.values()]))
 META_KEY = b"forage"
 SELF_HASH_KEY = b"forage_sha256"
-_ZEROS = b"0" * 64
+ZEROS = b"0" * 64
 
 
 def file_schema(table: str, optional=()) -> pa.Schema:

@@ -38,21 +38,21 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .schema import (FILE_COLUMNS, FIRST_TABLES, HASH_COLUMNS, HASHED, META_KEY, OPTIONAL, SCHEMA_VERSION, SELF_HASH_KEY,
-                     STORED, TABLES, _ZEROS, StoreError, batch_path, file_schema, relative)
+                     STORED, TABLES, ZEROS, StoreError, batch_path, file_schema, relative)
 
 # Provenance kept in the runs file only (the command that wrote the batch).
 _RUNS_ONLY = ("command",)
 # Provenance of one run, kept in its runs row (the config) and not in a batch file's metadata.
 _PER_RUN = ("config", "config_hash", "run_id")
 STALE_AFTER = 3600.0  # s: a temporary file this old has no live writer, wherever it was written
-_HOST = socket.gethostname().replace(".", "-").replace("_", "-") or "host"
+HOST = socket.gethostname().replace(".", "-").replace("_", "-") or "host"
 # Rows per row group of a data file: a run_id filter reads the groups whose statistics admit it
 # (a Set II trajectory of 20 robots is 3,620 rows; 65,536 rows are 2-4 MB of columns).
 ROW_GROUP = 65_536
-_WRITING: set = set()  # the batches this process is writing now
+WRITING: set = set()  # the batches this process is writing now
 
 
-def _table(name: str, columns: dict, metadata: dict, schema: Optional[pa.Schema] = None) -> pa.Table:
+def arrow_table(name: str, columns: dict, metadata: dict, schema: Optional[pa.Schema] = None) -> pa.Table:
     """The columns of ``schema`` (default STORED[name]) from ``columns``; an OPTIONAL column
     ``columns`` lacks is nulls."""
     schema = STORED[name] if schema is None else schema
@@ -68,7 +68,7 @@ def _table(name: str, columns: dict, metadata: dict, schema: Optional[pa.Schema]
 
 
 def _tmp_path(path: Path) -> Path:
-    return path.parent / f".{path.name}.{_HOST}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    return path.parent / f".{path.name}.{HOST}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -162,24 +162,24 @@ def _sealed(table: pa.Table) -> bytes:
     buf = io.BytesIO()
     pq.write_table(table, buf, write_page_checksum=True)
     data = buf.getvalue()
-    at = _self_hash_at(data, _ZEROS)
+    at = _self_hash_at(data, ZEROS)
     if at is None:
         raise StoreError("runs file: pyarrow did not write the forage_sha256 footer entry")
-    return data[:at] + hashlib.sha256(data).hexdigest().encode() + data[at + len(_ZEROS):]
+    return data[:at] + hashlib.sha256(data).hexdigest().encode() + data[at + len(ZEROS):]
 
 
-def _self_hash_problem(data: bytes, recorded: bytes) -> Optional[str]:
+def self_hash_problem(data: bytes, recorded: bytes) -> Optional[str]:
     """None if ``data`` hashes (with its footer's hash read as zeros) to ``recorded``."""
-    at = _self_hash_at(data, recorded) if len(recorded) == len(_ZEROS) else None
+    at = _self_hash_at(data, recorded) if len(recorded) == len(ZEROS) else None
     if at is None:
         return "its footer's forage_sha256 entry is damaged"
-    actual = hashlib.sha256(data[:at] + _ZEROS + data[at + len(_ZEROS):]).hexdigest()
+    actual = hashlib.sha256(data[:at] + ZEROS + data[at + len(ZEROS):]).hexdigest()
     if actual.encode() != recorded:
         return f"SHA-256 {actual[:12]} differs from the one in its footer ({recorded[:12].decode(errors='replace')})"
     return None
 
 
-def _write_runs(table: pa.Table, path: Path) -> None:
+def write_runs(table: pa.Table, path: Path) -> None:
     data = _sealed(table)
     _write_file(path, lambda fh: fh.write(data))
 
@@ -211,14 +211,14 @@ def _metadata(provenance: dict, table: str) -> dict:
     keep = {k: v for k, v in provenance.items() if table == "runs" or k not in _RUNS_ONLY}
     meta = {META_KEY: json.dumps(dict(keep, table=table), sort_keys=True).encode()}
     if table == "runs":
-        meta[SELF_HASH_KEY] = _ZEROS
+        meta[SELF_HASH_KEY] = ZEROS
     return meta
 
 
 def new_batch_name() -> str:
     """``b<UTC time>-<host>-<pid>-<random>``: unique, sortable by time, naming its writer."""
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
-    return f"b{stamp}-{_HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    return f"b{stamp}-{HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
 
 def batch_writer(name: str):
@@ -284,7 +284,7 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
                    for t in held}
         prov = {k: v for k, v in group[0].provenance.items() if k not in _PER_RUN}
         prov.update(schema_version=SCHEMA_VERSION, batch=name, experiment=experiment, runs=len(group))
-        built = {t: pa.concat_tables([_table(t, r.tables[t], {}, schemas[t]) for r in group]).replace_schema_metadata(
+        built = {t: pa.concat_tables([arrow_table(t, r.tables[t], {}, schemas[t]) for r in group]).replace_schema_metadata(
             _metadata(prov, t)) for t in held}
         rows = {c: [] for c in STORED["runs"].names}
         for r in group:
@@ -294,9 +294,9 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
             rows[FILE_COLUMNS[t]] = [relative(root, batch_path(root, t, experiment, name))] * len(group)
             rows[HASH_COLUMNS[t]] = ["0" * 64] * len(group)
         rows.update({c: [None] * len(group) for c in rows if not rows[c]})   # of the tables it does not hold
-        _table("runs", rows, {})  # a bad runs row fails here, before anything is touched
+        arrow_table("runs", rows, {})  # a bad runs row fails here, before anything is touched
         planned.append((experiment, prov, built, rows))
-    _WRITING.add(name)
+    WRITING.add(name)
     try:
         for experiment, prov, built, rows in planned:
             write_tables(root, experiment, name, built, rows, prov)
@@ -305,7 +305,7 @@ def write_batch(root, runs: list, name: Optional[str] = None) -> str:
             remove_batch(root, experiment, name)
         raise
     finally:
-        _WRITING.discard(name)
+        WRITING.discard(name)
     return name
 
 
@@ -327,7 +327,7 @@ def write_tables(root, experiment: str, name: str, built: dict, rows: dict, prov
             rows[HASH_COLUMNS[t]] = [write_atomic(built[t], path)] * n
             written.append(path)
         path = batch_path(root, "runs", experiment, name)
-        _write_runs(_table("runs", rows, _metadata(prov, "runs")), path)
+        write_runs(arrow_table("runs", rows, _metadata(prov, "runs")), path)
     except BaseException as e:
         for p in written:
             p.unlink(missing_ok=True)
@@ -368,7 +368,7 @@ def _parse_tmp(p: Path):
     return parts[1], int(parts[2])
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` of this host is running."""
     try:
         os.kill(pid, 0)
@@ -379,14 +379,14 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _writer_alive(p: Path, now: float) -> bool:
+def writer_alive(p: Path, now: float) -> bool:
     try:
         age = now - p.stat().st_mtime
     except FileNotFoundError:
         return True  # gone meanwhile: renamed by its writer or removed by another cleaner
     who = _parse_tmp(p)
-    if who is not None and who[0] == _HOST:
-        return who[1] == os.getpid() or _pid_alive(who[1])
+    if who is not None and who[0] == HOST:
+        return who[1] == os.getpid() or pid_alive(who[1])
     return age < STALE_AFTER
 
 
@@ -397,8 +397,8 @@ def batch_alive(path: Path, now: Optional[float] = None) -> bool:
     who = batch_writer(path.stem)
     if who is None:
         return False
-    if who[0] == _HOST:
-        return path.stem in _WRITING if who[1] == os.getpid() else _pid_alive(who[1])
+    if who[0] == HOST:
+        return path.stem in WRITING if who[1] == os.getpid() else pid_alive(who[1])
     try:
         return now - path.stat().st_mtime < STALE_AFTER
     except FileNotFoundError:
@@ -431,7 +431,7 @@ def orphans(root) -> list[Path]:
     """Temporary files left by interrupted writes and leftovers of batches that never finished
     (their writer is no longer running); no visible run has a row in them."""
     now = time.time()
-    return [p for p in temporaries(root) if not _writer_alive(p, now)] + leftovers(root)
+    return [p for p in temporaries(root) if not writer_alive(p, now)] + leftovers(root)
 
 
 def clean_orphans(root) -> list[Path]:

@@ -136,11 +136,6 @@ def experiments_in(root) -> list[str]:
     return sorted(p.name.split("=", 1)[1] for p in base.glob("experiment=*") if any(p.glob("*.parquet")))
 
 
-def run_ids_on_disk(root, name: str) -> list[str]:
-    """Every run id of experiment ``name`` the store holds any part of (complete or not)."""
-    return sorted(rid for _, rid in store.status(root, name))
-
-
 def _read(root, table: str, name: str, run_ids: list[str]) -> pd.DataFrame:
     """The rows of ``run_ids``; any of them failing its checks now is an error, not a gap."""
     try:

@@ -68,7 +68,6 @@ def summary_problems(s: dict, experiment: str) -> list[str]:
 
 
 REGIME_FILES = ("cells.parquet", "regime.json", "section.md")
-REGIME_HEADING = "## Where the paper's claims hold"
 
 
 def regime_problems(out) -> list[str]:
