@@ -303,6 +303,48 @@ def _manifests(cfgs: Sequence[ForageConfig], rids: list, unwritable: dict) -> di
     return {root: store.scan(root, exps, ids, leftovers=False) for root, (exps, ids) in want.items()}
 
 
+def _prepare_roots(cfgs: Sequence[ForageConfig], keep_going: bool) -> dict:
+    """Check every store root writable and remove the orphaned files of dead writers: root ->
+    StoreError of the roots that are not writable (with ``keep_going``; else the first raises)."""
+    unwritable: dict = {}
+    for root in sorted({c.store.root for c in cfgs}):
+        try:
+            store.check_writable(root)
+        except store.StoreError as e:
+            if not keep_going:
+                raise
+            unwritable[root] = e
+            continue
+        for orphan in store.clean_orphans(root):
+            if orphan.name.startswith("."):
+                log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
+            else:
+                log.info("removed leftover file %s of a batch that never finished (its writer is gone)", orphan)
+    return unwritable
+
+
+def _to_do(cfgs: Sequence[ForageConfig], unwritable: dict, out: list) -> list[int]:
+    """The indices of the configs to simulate; the outcomes of the others (their store root not
+    writable: failed; complete in the store: skipped) are set in ``out``."""
+    todo = []
+    rids = [config_hash(c) for c in cfgs]
+    found = _manifests(cfgs, rids, unwritable)
+    for i, (cfg, rid) in enumerate(zip(cfgs, rids)):
+        if cfg.store.root in unwritable:
+            out[i] = _failed(cfg, unwritable[cfg.store.root])
+            continue
+        best = found[cfg.store.root].best((cfg.experiment, rid))
+        if best is not None and best.sound:
+            log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
+            out[i] = Outcome(rid, cfg.experiment, cfg.seed, "skipped")
+            continue
+        if best is not None:
+            log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
+                     cfg.store.root, "; ".join(best.reasons()))
+        todo.append(i)
+    return todo
+
+
 def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[progress.Sweep] = None, *,
             n_jobs: int = 1, submitit: Optional[dict] = None, keep_going: bool = False,
             min_parallel_s: float = MIN_PARALLEL_S) -> list[Outcome]:
@@ -333,42 +375,12 @@ def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[
         written), WorkerError (a worker process or a submitit job died).
     """
     models = [Model.from_config(c) for c in cfgs]   # pre-flight: all configs valid before any work
-    unwritable: dict = {}
-    for root in sorted({c.store.root for c in cfgs}):
-        try:
-            store.check_writable(root)
-        except store.StoreError as e:
-            if not keep_going:
-                raise
-            unwritable[root] = e
-            continue
-        for orphan in store.clean_orphans(root):
-            if orphan.name.startswith("."):
-                log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
-            else:
-                log.info("removed leftover file %s of a batch that never finished (its writer is gone)", orphan)
+    unwritable = _prepare_roots(cfgs, keep_going)
     prov = provenance.collect()
     bar = bar if bar is not None else progress.Sweep.off()
     out: list = [None] * len(cfgs)
-    todo = []
-    rids = [config_hash(c) for c in cfgs]
-    found = _manifests(cfgs, rids, unwritable)
-    for i, (cfg, rid) in enumerate(zip(cfgs, rids)):
-        if cfg.store.root in unwritable:
-            out[i] = _failed(cfg, unwritable[cfg.store.root])
-            bar.advance(1)
-            continue
-        scan = found[cfg.store.root]
-        best = scan.best((cfg.experiment, rid))
-        if best is not None and best.sound:
-            log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
-            out[i] = Outcome(rid, cfg.experiment, cfg.seed, "skipped")
-            bar.advance(1)
-            continue
-        if best is not None:
-            log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
-                     cfg.store.root, "; ".join(best.reasons()))
-        todo.append(i)
+    todo = _to_do(cfgs, unwritable, out)
+    bar.advance(len(cfgs) - len(todo))
     parallel = submitit is None and n_jobs > 1 and sum(_cost(models[i]) for i in todo) >= min_parallel_s
     batches = [[todo[j] for j in b] for b in plan([models[i] for i in todo], n_jobs if parallel else 1, max_batch)]
     if submitit is not None:
