@@ -233,18 +233,31 @@ def reject_in_process(*args: str, cwd, monkeypatch, capsys) -> tuple[int, str, s
     """``python -m forage *args`` for a command line forage rejects, run in this process
     (``forage.__main__.cli`` as the console script calls it): (exit status, stdout, stderr).
 
-    Only for rejections: a command that runs jobs would leave Hydra's logging set up in this
-    process. Fails the test if the command returns instead of exiting.
+    Only for rejections. A sweep rejected by the launcher's pre-flight has had Hydra set up its
+    logging (handlers on the captured streams): every logger is put back as it was. Fails the
+    test if the command returns instead of exiting.
     """
+    import logging
+
     import forage.__main__ as main
 
+    loggers = [logging.getLogger()] + [lg for lg in logging.Logger.manager.loggerDict.values() if isinstance(lg, logging.Logger)]
+    saved = [(lg, lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers]
     monkeypatch.chdir(cwd)
     monkeypatch.setattr(sys, "argv", ["forage", *args])
     monkeypatch.setattr(main, "_job_started", False)
     monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)   # cli sets it while Hydra runs
     capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        main.cli()
+    try:
+        with pytest.raises(SystemExit) as exit_:
+            main.cli()
+    finally:
+        known = {id(lg) for lg in loggers}
+        for lg in logging.Logger.manager.loggerDict.values():   # loggers made meanwhile: no handlers of their own
+            if isinstance(lg, logging.Logger) and id(lg) not in known:
+                lg.handlers[:] = []
+        for lg, handlers, level, propagate, disabled in saved:
+            lg.handlers[:], lg.level, lg.propagate, lg.disabled = handlers, level, propagate, disabled
     out, err = capsys.readouterr()
     return exit_.value.code, out, err
 
