@@ -109,7 +109,8 @@ def _model(overrides):
     from omegaconf import OmegaConf
 
     import forage.__main__  # noqa: F401  registers the schema
-    from forage.config import Model, from_dict
+    from forage.config import from_dict
+    from forage.model import Model
 
     conf = Path(forage.__main__.__file__).resolve().parents[1] / "conf"
     init = (initialize_config_dir(version_base="1.3", config_dir=str(conf)) if (conf / "config.yaml").is_file()
@@ -207,7 +208,7 @@ def child_threshold(spec: dict) -> dict:
         q = rng.integers(0, B * n, B * n // 6)     # about the share the clearance queries
         row = {"n": m}
         for grid in (False, True):
-            oc = neighbours.ObjectContacts(opos, on, 0.07, side / 2, cell=0.23, grid=grid)
+            oc = neighbours.object_contacts(opos, on, 0.07, side / 2, cell=0.23, grid=grid)
             best = math.inf
             for _ in range(5):
                 t0 = time.perf_counter()

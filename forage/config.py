@@ -1,8 +1,9 @@
 """Structured configuration of a forage run, and its validation.
 
 These dataclasses are the schema of the Hydra groups in ``conf/`` (registered with Hydra by
-``forage.__main__``, the only module that imports Hydra) and the plain parameter objects the
-simulator core reads. Field names mirror the override keys of the public interface
+``forage.composition.register``; this module imports OmegaConf, not Hydra: Hydra is imported only
+by the entry point's modules, ``forage.__main__``, ``forage.launcher`` and ``forage.composition``)
+and the plain parameter objects the simulator core reads (``forage.model.Model`` derives them). Field names mirror the override keys of the public interface
 (``algorithm.leave.p_initial``, ``swarm.robots``, ``timing.dt``, ...).
 
 Typing is OmegaConf's: ``from_dict`` merges a plain mapping into ``OmegaConf.structured(ForageConfig)``
@@ -18,7 +19,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-import hashlib
 import json
 import math
 import re
@@ -31,7 +31,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import (ConfigAttributeError, ConfigKeyError, ConfigTypeError, InterpolationResolutionError,
                               OmegaConfBaseException, ValidationError)
 
-from . import policies, rules
+from . import identity, policies, rules
 
 ALGORITHMS = ("original", "modified", "threshold")
 ARENA_SHAPES = ("square", "circle")
@@ -390,10 +390,9 @@ def _defaults() -> dict:
     return {"supply": d["supply"], "nest": d["nest"]}
 
 
-def config_hash(cfg: ForageConfig, n: int = 12) -> str:
-    """Short content hash of the model config including the seed: the run_id."""
-    text = json.dumps(model_dict(cfg), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:n]
+def config_hash(cfg: ForageConfig, n: int = identity.LENGTH) -> str:
+    """Short content hash of the model config including the seed: the run_id (forage.identity)."""
+    return identity.run_id(model_dict(cfg), n)
 
 
 def per_type(value: Any, key: str) -> tuple[float, float]:
@@ -684,102 +683,3 @@ def _multiple_of_dt(key: str, value: float, dt: float) -> None:
     k = value / dt
     if abs(k - round(k)) > 1e-6 * max(1.0, k):
         raise ConfigError(key, value, f"must be a multiple of timing.dt ({dt})")
-
-
-# ---------------------------------------------------------------------------------------------
-# The parameters the core reads, in control steps.
-
-
-@dataclass(frozen=True)
-class Model:
-    """Derived, validated parameters in the units of the step loop.
-
-    ``leave_rule``, ``pickup_rule`` and ``assign`` are names for ``forage.rules.get`` and
-    ``forage.rules.get_assignment``; ``pickup_rule`` is None for the original algorithm (it has
-    no P_obj-k), whose ``assign`` is always ``proportional`` (validate rejects any other).
-    """
-
-    cfg: ForageConfig
-    n_robots: int
-    n_objects: tuple[int, int]
-    n_steps: int
-    search_steps: int
-    record_every: int
-    modified: bool
-    pickup_per_attempt: bool
-    pobj_initial: tuple[float, float]
-    pobj_min: tuple[float, float]
-    pobj_max: tuple[float, float]
-    pobj_delta: tuple[float, float]
-    leave_rule: str
-    pickup_rule: Optional[str]
-    assign: str
-    supply: str = "respawn"
-    supply_rate: tuple[float, float] = (0.0, 0.0)
-    supply_initial: Optional[tuple[int, int]] = None
-    response: Optional[str] = None     # algorithm=threshold: the leave policy (policies.get); else None
-    learn_threshold: bool = False
-
-    @property
-    def threshold(self) -> bool:
-        """Leaving is a response to the nest's energy (algorithm=threshold), not P1."""
-        return self.response is not None
-
-    @classmethod
-    def from_config(cls, cfg: ForageConfig) -> "Model":
-        validate(cfg)
-        alg = cfg.algorithm
-        modified = alg.name == "modified"
-        pk = alg.pickup if modified else PickupRule(p_initial=math.nan, p_min=math.nan, p_max=math.nan, delta=0.0)
-        dt = cfg.timing.dt
-        return cls(
-            cfg=cfg,
-            n_robots=cfg.swarm.robots,
-            n_objects=(int(cfg.swarm.objects[0]), int(cfg.swarm.objects[1])),
-            n_steps=round(cfg.timing.duration / dt),
-            search_steps=round(cfg.timing.search_time / dt),
-            record_every=round(cfg.record.every / dt),
-            modified=modified,
-            pickup_per_attempt=modified and pk.update == "attempt",
-            pobj_initial=per_type(pk.p_initial, "algorithm.pickup.p_initial"),
-            pobj_min=per_type(pk.p_min, "algorithm.pickup.p_min"),
-            pobj_max=per_type(pk.p_max, "algorithm.pickup.p_max"),
-            pobj_delta=per_type(pk.delta, "algorithm.pickup.delta"),
-            leave_rule=alg.leave.rule,
-            pickup_rule=pk.rule if modified else None,
-            assign=alg.assign,
-            supply=cfg.supply.name,
-            supply_rate=per_type(cfg.supply.rate, "supply.rate") if cfg.supply.rate is not None else (0.0, 0.0),
-            supply_initial=tuple(int(n) for n in counts_per_type(cfg.supply.initial, "supply.initial", tuple(cfg.swarm.objects))),
-            response=alg.threshold.response if alg.name == "threshold" else None,
-            learn_threshold=alg.name == "threshold" and bool(alg.threshold.learn),
-        )
-
-    @property
-    def object_slots(self) -> tuple[int, int]:
-        """Object rows per type: ``swarm.objects``; under ``supply=rate`` N more, so that a new
-        object always finds a row that is neither on the floor nor carried."""
-        if self.supply == "rate":
-            return (self.n_objects[0] + self.n_robots, self.n_objects[1] + self.n_robots)
-        return self.n_objects
-
-    def shape_key(self) -> tuple:
-        """Runs whose models share this key can run in one batch, whatever their other values:
-        it holds what fixes array shapes and the code path (robots, objects per type, steps,
-        recording, algorithm, rules and leave policy, arena shape) and the contact geometry the neighbour search
-        is built for (robot and object radii, clearance), and the supply with its initial objects.
-        Everything else (probabilities, rules' parameters, speed, heading noise, search time,
-        arena and nest size, capability range, dt at equal steps, supply rate) may differ per
-        trial (docs/performance.md, mixed batches)."""
-        c = self.cfg
-        return (self.n_robots, self.n_objects, self.n_steps, self.record_every, self.modified,
-                self.pickup_per_attempt, c.arena.shape, self.leave_rule, self.pickup_rule, self.assign,
-                c.robot.radius, c.swarm.object_radius, c.robot.clearance, self.supply, self.supply_initial,
-                self.response, self.learn_threshold)
-
-    def batch_key(self) -> str:
-        """Runs whose model differs only in the seed share this key and can run as one batch."""
-        d = model_dict(self.cfg)
-        d.pop("seed")
-        d.pop("experiment")
-        return json.dumps(d, sort_keys=True)

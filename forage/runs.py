@@ -1,8 +1,8 @@
 """Turning configs into stored runs: plan batches, simulate, convert records to tables, write.
 
 ``execute(cfgs)`` skips the runs already complete in the store, groups the others by
-``Model.shape_key()`` (what fixes array shapes and the code path: robots, objects per type,
-steps, recording, algorithm, rules, arena shape), cuts each group into batches of at most
+``Model.shape_key()`` (what fixes array shapes, the code path and the contact geometry: its
+docstring says which values), cuts each group into batches of at most
 ``max_batch`` trials (``plan``), simulates each batch with one ``trial.run`` call (one Model per
 trial, so a batch may mix parameter values) and writes one run per trial under its own config.
 
@@ -16,8 +16,6 @@ and a rerun of an interrupted sweep writes exactly what an uninterrupted one wou
 from __future__ import annotations
 
 import contextlib
-import functools
-import json
 import logging
 import logging.handlers
 import math
@@ -26,21 +24,20 @@ import signal
 import time
 from concurrent import futures
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from typing import Callable, Iterator, Optional, Sequence
 
 import numpy as np
-import pyarrow as pa
 
-from . import progress, provenance, store, trial
-from .config import ForageConfig, Model, config_hash, model_dict
-from .state import PHASES
+from . import progress, provenance, records, store, trial
+from .config import ForageConfig, config_hash
+from .model import Model
 
 log = logging.getLogger(__name__)
 
 # Cost model of a trial, only used to decide whether worker processes pay off and to balance the
 # batches between them (measured on the 2-core development machine, docs/performance.md):
-# seconds per robot-step simulated in a batch of ~100 trials, and per run written (five files).
+# seconds per robot-step simulated in a batch of ~100 trials, and per run written (a batch of six files:
+# the runs table and the five data tables).
 STEP_S = 1.4e-6
 WRITE_S = 0.015
 # A worker costs ~0.8 s of start-up (interpreter and imports, once per pool with the forkserver):
@@ -66,67 +63,6 @@ class Outcome:
     seed: int
     status: str   # "done" | "skipped" | "failed"
     error: Optional[BaseException] = None
-
-
-# ---------------------------------------------------------------------------------------------
-# Records to tables: the columns and their order come from store.SCHEMAS.
-
-
-@functools.lru_cache(maxsize=None)
-def _fields(table: str) -> tuple:
-    """(name, numpy dtype or None for a string column) of each column of ``store.SCHEMAS[table]``."""
-    return tuple((f.name, None if pa.types.is_string(f.type) else np.dtype(f.type.to_pandas_dtype()))
-                 for f in store.SCHEMAS[table])
-
-
-def _named(names: Sequence[str], codes: np.ndarray) -> pa.Array:
-    """Codes 0..k-1 as the strings ``names[code]``."""
-    return pa.array(list(names), pa.string()).take(pa.array(codes.astype(np.int64)))
-
-
-def _columns(table: str, cols: dict, per_run: dict) -> dict:
-    """The columns of ``store.SCHEMAS[table]``: from ``cols`` (one value per row), else the
-    run's value from ``per_run`` repeated on every row."""
-    n = len(next(iter(cols.values())))
-    out = {}
-    optional = store.OPTIONAL.get(table, ())
-    for name, dtype in _fields(table):
-        if name in cols:
-            out[name] = cols[name]
-        elif name in optional:
-            continue   # algorithm=threshold only: a file without it reads it as nulls
-        elif name not in per_run:
-            raise KeyError(f"no value for column {table}.{name} of store.SCHEMAS in the trial's records")
-        elif dtype is None:
-            out[name] = pa.repeat(per_run[name], n)   # ~25x faster than a list of n equal strings
-        else:
-            out[name] = np.full(n, per_run[name], dtype=dtype)
-    return out
-
-
-def tables(cfg: ForageConfig, model: Model, rec: trial.TrialRecord, run_id: str, wall_s: float, prov: dict) -> dict:
-    """The six store tables of one trial as column dicts (names and order of store.SCHEMAS)."""
-    dt = cfg.timing.dt
-    ev, tr, ob, ne = rec.events, rec.trajectories, rec.objects, rec.nest
-    per_run = {"run_id": run_id, "algorithm": cfg.algorithm.name, "seed": rec.seed}
-    out = {
-        "robots": _columns("robots", rec.robots, per_run),
-        "events": _columns("events", dict(ev, seq=np.arange(len(ev["robot"])), t=ev["step"] * dt,
-                                          kind=_named(trial.EVENT_KINDS, ev["kind"])), per_run),
-        "trajectories": _columns("trajectories", dict(tr, t=tr["step"] * dt, phase=_named(PHASES, tr["phase"])), per_run),
-        "objects": _columns("objects", dict(ob, t=ob["step"] * dt, kind=_named(trial.OBJECT_EVENTS, ob["kind"])), per_run),
-        "nest": _columns("nest", dict(ne, t=ne["step"] * dt), per_run),
-    }
-    row = dict(
-        per_run, config=json.dumps(model_dict(cfg), sort_keys=True), config_hash=run_id,
-        schema_version=store.SCHEMA_VERSION, created_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        wall_s=wall_s, n_steps=rec.n_steps, dt=dt, delivered_1=rec.delivered[0], delivered_2=rec.delivered[1],
-        n_robots=model.n_robots, versions=json.dumps(prov["versions"], sort_keys=True),
-        **{k: prov[k] for k in ("forage_version", "git_revision", "git_dirty", "command")},
-        **{f"rows_{t}": len(next(iter(out[t].values()))) for t in out},
-    )
-    out["runs"] = _columns("runs", {k: [v] for k, v in row.items()}, {})
-    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,7 +172,7 @@ def run_batch(cfgs: Sequence[ForageConfig], prov: dict, tick: Optional[Callable[
             by_root.setdefault(cfg.store.root, []).append(i)
     for root, idx in by_root.items():  # one batch per store root (a sweep has one)
         try:
-            store.write_batch(root, [store.Run(cfgs[i].experiment, rids[i], tables(cfgs[i], models[i], recs[i], rids[i],
+            store.write_batch(root, [store.Run(cfgs[i].experiment, rids[i], records.tables(cfgs[i], models[i], recs[i], rids[i],
                                                                                   wall[i], prov),
                                                prov) for i in idx])
         except Exception as e:
@@ -367,6 +303,48 @@ def _manifests(cfgs: Sequence[ForageConfig], rids: list, unwritable: dict) -> di
     return {root: store.scan(root, exps, ids, leftovers=False) for root, (exps, ids) in want.items()}
 
 
+def _prepare_roots(cfgs: Sequence[ForageConfig], keep_going: bool) -> dict:
+    """Check every store root writable and remove the orphaned files of dead writers: root ->
+    StoreError of the roots that are not writable (with ``keep_going``; else the first raises)."""
+    unwritable: dict = {}
+    for root in sorted({c.store.root for c in cfgs}):
+        try:
+            store.check_writable(root)
+        except store.StoreError as e:
+            if not keep_going:
+                raise
+            unwritable[root] = e
+            continue
+        for orphan in store.clean_orphans(root):
+            if orphan.name.startswith("."):
+                log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
+            else:
+                log.info("removed leftover file %s of a batch that never finished (its writer is gone)", orphan)
+    return unwritable
+
+
+def _to_do(cfgs: Sequence[ForageConfig], unwritable: dict, out: list) -> list[int]:
+    """The indices of the configs to simulate; the outcomes of the others (their store root not
+    writable: failed; complete in the store: skipped) are set in ``out``."""
+    todo = []
+    rids = [config_hash(c) for c in cfgs]
+    found = _manifests(cfgs, rids, unwritable)
+    for i, (cfg, rid) in enumerate(zip(cfgs, rids)):
+        if cfg.store.root in unwritable:
+            out[i] = _failed(cfg, unwritable[cfg.store.root])
+            continue
+        best = found[cfg.store.root].best((cfg.experiment, rid))
+        if best is not None and best.sound:
+            log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
+            out[i] = Outcome(rid, cfg.experiment, cfg.seed, "skipped")
+            continue
+        if best is not None:
+            log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
+                     cfg.store.root, "; ".join(best.reasons()))
+        todo.append(i)
+    return todo
+
+
 def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[progress.Sweep] = None, *,
             n_jobs: int = 1, submitit: Optional[dict] = None, keep_going: bool = False,
             min_parallel_s: float = MIN_PARALLEL_S) -> list[Outcome]:
@@ -397,42 +375,12 @@ def execute(cfgs: list[ForageConfig], max_batch: int = MAX_BATCH, bar: Optional[
         written), WorkerError (a worker process or a submitit job died).
     """
     models = [Model.from_config(c) for c in cfgs]   # pre-flight: all configs valid before any work
-    unwritable: dict = {}
-    for root in sorted({c.store.root for c in cfgs}):
-        try:
-            store.check_writable(root)
-        except store.StoreError as e:
-            if not keep_going:
-                raise
-            unwritable[root] = e
-            continue
-        for orphan in store.clean_orphans(root):
-            if orphan.name.startswith("."):
-                log.info("removed orphaned temporary file %s (its writer is gone)", orphan)
-            else:
-                log.info("removed leftover file %s of a batch that never finished (its writer is gone)", orphan)
+    unwritable = _prepare_roots(cfgs, keep_going)
     prov = provenance.collect()
     bar = bar if bar is not None else progress.Sweep.off()
     out: list = [None] * len(cfgs)
-    todo = []
-    rids = [config_hash(c) for c in cfgs]
-    found = _manifests(cfgs, rids, unwritable)
-    for i, (cfg, rid) in enumerate(zip(cfgs, rids)):
-        if cfg.store.root in unwritable:
-            out[i] = _failed(cfg, unwritable[cfg.store.root])
-            bar.advance(1)
-            continue
-        scan = found[cfg.store.root]
-        best = scan.best((cfg.experiment, rid))
-        if best is not None and best.sound:
-            log.info("run %s (experiment=%s seed=%d) already complete in %s: skipped", rid, cfg.experiment, cfg.seed, cfg.store.root)
-            out[i] = Outcome(rid, cfg.experiment, cfg.seed, "skipped")
-            bar.advance(1)
-            continue
-        if best is not None:
-            log.info("run %s (experiment=%s seed=%d) incomplete in %s (%s): redone", rid, cfg.experiment, cfg.seed,
-                     cfg.store.root, "; ".join(best.reasons()))
-        todo.append(i)
+    todo = _to_do(cfgs, unwritable, out)
+    bar.advance(len(cfgs) - len(todo))
     parallel = submitit is None and n_jobs > 1 and sum(_cost(models[i]) for i in todo) >= min_parallel_s
     batches = [[todo[j] for j in b] for b in plan([models[i] for i in todo], n_jobs if parallel else 1, max_batch)]
     if submitit is not None:

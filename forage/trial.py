@@ -29,7 +29,7 @@ import numpy as np
 
 from . import neighbours, phases, policies, rules
 from .arena import Arena
-from .config import Model
+from .model import Model
 from .phases import (ARRIVE, EVENT_KINDS, LEAVE, OBJECT_EVENTS, PICKED, PICKUP_FAILURE,  # noqa: F401
                      PICKUP_SUCCESS, PLACED, TIMEOUT, NestParams, Params, RuleParams, ThresholdParams, World)
 from .state import RESTING, Objects, Swarm
@@ -423,8 +423,8 @@ def _as_models(model, n: int) -> list[Model]:
     if len(models) != n:
         raise ValueError(f"{len(models)} models for {n} seeds")
     if len({m.shape_key() for m in models}) > 1:
-        raise ValueError("the models of one batch must share Model.shape_key() (robots, objects, steps, "
-                         "recording, algorithm, rules, arena shape, radii)")
+        raise ValueError("the models of one batch must share Model.shape_key() (see its docstring for "
+                         "what it holds)")
     return models
 
 
@@ -454,7 +454,7 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
     log.objects(g, 0, objs.pos.reshape(-1, 2)[g].copy(), PLACED)
     return World(
         arena=_row_arena(arenas, N), objects=objs,
-        index=neighbours.ObjectContacts(objs.pos, objs.on_floor, par.r_object, max(a.half for a in arenas), cell=cell),
+        index=neighbours.object_contacts(objs.pos, objs.on_floor, par.r_object, max(a.half for a in arenas), cell=cell),
         robots=neighbours.robot_search(B, N, par.r_robot, par.step_len),
         pools=[_FloorPools(a, g, margin) for a, g in zip(arenas, streams.respawn)],
         log=log, delivered=np.zeros((B, 2), np.int64), trial=np.arange(B * N) // N, kind_flat=np.tile(objs.kind, B),

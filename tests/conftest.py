@@ -1,12 +1,11 @@
 """Shared fixtures: configs composed from the real ``conf/``, observed rollouts, a small store, the CLI.
 
-Configs are composed with Hydra's compose API from the package's own ``conf/`` (the same files the
+Configs are composed by ``forage.composition.compose`` from the package's own ``conf/`` (the same files the
 CLI reads), so tests use the public override keys (``timing.duration=30``, ...). Rollouts and the
 store are built once per session and shared, to keep the suite quick on a 2-core machine.
 """
 from __future__ import annotations
 
-import copy
 import functools
 import os
 import subprocess
@@ -16,12 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_module
-from omegaconf import OmegaConf
-
-import forage.__main__  # noqa: F401  registers the config schema and forage's Hydra launcher
-from forage import runs, trial
-from forage.config import ForageConfig, Model, from_dict, validate
+from forage import composition, runs, store, trial
+from forage.config import ForageConfig, from_dict, validate
+from forage.model import Model
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -29,16 +25,26 @@ REPO = Path(__file__).resolve().parents[1]
 SHORT = ("timing.duration=30", "timing.search_time=10")
 
 
-@functools.lru_cache(maxsize=None)
-def _composed(overrides: tuple[str, ...]) -> dict:
-    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
-        cfg = compose("config", overrides=list(overrides))
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
 def compose_config(*overrides: str) -> ForageConfig:
     """The validated ForageConfig the CLI would build from these overrides (a fresh object)."""
-    return from_dict(copy.deepcopy(_composed(tuple(overrides))))
+    return from_dict(composition.compose(*overrides))
+
+
+def assert_same_record(a: trial.TrialRecord, b: trial.TrialRecord, what: str = "") -> None:
+    """Two trial records equal: seed, steps, deliveries and every column of every data table of
+    the store (``store.HASHED``: robots, events, trajectories, objects, nest), names, dtypes and
+    values (NaN equal to NaN). A table missing from either record is a difference."""
+    where = f"{what}: " if what else ""
+    assert (a.seed, a.n_steps, a.delivered) == (b.seed, b.n_steps, b.delivered), f"{where}seed, steps, deliveries"
+    for table in store.HASHED:
+        ta, tb = getattr(a, table), getattr(b, table)
+        assert ta is not None and tb is not None, f"{where}{table} missing"
+        assert list(ta) == list(tb), f"{where}{table} columns"
+        for col in ta:
+            x, y = np.asarray(ta[col]), np.asarray(tb[col])
+            assert x.dtype == y.dtype, f"{where}{table}.{col} dtype {x.dtype} != {y.dtype}"
+            assert x.shape == y.shape, f"{where}{table}.{col} shape {x.shape} != {y.shape}"
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{where}{table}.{col} differs"
 
 
 @pytest.fixture(name="compose", scope="session")
@@ -221,6 +227,66 @@ def run_forage(*args: str, cwd, env=None, check: bool = True) -> subprocess.Comp
 def forage_cli():
     """``forage_cli(*args, cwd=..., env=None, check=True) -> CompletedProcess``."""
     return run_forage
+
+
+def reject_in_process(*args: str, cwd, monkeypatch, capsys) -> tuple[int, str, str]:
+    """``python -m forage *args`` for a command line forage rejects, run in this process
+    (``forage.__main__.cli`` as the console script calls it): (exit status, stdout, stderr).
+
+    Only for rejections. A sweep rejected by the launcher's pre-flight has had Hydra set up its
+    logging (handlers on the captured streams): every logger is put back as it was. Fails the
+    test if the command returns instead of exiting.
+    """
+    import logging
+
+    import forage.__main__ as main
+
+    loggers = [logging.getLogger()] + [lg for lg in logging.Logger.manager.loggerDict.values() if isinstance(lg, logging.Logger)]
+    saved = [(lg, lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers]
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(sys, "argv", ["forage", *args])
+    monkeypatch.setattr(main, "_job_started", False)
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)   # cli sets it while Hydra runs
+    capsys.readouterr()
+    try:
+        with pytest.raises(SystemExit) as exit_:
+            main.cli()
+    finally:
+        known = {id(lg) for lg in loggers}
+        for lg in logging.Logger.manager.loggerDict.values():   # loggers made meanwhile: no handlers of their own
+            if isinstance(lg, logging.Logger) and id(lg) not in known:
+                lg.handlers[:] = []
+        for lg, handlers, level, propagate, disabled in saved:
+            lg.handlers[:], lg.level, lg.propagate, lg.disabled = handlers, level, propagate, disabled
+    out, err = capsys.readouterr()
+    return exit_.value.code, out, err
+
+
+@pytest.fixture
+def forage_rejects(monkeypatch, capsys):
+    """``forage_rejects(*args, cwd=...) -> (exit status, stdout, stderr)``: a rejected command
+    line in this process (``reject_in_process``)."""
+    return lambda *args, cwd: reject_in_process(*args, cwd=cwd, monkeypatch=monkeypatch, capsys=capsys)
+
+
+# The CLI reference sweep of the launcher, worker and fault tests: 4 seeds of a small Set II,
+# one batch in this process. Records do not depend on the launcher, the batching or the process
+# (docs/launchers.md), so every way of running CLI_SWEEP must write exactly these values.
+CLI_SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
+CLI_SWEEP = ("-m", "seed=range(4)")
+
+
+@pytest.fixture(scope="session")
+def cli_reference(tmp_path_factory) -> Path:
+    """The store of ``python -m forage CLI_SMALL CLI_SWEEP`` through forage's default launcher in
+    this process (n_jobs=1), written once for the session (treat as read-only)."""
+    tmp = tmp_path_factory.mktemp("cli-reference")
+    run_forage(*CLI_SMALL, *CLI_SWEEP, f"store.root={tmp / 'store'}", "hydra.launcher.n_jobs=1", cwd=tmp)
+    root = tmp / "store"
+    assert sorted(store.read(root, "runs")["seed"]) == [0, 1, 2, 3]
+    for t in store.TABLES:
+        assert len(store.read(root, t)) > 0, f"reference table {t} is empty: a comparison would be vacuous"
+    return root
 
 
 def assert_quiet(res: subprocess.CompletedProcess, *scrub: os.PathLike) -> None:

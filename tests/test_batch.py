@@ -12,7 +12,6 @@ from __future__ import annotations
 import importlib.util
 
 import numpy as np
-import pandas as pd
 import pytest
 from hydra import initialize_config_module
 from hydra.core.config_store import ConfigStore
@@ -21,7 +20,8 @@ from hydra.types import RunMode
 
 from forage import launcher, neighbours, phases, policies, store, trial
 from forage.arena import Arena
-from forage.config import Model
+from forage.model import Model
+from conftest import assert_same_record
 
 SHORT = ("timing.duration=40", "timing.search_time=10")
 ALGORITHMS = {
@@ -30,18 +30,6 @@ ALGORITHMS = {
     "modified-trip": ("+experiment=set2", "algorithm.pickup.update=trip") + SHORT,
 }
 SEEDS = (5, 6, 7)
-
-
-def assert_same_record(a: trial.TrialRecord, b: trial.TrialRecord, what: str) -> None:
-    """Every column of every table equal, values and dtypes (NaN equal to NaN)."""
-    assert (a.seed, a.n_steps, a.delivered) == (b.seed, b.n_steps, b.delivered), what
-    for table in ("robots", "events", "trajectories", "objects"):
-        ta, tb = getattr(a, table), getattr(b, table)
-        assert list(ta) == list(tb), f"{what}: {table} columns"
-        for col in ta:
-            x, y = np.asarray(ta[col]), np.asarray(tb[col])
-            assert x.dtype == y.dtype, f"{what}: {table}.{col} dtype {x.dtype} != {y.dtype}"
-            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{what}: {table}.{col} differs"
 
 
 def assert_eventful(recs) -> None:
@@ -118,7 +106,7 @@ def run_with(monkeypatch, model, seeds, **knobs):
     with monkeypatch.context() as m:
         for k, v in knobs.items():
             m.setattr(next(mod for mod in (phases, trial, neighbours) if hasattr(mod, k)), k, v)
-        m.setattr(neighbours.ObjectContacts, "_pairs_grid", counting(neighbours.ObjectContacts._pairs_grid))
+        m.setattr(neighbours.GridObjects, "_pairs_grid", counting(neighbours.GridObjects._pairs_grid))
         m.setattr(neighbours, "_grid_contacts", counting(neighbours._grid_contacts))
         return trial.run(model, seeds), calls["grid"]
 
@@ -277,30 +265,6 @@ def test_a_config_that_depends_on_the_seed_is_composed_job_by_job(loader_and_mas
     assert "composing each job" in caplog.text
 
 
-SWEEP = ("+experiment=set2", "-m", "seed=range(3)", "timing.duration=20", "timing.search_time=5")
-VOLATILE = {"created_at", "wall_s", "command", "git_revision", "git_dirty", "versions", "forage_version"} | set(store.STORAGE_COLUMNS)
-
-
-def store_values(root, table: str) -> pd.DataFrame:
-    df = store.read(root, table)
-    df = df.drop(columns=[c for c in df.columns if c in VOLATILE])
-    return df.sort_values(list(df.columns), kind="stable").reset_index(drop=True)
-
-
-@pytest.mark.slow
-def test_basic_launcher_writes_the_same_store_as_the_batching_launcher(forage_cli, tmp_path):
-    roots = {}
-    for name, extra in (("batched", ("hydra/sweeper=forage",)), ("basic", ("hydra/launcher=basic",))):
-        roots[name] = tmp_path / f"store-{name}"   # not "forage": a folder of that name in the
-                                                   # working directory would shadow the package
-        forage_cli(*SWEEP, f"store.root={roots[name]}", *extra, cwd=tmp_path)
-    for table in store.TABLES:
-        ref = store_values(roots["batched"], table)
-        assert len(ref) > 0
-        pd.testing.assert_frame_equal(store_values(roots["basic"], table), ref, check_exact=True, obj=table)
-    assert sorted(store.read(roots["basic"], "runs")["seed"]) == [0, 1, 2]
-
-
 # -- against the per-robot reference --------------------------------------------------------------
 
 
@@ -352,7 +316,7 @@ def test_the_vectorised_batch_equals_the_per_robot_reference(compose, reference,
     for rec in fast:
         ref = reference.run_trial(model, rec.seed)
         assert (rec.delivered, rec.n_steps) == (ref.delivered, ref.n_steps)
-        for table in ("robots", "events", "trajectories", "objects", "nest"):
+        for table in store.HASHED:   # every data table of the store
             a, b = getattr(rec, table), getattr(ref, table)
             assert list(a) == list(b), f"{name}: {table} columns"
             for col in a:

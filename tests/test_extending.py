@@ -76,11 +76,11 @@ def test_the_worked_example_runs_and_replays(guide, tmp_path, forage_cli, monkey
         _replayed_exactly(tmp_path / "store0", rules.vdr)
 
 
-def test_a_rule_that_cannot_be_imported_is_refused(tmp_path, forage_cli):
-    res = forage_cli("+experiment=set1", "algorithm.leave.rule=my_rules:nope", f"store.root={tmp_path / 's'}",
-                     cwd=tmp_path, check=False)
-    assert res.returncode == 2
-    assert "algorithm.leave.rule" in res.stderr and "my_rules:nope" in res.stderr
+def test_a_rule_that_cannot_be_imported_is_refused(tmp_path, forage_rejects):
+    code, _, err = forage_rejects("+experiment=set1", "algorithm.leave.rule=my_rules:nope", f"store.root={tmp_path / 's'}",
+                                  cwd=tmp_path)
+    assert code == 2
+    assert "algorithm.leave.rule" in err and "my_rules:nope" in err
     assert not (tmp_path / "s").exists()
 
 
@@ -89,7 +89,8 @@ def _decisions_replayed(root, policy) -> tuple[int, int]:
     out and objects delivered at the start of the step (the nest table and the event log), each
     resting robot's threshold (trajectories) and the run's own leave uniforms."""
     from forage import policies, trial
-    from forage.config import Model, from_dict
+    from forage.config import from_dict
+    from forage.model import Model
 
     runs = store.read(root, "runs")
     checked = left = 0

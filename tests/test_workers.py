@@ -18,10 +18,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from forage import progress, runs, store, trial
-from forage.config import Model
+from forage import progress, records, runs, store, trial
+from forage.model import Model
 
-SMALL = ("+experiment=set2", "timing.duration=20", "timing.search_time=5", "swarm.robots=5", "swarm.objects=[4,4]")
+from conftest import CLI_SMALL as SMALL, CLI_SWEEP
 # Two parameter cells of one shape, and a cell of another shape (more robots).
 CELLS = {"slow": ("robot.speed=0.05", "algorithm.leave.delta=0.0003"),
          "fast": ("robot.speed=0.2", "algorithm.leave.delta=0.001"),
@@ -124,7 +124,7 @@ def test_a_trial_is_the_same_at_every_position_of_a_mixed_batch(configs, tmp_pat
     cfgs = configs(tmp_path, ("slow", "fast"), (4, 5))
     models = [Model.from_config(c) for c in cfgs]
     alone = [trial.run(m, [c.seed])[0] for m, c in zip(models, cfgs)]
-    from test_batch import assert_same_record
+    from conftest import assert_same_record
 
     for shift in range(len(cfgs)):
         order = list(range(shift, len(cfgs))) + list(range(shift))
@@ -156,13 +156,13 @@ def test_tables_take_their_columns_from_the_store_schemas(configs, compose, tmp_
     cfg = configs(tmp_path, ("fast",), (0,))[0]
     model = Model.from_config(cfg)
     rec = trial.run(model, [0])[0]
-    built = runs.tables(cfg, model, rec, "abc", 0.1, runs.provenance.collect())
+    built = records.tables(cfg, model, rec, "abc", 0.1, runs.provenance.collect())
     assert set(built) == set(store.TABLES)
     for t in store.TABLES:   # the optional columns: algorithm=threshold only
         assert list(built[t]) == [c for c in store.SCHEMAS[t].names if c not in store.OPTIONAL.get(t, ())], t
     cfg = compose(*SMALL, "algorithm=threshold", "algorithm.pickup=null", f"store.root={tmp_path}")
     model = Model.from_config(cfg)
-    built = runs.tables(cfg, model, trial.run(model, [0])[0], "abc", 0.1, runs.provenance.collect())
+    built = records.tables(cfg, model, trial.run(model, [0])[0], "abc", 0.1, runs.provenance.collect())
     for t in store.TABLES:
         assert list(built[t]) == store.SCHEMAS[t].names, t
 
@@ -238,15 +238,7 @@ class Terminal(io.StringIO):
 
 # -- the command line: workers, submitit ----------------------------------------------------------
 
-SWEEP = (*SMALL, "-m", "seed=range(4)")
-
-
-@pytest.fixture(scope="module")
-def cli_reference(forage_cli, tmp_path_factory) -> Path:
-    """The 4-seed sweep in this process (n_jobs=1)."""
-    tmp = tmp_path_factory.mktemp("cli-ref")
-    forage_cli(*SWEEP, f"store.root={tmp / 'store'}", "hydra.launcher.n_jobs=1", cwd=tmp)
-    return tmp / "store"
+SWEEP = (*SMALL, *CLI_SWEEP)   # the reference store of this sweep: conftest.cli_reference
 
 
 @pytest.mark.slow
@@ -291,11 +283,10 @@ def test_submitit_runs_one_job_per_batch_and_writes_the_same_store(forage_cli, c
     assert_same_store(root, cli_reference)
 
 
-def test_an_unknown_executor_is_rejected_before_any_job_runs(forage_cli, tmp_path):
-    res = forage_cli(*SWEEP, f"store.root={tmp_path / 'store'}", "hydra.launcher.executor=ray", cwd=tmp_path,
-                     check=False)
-    assert res.returncode == 2
-    assert "hydra.launcher.executor='ray': must be one of processes, submitit" in res.stderr
+def test_an_unknown_executor_is_rejected_before_any_job_runs(forage_rejects, tmp_path):
+    code, _, err = forage_rejects(*SWEEP, f"store.root={tmp_path / 'store'}", "hydra.launcher.executor=ray", cwd=tmp_path)
+    assert code == 2
+    assert "hydra.launcher.executor='ray': must be one of processes, submitit" in err
     assert not (tmp_path / "store").exists()
 
 
