@@ -13,14 +13,11 @@ Hydra hands a launcher every job of a sweep at once. This one
    (``executor: submitit``, e.g. SLURM);
 3. reports every failed job with its overrides and error, and a one-line summary.
 
-Composition is the costly part of a sweep in Hydra (about 70-120 ms a job, against ~2 ms of
-simulation per trial of Set II), so ``compose_jobs`` composes one config per group of jobs whose
-overrides differ only in a plain ``seed=<int>`` and sets the seed on a copy for the others. Where
-the group's task config holds an interpolation (say a value interpolating a per-job Hydra field),
-the first copy is checked against a full composition of its job, and on any difference the group
-falls back to composing each job; without one, a copy is exactly the composition. The group that
-the sweep's master config already is (a sweep whose only sweep is ``seed``, such as
-``+experiment=set2 -m 'seed=range(20)'``) is not composed at all: see ``master_cell``.
+Composition is the costly part of a sweep in Hydra (about 70-300 ms a job, against ~2 ms of
+simulation per trial of Set II), so ``compose_jobs`` (forage.compose) composes once per choice of
+config groups and applies each job's value overrides (``robot.speed=0.2``, ``seed=3``) to that
+composition with Hydra's own override code; the cell that the sweep's master config already is
+(``+experiment=set2 -m 'seed=range(20)'``) is not composed at all.
 
 It is the default (``hydra/launcher: forage`` in conf/config.yaml); ``hydra/launcher=basic``
 runs the same jobs one at a time through the task function instead. ``ForageSweeper`` (in the
@@ -29,192 +26,25 @@ and hands its compositions to this launcher, instead of composing every job once
 """
 from __future__ import annotations
 
-import copy
 import logging
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence
 
-from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.errors import HydraException
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from . import progress, runs
+from .compose import _seed_override, compose_jobs, job_config, master_cell, precompose  # noqa: F401  (re-exported)
 from .config import ConfigError, from_dict
 
 log = logging.getLogger("forage")
-
-# Task configs composed by ForageSweeper for this process's launcher, keyed by the sweep's
-# master config and the jobs' overrides (the sweeper and the launcher share the master config).
-_composed: dict = {}
-
-
-def job_config(full: DictConfig) -> dict:
-    """The task part of a composed config (without the ``hydra`` node) as a plain dict."""
-    cfg = full.copy()
-    with open_dict(cfg):
-        cfg.pop("hydra", None)
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
-def _task_dict(full: DictConfig) -> dict:
-    """``job_config`` of a composed config the caller owns (its ``hydra`` node is removed)."""
-    with open_dict(full):
-        full.pop("hydra", None)
-    return OmegaConf.to_container(full, resolve=True)
-
-
-# ``seed=<int>`` as Hydra's grammar reads an int (no leading zeros, optional sign).
-_PLAIN_SEED = re.compile(r"seed=([+-]?(?:0|[1-9][0-9]*))")
-# An override that may touch ``seed`` in any other way (add, delete, package, other value).
-_ANY_SEED = re.compile(r"[~+]*seed(?:@|=|$)")
-
-
-def _seed_override(parser: OverridesParser, overrides: Sequence[str]):
-    """(position, seed) of the single plain ``seed=<int>`` override of a job, else None.
-
-    The common forms are read without the grammar (parsing the overrides of a 600-job sweep took 2-4 s): a
-    job whose overrides touch ``seed`` once, as ``seed=<int>``; anything else is parsed."""
-    touching = [i for i, o in enumerate(overrides) if _ANY_SEED.match(o)]
-    if len(touching) == 1:
-        m = _PLAIN_SEED.fullmatch(overrides[touching[0]])
-        if m:
-            return touching[0], int(m.group(1))
-    found = None
-    for i, o in enumerate(parser.parse_overrides(list(overrides))):
-        if o.key_or_group != "seed":
-            continue
-        value = o.value()
-        if found is not None or o.type.name != "CHANGE" or o.package is not None \
-                or isinstance(value, bool) or not isinstance(value, int):
-            return None
-        found = (i, value)
-    return found
-
-
-def compose_jobs(loader, master: DictConfig, job_overrides: Sequence[Sequence[str]]) -> list[dict]:
-    """The task configs (``job_config``) of the jobs, composing once per group of jobs whose
-    overrides differ only in ``seed=<int>``. Raises what composition raises."""
-    key = (id(master), tuple(tuple(o) for o in job_overrides))
-    if key in _composed:
-        return _composed.pop(key)
-    parser = OverridesParser.create()
-    groups: dict = {}
-    for i, overrides in enumerate(job_overrides):
-        found = _seed_override(parser, overrides)
-        if found is None:
-            groups[("job", i)] = [(i, None)]
-        else:
-            rest = tuple(o for k, o in enumerate(overrides) if k != found[0])
-            groups.setdefault(("seed", rest), []).append((i, found[1]))
-    out: list = [None] * len(job_overrides)
-    compose = lambda i: _task_dict(loader.load_sweep_config(master, list(job_overrides[i])))
-    cell = master_cell(parser, master)
-    for key, jobs in groups.items():
-        if cell is not None and key == ("seed", cell):
-            # The master config is this group's composition with the seed left at its default.
-            plain, base = True, _task_with_seed(master, jobs[0][1])
-        else:
-            first = loader.load_sweep_config(master, list(job_overrides[jobs[0][0]]))
-            plain, base = not _interpolates(first), _task_dict(first)
-        out[jobs[0][0]] = base
-        if len(jobs) == 1:
-            continue
-        fast = {}
-        for i, seed in jobs[1:]:
-            fast[i] = copy.deepcopy(base)
-            fast[i]["seed"] = seed
-        # A task config without interpolations is its overrides' values and nothing else, so a
-        # copy with another seed is the composition of that job; otherwise (a value may read a
-        # per-job Hydra field or the seed) one job is composed to check the copies.
-        if plain or compose(jobs[1][0]) == fast[jobs[1][0]]:
-            for i, c in fast.items():
-                out[i] = c
-        else:
-            log.warning("forage: jobs differing only in seed compose differently; composing each job")
-            for i, _ in jobs[1:]:
-                out[i] = compose(i)
-    return out
-
-
-def master_cell(parser: OverridesParser, master: DictConfig) -> Optional[tuple]:
-    """The overrides, without ``seed``, of the seed group whose configs are the master config's
-    task part with their seed set; None where no group is known to be that.
-
-    Hydra composes a sweep's master config from the command line's overrides with the sweeps
-    left out (``load_configuration`` skips a sweep override: ``seed`` keeps the config's value),
-    and each job from the same primary config and the job's overrides (``load_sweep_config``).
-    Where the master's only sweep of ``seed`` is a plain one (``seed=range(20)``, ``seed=0,1,2``,
-    on the command line or in ``hydra.sweeper.params``), a job whose overrides are, to the
-    letter and in order, the master's other task overrides and one ``seed=<int>`` has the
-    master's defaults list (``seed`` is no config group) and the master's config overrides plus
-    that seed, which no other override touches: its task config is the master's with ``seed``
-    updated as Hydra updates it. That holds as long as no task value interpolates (it might
-    read ``seed`` or a per-job Hydra field) and no config group is left mandatory (``???``: a
-    master config skips it, a job fails on it); None otherwise. A job with any other override
-    (a sweeper's extra value, another cell of the sweep) is not of this group and is composed.
-
-    Args:
-        parser: Hydra's override parser.
-        master: the sweep's master config (``hydra.overrides.task`` the task overrides it was
-            composed with, ``hydra.sweeper.params`` the sweeper's).
-    """
-    hydra_node = master.get("hydra")
-    if hydra_node is None or "seed" not in master:
-        return None
-    params = OmegaConf.select(master, "hydra.sweeper.params", default=None)
-    params = OmegaConf.to_container(params, resolve=False) if OmegaConf.is_config(params) else (params or {})
-    task = [str(o) for o in OmegaConf.to_container(hydra_node.overrides.task, resolve=False)]
-    try:
-        given = parser.parse_overrides(task)
-        swept = parser.parse_overrides([f"{k}={v}" for k, v in params.items()])
-    except HydraException:
-        return None
-    seeds = [o for o in swept + given if o.key_or_group == "seed"]
-    if len(seeds) != 1 or not seeds[0].is_discrete_sweep() or seeds[0].type.name != "CHANGE" \
-            or seeds[0].package is not None:
-        return None
-    choices = OmegaConf.to_container(hydra_node.runtime.choices, resolve=False)
-    if any(isinstance(v, str) and v.endswith("???") for v in choices.values()) or _interpolates(master):
-        return None
-    return tuple(o.input_line for o in given if o is not seeds[0])
-
-
-def _task_with_seed(master: DictConfig, seed: int) -> dict:
-    """The master config's task part with ``seed`` overridden as Hydra overrides it (``job_config``)."""
-    cfg = master.copy()
-    with open_dict(cfg):
-        cfg.pop("hydra", None)
-    cfg = copy.deepcopy(cfg)
-    OmegaConf.update(cfg, "seed", seed, merge=True)
-    return OmegaConf.to_container(cfg, resolve=True)
-
-
-def _interpolates(full: DictConfig) -> bool:
-    """Whether any value of the task part of a composed config (not its ``hydra`` node) is, or
-    holds, an interpolation."""
-    def walk(node) -> bool:
-        if isinstance(node, dict):
-            return any(walk(v) for v in node.values())
-        if isinstance(node, list):
-            return any(walk(v) for v in node)
-        return isinstance(node, str) and "${" in node
-
-    task = {k: v for k, v in OmegaConf.to_container(full, resolve=False).items() if k != "hydra"}
-    return walk(task)
-
-
-def precompose(loader, master: DictConfig, job_overrides: Sequence[Sequence[str]]) -> None:
-    """Compose the jobs now (raising composition errors) and keep them for ``launch``."""
-    _composed[(id(master), tuple(tuple(o) for o in job_overrides))] = compose_jobs(loader, master, job_overrides)
-
 
 @dataclass
 class SubmititConf:
