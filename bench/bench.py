@@ -68,6 +68,7 @@ SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
 # with learnt thresholds: the threshold algorithm's every per-step cost.
 THRESHOLD = ("+experiment=set1", "algorithm=threshold", "algorithm.threshold.learn=true")
 MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
+CELLS_DURATION = 20.0   # the 200-cell value sweep and its 200 seeds (issue 26): Set I, 20 s each
 CONTACT_RADIUS = 0.08   # 2 robot radii + clearance (docs/model.md)
 
 # Goals: the core-redesign issue (ratios to the reference, the mission's sweep) and issue 5
@@ -77,6 +78,10 @@ TARGETS = [
     ("n15_b20_vs_reference", ">=", 10.0, "N=15, B=20 simulation / reference"),
     ("n15_b1000_vs_reference_per_core", ">=", 30.0, "N=15, B=1000 / reference, per core"),
     ("cli_set2_wall_s", "<=", 2.5, "Set II sweep (20 seeds, CLI) wall s"),
+    ("cli_set2_vs_reference", ">=", 4.0, "Set II sweep (20 seeds, CLI) / reference"),
+    ("cells_vs_seeds", "<=", 1.5, "200-cell value sweep / 200 seeds, CLI wall"),
+    ("overhead_10000_s", "<=", 60.0, "10,000-cell sweep: compose+validate s"),
+    ("overhead_growth", "<=", 1.5, "10,000-cell overhead per cell / 1,000's"),
     ("n10000_cost_vs_n15", "<=", 3.0, "N=10000 cost / N=15 B=1000 cost"),
     ("sim_set2_wall_s", "<=", 0.5, "Set II sweep, simulation alone s"),
     ("n10000_rss_mb", "<=", 2000.0, "N=10000 peak RSS MB"),
@@ -315,7 +320,57 @@ def child_contacts(spec: dict) -> dict:
     return {"sizes": out}
 
 
-CHILDREN = {"trial": child_trial, "threshold": child_threshold, "contacts": child_contacts, **store_scale.CHILDREN}
+def child_sweep_overhead(spec: dict) -> dict:
+    """What a value sweep of ``cells`` cells costs before any robot moves, as the CLI spends it:
+    Hydra's master config and the sweeper's job list (``BasicSweeper.split_arguments``), the
+    launcher's composition of every job (``forage.launcher.compose_jobs``) and its validation
+    (``from_dict``, ``Model.from_config``, run ids, ``runs.plan``); seconds of each and peak RSS."""
+    from hydra import initialize_config_module
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.types import RunMode
+
+    import forage.__main__  # noqa: F401  registers the schema
+    from forage import launcher, runs
+    from forage.config import Model, config_hash, from_dict
+
+    k = spec["cells"]
+    task = ["+experiment=set1", "timing.duration=1", "timing.search_time=1",
+            "robot.speed=" + ",".join(f"{0.1 + i * 1e-5:.5f}" for i in range(k))]
+    rss0 = _rss_mb()
+    out, t0 = {"cells": k}, time.perf_counter()
+    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("config", overrides=[*task, "hydra.mode=MULTIRUN"], run_mode=RunMode.MULTIRUN)
+        jobs = [j for b in BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(task), None) for j in b]
+        t1 = time.perf_counter()
+        composed = launcher.compose_jobs(loader, master, jobs)
+        t2 = time.perf_counter()
+        cfgs = [from_dict(d) for d in composed]
+        models = [Model.from_config(c) for c in cfgs]
+        ids = {config_hash(c) for c in cfgs}
+        runs.plan(models, 2)
+        t3 = time.perf_counter()
+    assert len(ids) == k, "every cell is its own run"
+    out.update(master_and_jobs_s=t1 - t0, compose_s=t2 - t1, validate_s=t3 - t2, wall_s=t3 - t0,
+               ms_per_cell=(t3 - t0) / k * 1e3, rss_mb=_rss_mb(), rss_before_mb=rss0)
+    return out
+
+
+def child_profile_cli(spec: dict) -> dict:
+    """A cProfile of ``python -m forage *args`` in this interpreter (worker processes, if any,
+    are not profiled): top entries by cumulative and own time, and the import time of forage."""
+    t0 = time.perf_counter()
+    import forage.__main__
+    import_s = time.perf_counter() - t0
+    sys.argv = ["forage", *spec["args"]]
+    prof = store_scale._profile(forage.__main__.cli, top=spec.get("top", 25))
+    return dict(prof, import_s=import_s, rss_mb=_rss_mb())
+
+
+CHILDREN = {"sweep_overhead": child_sweep_overhead, "profile_cli": child_profile_cli,
+            "trial": child_trial, "threshold": child_threshold, "contacts": child_contacts, **store_scale.CHILDREN}
 
 
 def child_main(spec: dict) -> None:
@@ -483,6 +538,14 @@ def side_by_side(old: Path, repeat: int, q: float) -> dict:
     return out
 
 
+def _overhead(rows: dict) -> tuple:
+    """(seconds of the largest size, its ms per cell / the smallest's) of the sweep overhead rows."""
+    ok = sorted((int(k), r) for k, r in rows.items() if "error" not in r)
+    if len(ok) < 2 or len(ok) < len(rows):
+        return None, None
+    return ok[-1][1]["wall_s"], ok[-1][1]["ms_per_cell"] / ok[0][1]["ms_per_cell"]
+
+
 def _ratio(a, b, key: str = "rate"):
     if a is None or b is None or "error" in a or "error" in b:
         return None
@@ -572,6 +635,34 @@ def main() -> int:
         show(f"cli mixed x{n_runs}", results["mixed"], results["reference_mixed"])
         show("reference mixed", results["reference_mixed"], extra=", seed 0 of each of the 6 configurations")
 
+        # A value sweep of 200 cells beside the same number of runs as the seeds of one cell
+        # (issue 26: a sweep's cost is its simulation), alternated.
+        n_cells = 20 if args.quick else 200
+        speeds = ",".join(f"{0.1 + i * 1e-4:.4f}" for i in range(n_cells))
+        short = ("+experiment=set1", f"timing.duration={CELLS_DURATION}")
+        results.update(best_of({"cells": lambda: cli_run((*short, "-m", f"robot.speed={speeds}"), n_cells),
+                                "cells_seeds": lambda: cli_run((*short, "-m", f"seed=range({n_cells})"), n_cells)},
+                               repeat))
+        show(f"cells x{n_cells}", results["cells"], extra=f"; {n_cells} cells of robot.speed, Set I, {CELLS_DURATION:g} s")
+        show(f"seeds x{n_cells}", results["cells_seeds"], extra=f"; {n_cells} seeds of one cell")
+        if "error" not in results["cells"] and "error" not in results["cells_seeds"]:
+            extra_ms = (results["cells"]["wall_s"] - results["cells_seeds"]["wall_s"]) / n_cells * 1e3
+            results["cells"]["overhead_ms_per_cell"] = extra_ms
+            print(f"  {'cells / seeds':16s} {results['cells']['wall_s'] / results['cells_seeds']['wall_s']:7.2f}x wall; "
+                  f"{extra_ms:.2f} ms more per cell", flush=True)
+
+        # The overhead of a 10,000-cell value sweep (composition and validation, no simulation),
+        # at four sizes to show how it grows.
+        sizes = [100, 1000] if args.quick else [1000, 2500, 5000, 10000]
+        results["overhead"] = {str(k): measure({"kind": "sweep_overhead", "cells": k}) for k in sizes}
+        for k, r in results["overhead"].items():
+            if "error" in r:
+                print(f"  {'overhead x' + k:16s} FAILED: {r['error'].strip().splitlines()[-1]}", flush=True)
+                continue
+            print(f"  {'overhead x' + k:16s} {r['wall_s']:7.2f} s: master+jobs {r['master_and_jobs_s']:.2f}, compose "
+                  f"{r['compose_s']:.2f}, validate {r['validate_s']:.2f} s; {r['ms_per_cell']:.2f} ms a cell, "
+                  f"peak {r['rss_mb']:.0f} MB ({r['rss_before_mb']:.0f} MB after the imports)", flush=True)
+
         results["threshold"] = measure({"kind": "threshold", "sizes": [8, 16, 32, 64, 128, 256, 1024]})
         results["contacts"] = measure({"kind": "contacts", "sizes": [1000, 10000], "repeat": 3 if args.quick else 7})
         if not args.no_reproduce:
@@ -597,6 +688,10 @@ def main() -> int:
         "n15_b20_vs_reference": _ratio(r.get("n15_b20"), r.get("reference_n15_b20")),
         "n15_b1000_vs_reference_per_core": per_core,
         "cli_set2_wall_s": r.get("cli_set2", {}).get("wall_s"),
+        "cli_set2_vs_reference": _ratio(r.get("cli_set2"), r.get("reference_cli_set2")),
+        "cells_vs_seeds": _ratio(r.get("cells_seeds"), r.get("cells")),
+        "overhead_10000_s": _overhead(r.get("overhead", {}))[0],
+        "overhead_growth": _overhead(r.get("overhead", {}))[1],
         "n10000_cost_vs_n15": _ratio(r.get("n15_b1000"), r.get("n10000")),
         "sim_set2_wall_s": r.get("n15_b20", {}).get("wall_s"),
         "n10000_rss_mb": r.get("n10000", {}).get("rss_mb"),
@@ -618,6 +713,34 @@ def main() -> int:
         shown = "FAILED" if v is None else f"{v:.2f}{unit}"
         print(f"{label:42s} {shown:>9s} {op + ' ' + f'{target:g}' + unit:>10s}  "
               f"{'-' if met is None else 'met' if met else 'NOT MET'}")
+
+    # The profile behind a CLI goal NOT MET (the calling process; its workers are not profiled).
+    profiled = {"cli_set2_vs_reference": SET2_SWEEP, "cli_set2_wall_s": SET2_SWEEP, "mixed_vs_reference": None,
+                "cells_vs_seeds": None}
+    done = set()
+    for key, cmd in profiled.items():
+        if args.quick or verdicts.get(key, {}).get("met") is not False:
+            continue
+        cmd = cmd or tuple(r[{"mixed_vs_reference": "mixed", "cells_vs_seeds": "cells"}[key]]["command"]
+                           .split()[3:-1])
+        if cmd in done:
+            continue
+        done.add(cmd)
+        tmp = Path(tempfile.mkdtemp(prefix="forage-bench-"))
+        try:
+            prof = measure({"kind": "profile_cli", "args": [*cmd, f"store.root={tmp / 'store'}"]})
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        results.setdefault("profiles", {})[key] = prof
+        if "error" in prof:
+            print(f"
+profile of {' '.join(cmd)}: FAILED", flush=True)
+            continue
+        print(f"
+{verdicts[key]['label']} NOT MET: cProfile of python -m forage {' '.join(cmd)} (this process; "
+              f"{prof['wall_s_profiled']:.2f} s profiled, forage imported in {prof['import_s']:.2f} s), by cumulative time:")
+        for row in prof["cumulative"][:25]:
+            print(f"    {row['cumtime_s']:8.3f} s cum {row['tottime_s']:8.3f} s own {row['calls']:>8d}  {row['function']}")
 
     if "threshold" in r and "error" not in r["threshold"]:
         paths = [k for k in ("dense", "tree", "grid") if k in r["threshold"]["robots"][0]]

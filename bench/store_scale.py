@@ -140,10 +140,12 @@ def child_store_write(spec: dict) -> dict:
     tables_s = time.perf_counter() - t0
 
     def plain(root: Path) -> None:
-        """The same rows as one plain Parquet file per table (no hashes, page checksums, fsync)."""
+        """The same rows as one plain Parquet file per table (no hashes, page checksums, fsync),
+        with the OPTIONAL columns (store.OPTIONAL) only if the runs supply them, as write_batch."""
         root.mkdir(parents=True)
         for t in store.TABLES:
-            schema = store.SCHEMAS[t]
+            absent = {c for c in store.OPTIONAL.get(t, ()) if not any(c in r.tables[t] for r in built)}
+            schema = pa.schema([f for f in store.SCHEMAS[t] if f.name not in absent])
             parts = [pa.Table.from_pydict({k: r.tables[t][k] for k in schema.names}, schema=schema) for r in built]
             pq.write_table(pa.concat_tables(parts), root / f"{t}.parquet")
 

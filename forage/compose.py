@@ -56,7 +56,25 @@ _DOTTED = re.compile(r"[A-Za-z_][\w-]*(?:\.[A-Za-z_][\w-]*)*")
 _PLAIN_SEED = re.compile(r"seed=([+-]?(?:0|[1-9][0-9]*))")
 # An override that may touch ``seed`` in any other way (add, delete, package, other value).
 _ANY_SEED = re.compile(r"[~+]*seed(?:@|=|$)")
+# ``key=<int or float>`` in the simplest forms of Hydra's grammar (OverrideLexer.g4: INT, and
+# POINT_FLOAT with digits on both sides; no '_', exponent or blanks), read as its visitor reads them.
+_PLAIN_NUMBER = re.compile(r"([A-Za-z_][A-Za-z0-9_-]*(?:\.[A-Za-z_][A-Za-z0-9_-]*)*)=([+-]?(?:0|[1-9][0-9]*)(\.[0-9]+)?)")
 _SLOW = object()   # a job Hydra composes in full
+
+
+def parse_override(parser: OverridesParser, s: str):
+    """One override as Hydra's grammar parses it (``OverridesParser.parse_overrides([s])[0]``);
+    ``key=<number>`` in its simplest forms is built without the grammar (the grammar takes ~0.5 ms
+    an override, the cost of a large value sweep), the same Override the grammar builds
+    (tests/test_compose_fast.py compares them)."""
+    m = _PLAIN_NUMBER.fullmatch(s)
+    if m is None:
+        return parser.parse_overrides([s])[0]
+    from hydra.core.override_parser.types import Override, OverrideType, ValueType
+
+    value = float(m.group(2)) if m.group(3) else int(m.group(2))
+    return Override(type=OverrideType.CHANGE, key_or_group=m.group(1), value_type=ValueType.ELEMENT,
+                    _value=value, package=None, input_line=s)
 
 
 def job_config(full: DictConfig) -> dict:
@@ -196,6 +214,7 @@ class _Base:
         self.refs = _interpolation(raw)   # None: no interpolation; True: plain references only
         self.plain = raw if self.refs is None else None
         self.effects: dict = {}   # override string -> (path, value) or _SLOW
+        self.scratch: dict = {}   # key -> (config, the value node at the key) to apply overrides to
 
 
 class Composer:
@@ -266,7 +285,7 @@ class Composer:
     def _parse(self, s: str):
         if s not in self._parsed:
             try:
-                self._parsed[s] = self.parser.parse_overrides([s])[0]
+                self._parsed[s] = parse_override(self.parser, s)
             except HydraException:
                 self._parsed[s] = None
         return self._parsed[s]
@@ -314,6 +333,31 @@ class Composer:
                 self._bases[key] = None
         return self._bases[key]
 
+    @staticmethod
+    def _scratch(base: _Base, path: list):
+        """A config of the base's struct flag holding, at ``path``, a copy of the base's node there
+        (with its type and optionality) below plain mappings, and that node if it is a value node;
+        LookupError if the base has no such node below mappings."""
+        from omegaconf.nodes import ValueNode
+
+        node = base.cfg
+        for k in path[:-1]:
+            node = node._get_node(k)
+            if not isinstance(node, DictConfig) or node._is_none() or node._is_missing() or node._is_interpolation():
+                raise LookupError(k)
+        target = node._get_node(path[-1])
+        if target is None:
+            raise LookupError(path[-1])
+        scratch = OmegaConf.create({})
+        parent = scratch
+        for k in path[:-1]:
+            parent[k] = {}
+            parent = parent._get_node(k)
+        parent[path[-1]] = target          # a copy, with its type
+        OmegaConf.set_struct(scratch, OmegaConf.is_struct(base.cfg))
+        leaf = parent._get_node(path[-1])
+        return scratch, leaf if isinstance(leaf, ValueNode) else None
+
     def _effect(self, base: _Base, s: str):
         """(path, value) that override ``s`` gives the node at its key, applied by Hydra to a copy
         of that node in a config of the base's struct flag; _SLOW if the node is not there below
@@ -323,29 +367,24 @@ class Composer:
         from hydra._internal.config_loader_impl import ConfigLoaderImpl
 
         o = self._parse(s)
-        path = o.key_or_group.split(".")
+        key = o.key_or_group
+        path = key.split(".")
         out: Any = _SLOW
         try:
-            node = base.cfg
-            for k in path[:-1]:
-                node = node._get_node(k)
-                if not isinstance(node, DictConfig) or node._is_none() or node._is_missing() or node._is_interpolation():
-                    raise LookupError(k)
-            target = node._get_node(path[-1])
-            if target is None:
-                raise LookupError(path[-1])
-            scratch = OmegaConf.create({})
+            scratch, leaf = base.scratch.pop(key, (None, None))
+            if scratch is None:
+                scratch, leaf = self._scratch(base, path)
+            ConfigLoaderImpl._apply_overrides_to_config([o], scratch)
             parent = scratch
             for k in path[:-1]:
-                parent[k] = {}
                 parent = parent._get_node(k)
-            parent[path[-1]] = target          # a copy, with its type
-            OmegaConf.set_struct(scratch, OmegaConf.is_struct(base.cfg))
-            ConfigLoaderImpl._apply_overrides_to_config([o], scratch)
-            value = OmegaConf.to_container(scratch, resolve=False)
-            for k in path:
-                value = value[k]
+            node = parent._get_node(path[-1])
+            value = OmegaConf.to_container(parent, resolve=False)[path[-1]]
             out = (tuple(path), value)
+            if leaf is not None and node is leaf and type(node) is type(leaf):
+                # The same value node, its new value set by OmegaConf (type and flags unchanged):
+                # the next override of this key converts exactly as on a fresh copy.
+                base.scratch[key] = (scratch, leaf)
         except Exception:   # noqa: BLE001  not a node below mappings, or an error Hydra raises itself
             out = _SLOW
         base.effects[s] = out

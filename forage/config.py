@@ -225,25 +225,115 @@ def from_dict(data: Mapping) -> ForageConfig:
     """
     if not isinstance(data, Mapping):
         raise ConfigError("<config>", data, "must be a mapping")
-    seed = data.get("seed", 0)
-    if type(seed) is int and 0 <= seed < 2**63:
-        # The jobs of a sweep differ mostly in the seed: type the rest once (a merge costs tens
-        # of ms), then set the seed on a copy.
+    cfg = _by_section(data)
+    if cfg is None:
+        return _from_dict(data)
+    validate(cfg)
+    return cfg
+
+
+def _by_section(data: Mapping) -> Optional[ForageConfig]:
+    """``_from_dict`` without its validation, typed one section (``algorithm``, ``robot``, ...) at
+    a time, each typing cached; None where it may differ from typing the whole mapping at once.
+
+    OmegaConf types a value by the schema's node at its key alone, so merging each section into
+    its own schema gives the values the whole merge gives; the jobs of a sweep share most of their
+    sections, and one section costs a fraction of the whole merge (tens of ms; issue 26). Where
+    the whole merge could raise or read more than one section (an unknown or missing top-level
+    key, a section that is not a mapping, an interpolation ``${``, a value of the wrong type),
+    None: the whole merge then runs and names the error."""
+    seed, experiment = data.get("seed", 0), data.get("experiment", ForageConfig.experiment)
+    if not (type(seed) is int and 0 <= seed < 2**63) or type(experiment) is not str \
+            or "${" in experiment or experiment == "???" or not set(data) <= _TOP:
+        return None
+    sections = {}
+    for name in _SECTION_TYPES:
+        if name not in data:
+            sections[name] = copy.deepcopy(_default_section(name))
+            continue
+        value = data[name]
+        if not isinstance(value, Mapping):
+            return None
         try:
-            key = json.dumps({k: v for k, v in data.items() if k != "seed"}, sort_keys=True)
-        except TypeError:
-            key = None
-        if key is not None:
-            cfg = copy.deepcopy(_typed(key))
-            cfg.seed = seed
-            return cfg
-    return _from_dict(data)
+            key = json.dumps(value, sort_keys=True)
+        except (TypeError, ValueError):
+            return None
+        if "${" in key or "???" in key:
+            return None
+        typed = _typed_section(name, key)
+        if typed is None:
+            return None
+        sections[name] = copy.deepcopy(typed)
+    return ForageConfig(experiment=experiment, seed=seed, **sections)
 
 
-@functools.lru_cache(maxsize=1024)
-def _typed(key: str) -> ForageConfig:
-    """``_from_dict`` of a JSON mapping without its seed (cached: treat as read-only)."""
-    return _from_dict(json.loads(key))
+_SECTION_TYPES = {f.name: f.default_factory for f in dataclasses.fields(ForageConfig) if f.name not in ("experiment", "seed")}
+_TOP = {f.name for f in dataclasses.fields(ForageConfig)}
+
+
+@functools.cache
+def _default_section(name: str):
+    return _SECTION_TYPES[name]()
+
+
+@functools.lru_cache(maxsize=4096)
+def _typed_section(name: str, key: str):
+    """One section (a JSON mapping) typed by its schema as ``_from_dict`` types it, field by field
+    (``_typed_field``); None if a field does not type (cached: treat as read-only)."""
+    cls = _SECTION_TYPES[name]
+    names = {f.name for f in dataclasses.fields(cls)}
+    fields = {}
+    for field_name, value in json.loads(key).items():
+        if field_name not in names:
+            return None
+        typed = _typed_field(name, field_name, json.dumps(value, sort_keys=True))
+        if typed is None:
+            return None
+        fields[field_name] = copy.deepcopy(typed[0])
+    typed = cls(**fields)
+    if name == "algorithm" and typed.pickup is not None:
+        for field_name in ("p_initial", "p_min", "p_max", "delta"):
+            setattr(typed.pickup, field_name, _ints_as_floats(getattr(typed.pickup, field_name)))
+    if name == "supply":
+        typed.rate = _ints_as_floats(typed.rate)
+    return typed
+
+
+@functools.lru_cache(maxsize=16384)
+def _typed_field(section: str, name: str, key: str) -> Optional[tuple]:
+    """(value,) of one field of a section (a JSON value) as merging it into the section's schema
+    types it; None if the merge raises.
+
+    A primitive value of a value node (``robot.speed``: a float) is merged into one kept copy of
+    the schema, since converting it only reads the node's type (no copy of the schema per value,
+    the cost of a value sweep); anything else (a mapping, a list, a node holding one) into a
+    fresh copy."""
+    from omegaconf.nodes import ValueNode
+
+    value = json.loads(key)
+    kept = _kept_schema(section)
+    primitive = value is None or isinstance(value, (bool, int, float, str))
+    try:
+        if primitive and isinstance(kept._get_node(name), ValueNode):
+            try:
+                kept.merge_with({name: value})
+                return (kept[name],)
+            except OmegaConfBaseException:
+                _kept_schema.cache_clear()   # a failed merge may leave the copy changed
+                return None
+        return (getattr(OmegaConf.to_object(OmegaConf.merge(_section_schema(section), {name: value})), name),)
+    except OmegaConfBaseException:
+        return None
+
+
+@functools.cache
+def _kept_schema(name: str):
+    return OmegaConf.structured(_SECTION_TYPES[name]())
+
+
+@functools.cache
+def _section_schema(name: str):
+    return OmegaConf.structured(_SECTION_TYPES[name]())
 
 
 def _from_dict(data: Mapping) -> ForageConfig:

@@ -258,13 +258,13 @@ def test_a_seed_group_without_interpolations_is_composed_once(loader_and_master,
     real = loader.load_sweep_config
     monkeypatch.setattr(loader, "load_sweep_config", lambda m, o: calls.append(tuple(o)) or real(m, o))
     fast = launcher.compose_jobs(loader, master, jobs)
-    assert len(calls) == 2                 # one per group: the seed group and the lone job
+    assert len(calls) == 1                 # one per choice of groups: both cells share +experiment=set2
     monkeypatch.undo()
     assert fast == [launcher.job_config(loader.load_sweep_config(master, j)) for j in jobs]
 
 
-def test_a_config_that_depends_on_the_seed_is_composed_job_by_job(loader_and_master, caplog):
-    """A value interpolating the seed makes the shortcut wrong; the check catches it."""
+def test_a_config_that_depends_on_the_seed_is_resolved_job_by_job(loader_and_master):
+    """A value interpolating the seed resolves per job, after the job's seed (as Hydra resolves it)."""
     # An experiment file whose store.root interpolates the seed (registered under a name no
     # real experiment uses).
     ConfigStore.instance().store(group="experiment", name="_seed_in_root", package="_global_",
@@ -274,7 +274,7 @@ def test_a_config_that_depends_on_the_seed_is_composed_job_by_job(loader_and_mas
     master = master_of("+experiment=_seed_in_root")
     fast = launcher.compose_jobs(loader, master, jobs)
     assert [c["store"]["root"] for c in fast] == ["out/0", "out/1", "out/2"]
-    assert "composing each job" in caplog.text
+    assert fast == [launcher.job_config(loader.load_sweep_config(master, j)) for j in jobs]
 
 
 SWEEP = ("+experiment=set2", "-m", "seed=range(3)", "timing.duration=20", "timing.search_time=5")
