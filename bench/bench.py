@@ -733,11 +733,9 @@ def main() -> int:
             shutil.rmtree(tmp, ignore_errors=True)
         results.setdefault("profiles", {})[key] = prof
         if "error" in prof:
-            print(f"
-profile of {' '.join(cmd)}: FAILED", flush=True)
+            print(f"\nprofile of {' '.join(cmd)}: FAILED", flush=True)
             continue
-        print(f"
-{verdicts[key]['label']} NOT MET: cProfile of python -m forage {' '.join(cmd)} (this process; "
+        print(f"\n{verdicts[key]['label']} NOT MET: cProfile of python -m forage {' '.join(cmd)} (this process; "
               f"{prof['wall_s_profiled']:.2f} s profiled, forage imported in {prof['import_s']:.2f} s), by cumulative time:")
         for row in prof["cumulative"][:25]:
             print(f"    {row['cumtime_s']:8.3f} s cum {row['tottime_s']:8.3f} s own {row['calls']:>8d}  {row['function']}")
