@@ -68,6 +68,7 @@ SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
 # with learnt thresholds: the threshold algorithm's every per-step cost.
 THRESHOLD = ("+experiment=set1", "algorithm=threshold", "algorithm.threshold.learn=true")
 MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
+SMOKE_CASES = ("n15_b1", "set1_b20", "threshold_b20", "n1000")   # --smoke's throughput cases (and n15_b20, short)
 CELLS_DURATION = 20.0   # the 200-cell value sweep and its 200 seeds (issue 26): Set I, 20 s each
 CONTACT_RADIUS = 0.08   # 2 robot radii + clearance (docs/model.md)
 
@@ -492,12 +493,13 @@ def measure_reproduce() -> dict:
 def throughput_cases(q: float = 1.0) -> dict:
     """name -> (robots, trials, overrides) of the ``trial.run`` rows; ``q`` scales durations
     (``--quick``). N=15 rows are timed beside the reference on the same model."""
+    search = [f"timing.search_time={180.0 * q}"] if 180.0 * q < 15.0 else []   # Set I's 15 s (--smoke)
     return {
         "n15_b1": (15, 1, _overrides(15, 300.0 * q)),
         "n15_b20": (15, 20, _overrides(15, 300.0)),    # the mission's batch: Set II, seeds 0..19
         "n15_b1000": (15, 1000, _overrides(15, 60.0 * q)),
-        "set1_b20": (15, 20, ["+experiment=set1", f"timing.duration={180.0 * q}"]),
-        "threshold_b20": (15, 20, [*THRESHOLD, f"timing.duration={180.0 * q}"]),
+        "set1_b20": (15, 20, ["+experiment=set1", f"timing.duration={180.0 * q}", *search]),
+        "threshold_b20": (15, 20, [*THRESHOLD, f"timing.duration={180.0 * q}", *search]),
         "n1000": (1000, 1, _overrides(1000, 100.0 * q)),
         "n10000": (10000, 1, _overrides(10000, 40.0 * q)),
     }
@@ -558,6 +560,9 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--quick", action="store_true",
                     help="short runs, one repeat, 10-seed mixed sweep, a 1,000-run store (a smoke run)")
+    ap.add_argument("--smoke", action="store_true",
+                    help="every section at its smallest (a few cases, tiny sweeps and stores): checks the bench "
+                         "runs, in about 30 s (tests/test_bench_quick.py); its figures mean nothing")
     ap.add_argument("--no-reproduce", action="store_true")
     ap.add_argument("--no-store-scale", action="store_true", help="skip the store at scale (4-7 min on 2 cores)")
     ap.add_argument("--store-scale-only", action="store_true",
@@ -570,8 +575,9 @@ def main() -> int:
     if args.child:
         child_main(json.loads(args.child))
         return 0
+    args.quick = args.quick or args.smoke
     repeat = 1 if args.quick else args.repeat
-    q = 0.1 if args.quick else 1.0
+    q = 0.02 if args.smoke else 0.1 if args.quick else 1.0
     if args.side_by_side:
         load0, t0 = os.getloadavg(), time.perf_counter()
         print(f"side by side with {args.side_by_side}, best of {repeat}, ratios of rates:", flush=True)
@@ -601,7 +607,11 @@ def main() -> int:
     if core:
         # forage.trial.run, each N=15 case beside the reference on the same model (3 seeds at most),
         # forage and reference alternated.
-        for name, (robots, batch, overrides) in throughput_cases(q).items():
+        cases = throughput_cases(q)
+        if args.smoke:
+            cases = {k: v for k, v in cases.items() if k in SMOKE_CASES}
+            cases["n15_b20"] = (15, 20, _overrides(15, 300.0 * q))
+        for name, (robots, batch, overrides) in cases.items():
             job = {"overrides": overrides, "seeds": list(range(batch))}
             jobs = {name: lambda j=job: _child({"kind": "trial", "jobs": [j]})}
             if robots == 15:
@@ -618,16 +628,18 @@ def main() -> int:
 
         # Through the CLI: the mission's sweep and the mixed sweep, each alternated with the
         # reference on the same models (for the mixed sweep: seed 0 of each configuration).
-        ref_set2 = {"overrides": ["+experiment=set2"], "seeds": [0, 1, 2]}
-        results.update(best_of({"cli_set2": lambda: cli_run(SET2_SWEEP, 20),
+        set2_sweep = (*SET2_SWEEP, "timing.duration=30") if args.smoke else SET2_SWEEP
+        ref_set2 = {"overrides": ["+experiment=set2", *set2_sweep[3:]], "seeds": [0, 1, 2]}
+        results.update(best_of({"cli_set2": lambda: cli_run(set2_sweep, 20),
                                 "reference_cli_set2": lambda: _child({"kind": "trial", "jobs": [ref_set2], "reference": True})},
                                repeat))
         show("cli set2 x20", results["cli_set2"], results["reference_cli_set2"])
-        n_mixed = 10 if args.quick else 100
-        mixed = ("+experiment=set1", "-m", f"seed=range({n_mixed})", f"robot.speed={','.join(MIXED_SPEEDS)}",
+        n_mixed = 1 if args.smoke else 10 if args.quick else 100
+        short_mixed = ("timing.duration=18",) if args.smoke else ()
+        mixed = ("+experiment=set1", *short_mixed, "-m", f"seed=range({n_mixed})", f"robot.speed={','.join(MIXED_SPEEDS)}",
                  f"algorithm.leave.delta={','.join(MIXED_DELTAS)}")
-        ref_jobs = [{"overrides": ["+experiment=set1", f"robot.speed={s}", f"algorithm.leave.delta={d}"], "seeds": [0]}
-                    for s in MIXED_SPEEDS for d in MIXED_DELTAS]
+        ref_jobs = [{"overrides": ["+experiment=set1", *short_mixed, f"robot.speed={s}", f"algorithm.leave.delta={d}"],
+                     "seeds": [0]} for s in MIXED_SPEEDS for d in MIXED_DELTAS]
         n_runs = n_mixed * len(MIXED_SPEEDS) * len(MIXED_DELTAS)
         results.update(best_of({"mixed": lambda: cli_run(mixed, n_runs),
                                 "reference_mixed": lambda: _child({"kind": "trial", "jobs": ref_jobs, "reference": True})},
@@ -637,7 +649,7 @@ def main() -> int:
 
         # A value sweep of 200 cells beside the same number of runs as the seeds of one cell
         # (issue 26: a sweep's cost is its simulation), alternated.
-        n_cells = 20 if args.quick else 200
+        n_cells = 5 if args.smoke else 20 if args.quick else 200
         speeds = ",".join(f"{0.1 + i * 1e-4:.4f}" for i in range(n_cells))
         short = ("+experiment=set1", f"timing.duration={CELLS_DURATION}")
         results.update(best_of({"cells": lambda: cli_run((*short, "-m", f"robot.speed={speeds}"), n_cells),
@@ -653,7 +665,7 @@ def main() -> int:
 
         # The overhead of a 10,000-cell value sweep (composition and validation, no simulation),
         # at four sizes to show how it grows.
-        sizes = [100, 1000] if args.quick else [1000, 2500, 5000, 10000]
+        sizes = [20, 50] if args.smoke else [100, 1000] if args.quick else [1000, 2500, 5000, 10000]
         results["overhead"] = {str(k): measure({"kind": "sweep_overhead", "cells": k}) for k in sizes}
         for k, r in results["overhead"].items():
             if "error" in r:
@@ -663,8 +675,9 @@ def main() -> int:
                   f"{r['compose_s']:.2f}, validate {r['validate_s']:.2f} s; {r['ms_per_cell']:.2f} ms a cell, "
                   f"peak {r['rss_mb']:.0f} MB ({r['rss_before_mb']:.0f} MB after the imports)", flush=True)
 
-        results["threshold"] = measure({"kind": "threshold", "sizes": [8, 16, 32, 64, 128, 256, 1024]})
-        results["contacts"] = measure({"kind": "contacts", "sizes": [1000, 10000], "repeat": 3 if args.quick else 7})
+        results["threshold"] = measure({"kind": "threshold", "sizes": [8, 64] if args.smoke else [8, 16, 32, 64, 128, 256, 1024]})
+        results["contacts"] = measure({"kind": "contacts", "sizes": [200] if args.smoke else [1000, 10000],
+                                       "repeat": 1 if args.smoke else 3 if args.quick else 7})
         if not args.no_reproduce:
             results["reproduce"] = measure_reproduce()
             if "error" not in results["reproduce"]:
@@ -673,7 +686,7 @@ def main() -> int:
     # The store at scale (bench/store_scale.py): its own CLI sweeps and child measurements.
     if not args.no_store_scale:
         print("  store at scale: 10,000-run CLI sweep and half of it, writes, reads, per-cell analysis ...", flush=True)
-        results["store_scale"] = store_scale.measure(_child, timed_command, min(repeat, 3), args.quick)
+        results["store_scale"] = store_scale.measure(_child, timed_command, min(repeat, 3), args.quick, args.smoke)
         print(f"  {'store at scale':16s} {results['store_scale']['wall_s']:.0f} s"
               + (f"; FAILED: {', '.join(results['store_scale']['failed'])}" if results["store_scale"]["failed"] else ""),
               flush=True)
@@ -681,7 +694,7 @@ def main() -> int:
     # Goals
     r = results
     per_core = None
-    if core and "error" not in r["n15_b1000"] and "error" not in r["reference_n15_b1000"]:
+    if core and "error" not in r.get("n15_b1000", {"error": "not run"}) and "error" not in r["reference_n15_b1000"]:
         per_core = r["n15_b1000"]["cpu_rate"] / r["reference_n15_b1000"]["cpu_rate"]
     values = {
         "mixed_vs_reference": _ratio(r.get("mixed"), r.get("reference_mixed")),
@@ -710,7 +723,7 @@ def main() -> int:
         met = None if v is None else bool(v >= target if op == ">=" else v <= target)
         verdicts[key] = {"value": v, "target": target, "op": op, "met": met, "label": label}
         unit = "x" if "_vs_" in key else ""
-        shown = "FAILED" if v is None else f"{v:.2f}{unit}"
+        shown = ("-" if args.smoke else "FAILED") if v is None else f"{v:.2f}{unit}"   # --smoke skips some
         print(f"{label:42s} {shown:>9s} {op + ' ' + f'{target:g}' + unit:>10s}  "
               f"{'-' if met is None else 'met' if met else 'NOT MET'}")
 

@@ -53,7 +53,7 @@ EXPERIMENT = "set1"
 SHORT = ("timing.duration=5", "timing.search_time=2")
 SPEEDS = ("0.1", "0.2")
 DELTAS = ("0.0003", "0.001")     # the full store; the half store has the first only
-SEEDS, QUICK_SEEDS = 2500, 250   # runs = seeds x 2 speeds x (1 or 2) deltas
+SEEDS, QUICK_SEEDS, SMOKE_SEEDS = 2500, 250, 5   # runs = seeds x 2 speeds x (1 or 2) deltas
 WRITE_RUNS, WRITE_BATCHES = 200, (100, 200)
 PROFILE_TOP = 12
 READ_GOAL = 3.0   # store.read of robots / one file (TARGETS)
@@ -316,11 +316,11 @@ def _say(line: str) -> None:
     print(line, flush=True)
 
 
-def measure(child, timed_command, repeat: int = 3, quick: bool = False) -> dict:
+def measure(child, timed_command, repeat: int = 3, quick: bool = False, smoke: bool = False) -> dict:
     """The section: every measurement of the module docstring; a failed one is ``{"error": ...}``
     and its name is in ``failed``. ``child(spec)`` runs a child measurement in a fresh
     interpreter (bench._child), ``timed_command`` a command (bench.timed_command)."""
-    seeds = QUICK_SEEDS if quick else SEEDS
+    seeds = SMOKE_SEEDS if smoke else QUICK_SEEDS if quick else SEEDS
     n_full, n_half = seeds * len(SPEEDS) * len(DELTAS), seeds * len(SPEEDS)
     tmp = Path(tempfile.mkdtemp(prefix="forage-bench-store-"))
     out: dict = {"seeds": seeds, "cells": {"full": len(SPEEDS) * len(DELTAS), "half": len(SPEEDS)}}
@@ -341,21 +341,25 @@ def measure(child, timed_command, repeat: int = 3, quick: bool = False) -> dict:
                  f"{c['files']} files: {c['files_per_run']:.3f} files/run; {c['rate'] / 1e6:.3f} M robot-steps/s{vs}")
         out["cli_half"] = _attempt(lambda: _write_store(timed_command, half, _sweep_args(seeds, DELTAS[:1]), n_half))
 
-        w = {"kind": "store_write", "runs": WRITE_RUNS, "batches": list(WRITE_BATCHES), "repeat": repeat,
+        w = {"kind": "store_write", "runs": 20 if smoke else WRITE_RUNS, "batches": [10, 20] if smoke else list(WRITE_BATCHES),
+             "repeat": repeat,
              "overrides": [f"+experiment={EXPERIMENT}", *SHORT], "dir": str(tmp)}
         out["write"] = _attempt(lambda: child(w))
         if "error" not in out["write"]:
             ms = out["write"]["ms_per_run"]
+            big = max(w["batches"])
             cells = ", ".join(f"{k.replace('_', ' ')} {v:.2f}" for k, v in ms.items())
             _say(f"  {'store write':16s} ms/run: {cells} (runs.tables {out['write']['tables_ms_per_run']:.2f}); "
-                 f"per run / batch of {max(WRITE_BATCHES)}: {ms['per_run'] / ms[f'batch_{max(WRITE_BATCHES)}']:.1f}x, "
-                 f"batch of {max(WRITE_BATCHES)} / plain parquet: {ms[f'batch_{max(WRITE_BATCHES)}'] / ms['plain_parquet']:.2f}x")
-            if max(ms[f"batch_{b}"] for b in WRITE_BATCHES if b >= 100) > 2.0:
+                 f"per run / batch of {big}: {ms['per_run'] / ms[f'batch_{big}']:.1f}x, "
+                 f"batch of {big} / plain parquet: {ms[f'batch_{big}'] / ms['plain_parquet']:.2f}x")
+            if (_write_ms(out["write"]) or 0.0) > 2.0:
                 out["write_profile"] = _attempt(lambda: child(dict(w, repeat=1, profile=True)).get("profile"))
 
         out["read"] = {}
         reads = [("full", full, t, out["cli_full"]) for t in ("robots", "events")] + \
             [("half", half, "robots", out["cli_half"])]
+        if smoke:   # one read of each kind of child
+            reads = reads[:1]
         for which, root, table, made in reads:
             name = f"{table}_{which}"
             if "error" in made:
@@ -437,14 +441,20 @@ def _failed(out: dict, prefix: str = "") -> list:
     return found
 
 
+def _write_ms(w: dict):
+    """The write goal's value: the slowest ms per run of the batches of at least 100 runs (None
+    if none was timed, as in ``--smoke``)."""
+    big = [v for k, v in w["ms_per_run"].items() if k.startswith("batch_") and int(k[len("batch_"):]) >= 100]
+    return max(big) if big else None
+
+
 def values(out: dict) -> dict:
     """The value of each of TARGETS (None: its measurement failed)."""
     c, w = out.get("cli_full", {}), out.get("write", {})
     rb, a = out.get("read", {}).get("robots_full", {}), out.get("analysis", {})
     return {
         "store_files_per_run": None if "error" in c else c.get("files_per_run"),
-        "store_write_ms_per_run": None if "error" in w or "ms_per_run" not in w else
-        max(w["ms_per_run"][f"batch_{b}"] for b in WRITE_BATCHES if b >= 100),
+        "store_write_ms_per_run": None if "error" in w or "ms_per_run" not in w else _write_ms(w),
         "store_read_robots_vs_one_file": None if "error" in rb else rb.get("first_vs_one_file"),
         "store_rss_all_vs_half_cells": a.get("rss_full_vs_half"),
     }
