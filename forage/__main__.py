@@ -320,6 +320,7 @@ def cli() -> None:
     from hydra._internal.utils import get_args_parser
 
     sys.argv[1:] = normalise_argv(sys.argv[1:])
+    runs.arrow_without_pandas()   # composing, simulating and writing need no pandas
     args, _ = get_args_parser().parse_known_args(sys.argv[1:])
     user_full_error = os.environ.get("HYDRA_FULL_ERROR") == "1"
     if not (args.shell_completion or args.config_name or args.config_path or args.config_dir):

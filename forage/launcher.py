@@ -27,6 +27,7 @@ and hands its compositions to this launcher, instead of composing every job once
 from __future__ import annotations
 
 import logging
+import math
 import os
 import sys
 import time
@@ -40,7 +41,12 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from . import progress, runs
+_imported_before = "forage.runs" in sys.modules
+_t0 = time.perf_counter()
+from . import progress, runs  # noqa: E402
+# What a worker's start-up costs: its server (multiprocessing's forkserver) is an interpreter that
+# imports forage.runs, as this one just did (measured here; an estimate where it was imported before).
+WORKER_START_S = runs.WORKER_START_S if _imported_before else time.perf_counter() - _t0 + runs.INTERPRETER_S
 from .compose import _seed_override, compose_jobs, job_config, master_cell, precompose  # noqa: F401  (re-exported)
 from .config import ConfigError, from_dict
 
@@ -70,7 +76,7 @@ class ForageLauncherConf:
     _target_: str = "hydra_plugins.forage_launcher.forage_launcher.ForageLauncher"
     max_batch: int = runs.MAX_BATCH  # most trials simulated in one batch (one worker task, one job)
     n_jobs: Optional[int] = None    # worker processes; null: every core this process may use; 1: this process
-    min_parallel_s: float = runs.MIN_PARALLEL_S  # estimated seconds of work below which a sweep runs here
+    min_parallel_s: Optional[float] = None  # estimated s of work below which a sweep runs here; null: measured
     executor: str = "processes"     # "processes" (n_jobs local workers) or "submitit" (one job per batch)
     submitit: SubmititConf = field(default_factory=SubmititConf)
 
@@ -94,6 +100,20 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
+def start_workers() -> Optional[float]:
+    """Start the server the worker processes are forked from (multiprocessing's forkserver, which
+    imports forage.runs once for them: ``runs._context``) without waiting for it, so that its
+    start-up overlaps the composition and the pre-flight of the sweep; when it started (None
+    where there is no forkserver)."""
+    ctx = runs._context()
+    if ctx.get_start_method() != "forkserver":
+        return None
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()
+    return time.perf_counter()
+
+
 def submitit_parameters(conf: dict) -> dict:
     """``SubmititConf`` as ``runs.execute``'s ``submitit`` argument: AutoExecutor's folder and
     cluster, and its ``update_parameters`` keys (SLURM's prefixed; ignored by other clusters)."""
@@ -111,7 +131,7 @@ class BatchLauncher(Launcher):
     """The launcher's behaviour; Hydra needs the registered class itself in hydra_plugins."""
 
     def __init__(self, max_batch: int = runs.MAX_BATCH, n_jobs: Optional[int] = None,
-                 min_parallel_s: float = runs.MIN_PARALLEL_S,
+                 min_parallel_s: Optional[float] = None,
                  executor: str = "processes", submitit: Any = None) -> None:
         self.max_batch = max_batch
         self.n_jobs = n_jobs if n_jobs is not None and n_jobs >= 1 else cores()
@@ -123,9 +143,22 @@ class BatchLauncher(Launcher):
         self.config: Optional[DictConfig] = None
         self.hydra_context: Optional[HydraContext] = None
         self.task_function: Optional[TaskFunction] = None
+        self.started: Optional[float] = None
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
+        if self.executor == "processes" and self.n_jobs > 1 and self.min_parallel_s is None:
+            self.started = start_workers()
+
+    def parallel_above(self) -> float:
+        """``min_parallel_s``, or the estimated work above which ``n_jobs`` workers finish first:
+        where they save more (the work less its n-th share) than the start-up still ahead of them
+        (``WORKER_START_S`` less the time since ``start_workers``, and a fork each)."""
+        if self.min_parallel_s is not None:
+            return self.min_parallel_s
+        ahead = WORKER_START_S if self.started is None else max(0.0, WORKER_START_S - (time.perf_counter() - self.started))
+        n = self.n_jobs
+        return math.inf if n <= 1 else (ahead + runs.FORK_S * n) / (1 - 1 / n)
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         assert self.config is not None and self.hydra_context is not None
@@ -149,7 +182,7 @@ class BatchLauncher(Launcher):
                 raise SystemExit(2) from None
         with progress.sweep(total=len(cfgs)) as bar:
             results = runs.execute(cfgs, max_batch=self.max_batch, bar=bar, n_jobs=self.n_jobs, keep_going=True,
-                                   min_parallel_s=self.min_parallel_s,
+                                   min_parallel_s=self.parallel_above(),
                                    submitit=submitit_parameters(self.submitit) if self.executor == "submitit" else None)
         returns = []
         for i, res in enumerate(results):

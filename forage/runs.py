@@ -23,6 +23,7 @@ import logging.handlers
 import math
 import multiprocessing
 import signal
+import sys
 import time
 from concurrent import futures
 from dataclasses import dataclass
@@ -44,8 +45,10 @@ log = logging.getLogger(__name__)
 STEP_S = 1.4e-6
 WRITE_S = 0.015
 # A worker costs ~0.8 s of start-up (interpreter and imports, once per pool with the forkserver):
-# a sweep estimated below this many seconds of work runs in the calling process.
+# a sweep estimated below this many seconds of work runs in the calling process (forage's launcher
+# decides from WORKER_START_S, measured, and FORK_S instead: forage.launcher.BatchLauncher).
 MIN_PARALLEL_S = 3.0
+WORKER_START_S, INTERPRETER_S, FORK_S = 0.8, 0.05, 0.02
 # Most trials in one batch (one trial.run call, one worker task, one submitit job): bounds the
 # memory of the records held until they are written.
 MAX_BATCH = 256
@@ -253,8 +256,38 @@ def run_batch(cfgs: Sequence[ForageConfig], prov: dict, tick: Optional[Callable[
 _queue = None   # in a worker: where its ticks and log records go to the parent
 
 
+def arrow_without_pandas() -> None:
+    """Spare this process pandas, if it has not imported it: pyarrow's first conversion of a Python
+    or numpy value (``pa.array``, ``pa.repeat``: every write) imports pandas through its pandas shim
+    (pyarrow/pandas-shim.pxi), 0.2-0.3 s of a worker or a sweep that never uses it (issue 26).
+    The shim tries the import once; tried here with pandas hidden, it records pandas as absent for
+    the conversions, which then never use it (they have no pandas objects to convert). A call that
+    needs pandas (``to_pandas``, ``Table.from_pandas``) imports it as before."""
+    if "pandas" in sys.modules:
+        return
+    hide = _NoPandas()
+    sys.meta_path.insert(0, hide)   # ``import pandas`` raises ModuleNotFoundError, which the shim catches
+    try:   # the shim (numpy values) and the C++ converter of Python values each try once
+        pa.array(np.zeros(1))
+        pa.array(["a"])
+        pa.repeat("a", 1)
+    finally:
+        sys.meta_path.remove(hide)
+
+
+class _NoPandas:
+    """An import finder that finds no pandas (``arrow_without_pandas``)."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+
 def _worker_init(queue, level: int) -> None:
     global _queue
+    arrow_without_pandas()
     _queue = queue
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     root = logging.getLogger()
