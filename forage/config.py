@@ -15,7 +15,6 @@ the value and the rule, in one line, so a bad sweep fails before anything is wri
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 import functools
 import hashlib
@@ -249,7 +248,7 @@ def _by_section(data: Mapping) -> Optional[ForageConfig]:
     sections = {}
     for name in _SECTION_TYPES:
         if name not in data:
-            sections[name] = copy.deepcopy(_default_section(name))
+            sections[name] = _fresh(_default_section(name))
             continue
         value = data[name]
         if not isinstance(value, Mapping):
@@ -263,12 +262,25 @@ def _by_section(data: Mapping) -> Optional[ForageConfig]:
         typed = _typed_section(name, key)
         if typed is None:
             return None
-        sections[name] = copy.deepcopy(typed)
+        sections[name] = _fresh(typed)
     return ForageConfig(experiment=experiment, seed=seed, **sections)
 
 
 _SECTION_TYPES = {f.name: f.default_factory for f in dataclasses.fields(ForageConfig) if f.name not in ("experiment", "seed")}
 _TOP = {f.name for f in dataclasses.fields(ForageConfig)}
+
+
+def _fresh(value):
+    """A copy of a typed value (dataclasses of the schema, lists, primitives) sharing nothing
+    mutable with it: ``copy.deepcopy`` without its memo (a third of from_dict's time in a value
+    sweep)."""
+    if isinstance(value, list):
+        return [_fresh(v) for v in value]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out = object.__new__(type(value))
+        out.__dict__.update({k: _fresh(v) for k, v in value.__dict__.items()})
+        return out
+    return value
 
 
 @functools.cache
@@ -289,7 +301,7 @@ def _typed_section(name: str, key: str):
         typed = _typed_field(name, field_name, json.dumps(value, sort_keys=True))
         if typed is None:
             return None
-        fields[field_name] = copy.deepcopy(typed[0])
+        fields[field_name] = _fresh(typed[0])
     typed = cls(**fields)
     if name == "algorithm" and typed.pickup is not None:
         for field_name in ("p_initial", "p_min", "p_max", "delta"):
