@@ -201,3 +201,20 @@ def test_from_dict_types_as_one_merge_does(loader):
         assert fast == slow, d
         if slow is not None:
             assert _types(config.to_dict(fast)) == _types(config.to_dict(slow))
+
+
+@pytest.mark.parametrize("s", ["robot.speed=0.1", "robot.speed=1", "seed=7", "seed=-3", "seed=+5", "seed=0",
+                               "a.b-c.d_e=12.5000", "x=-0.0", "timing.dt=0.05", "seed=007", "seed=1_000",
+                               "robot.speed=1e-3", "robot.speed=.5", "robot.speed=5.", "seed= 5", "seed=5 ",
+                               "robot.speed=nan", "+seed=3", "~seed=3", "seed@pkg=3", "seed=3,4", "a/b=1"])
+def test_a_plain_number_is_read_as_the_grammar_reads_it(s):
+    parser = OverridesParser.create()
+    fast, want = _outcome(lambda: compose.parse_override(parser, s)), _outcome(lambda: parser.parse_overrides([s])[0])
+    if want[1] is not None:
+        assert fast[1] == want[1]
+        return
+    got, expected = fast[0], want[0]
+    assert (got.type, got.key_or_group, got.value_type, got.package, got.input_line) == \
+        (expected.type, expected.key_or_group, expected.value_type, expected.package, expected.input_line)
+    assert type(got.value()) is type(expected.value())
+    assert got.value() == expected.value() or (got.value() != got.value() and expected.value() != expected.value())
