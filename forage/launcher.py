@@ -41,11 +41,12 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-_imported_before = "forage.runs" in sys.modules
+_imported_before = "forage.runs" in sys.modules or "numpy" in sys.modules
 _t0 = time.perf_counter()
 from . import progress, runs  # noqa: E402
 # What a worker's start-up costs: its server (multiprocessing's forkserver) is an interpreter that
-# imports forage.runs, as this one just did (measured here; an estimate where it was imported before).
+# imports forage.runs with numpy, pyarrow and the store, as this one just did (measured here, as in
+# ``python -m forage``; where this process had imported part of them before, forage.runs' estimate).
 WORKER_START_S = runs.WORKER_START_S if _imported_before else time.perf_counter() - _t0 + runs.INTERPRETER_S
 from .compose import _seed_override, compose_jobs, job_config, master_cell, precompose  # noqa: F401  (re-exported)
 from .config import ConfigError, from_dict
