@@ -38,6 +38,10 @@ CASES = {
     "threshold": (["+experiment=set1", "algorithm=threshold"], range(4)),
     "threshold_learn": (["+experiment=set1", "algorithm=threshold", "algorithm.threshold.response=sigmoid",
                          "algorithm.threshold.learn=true", "timing.duration=60"], range(4)),
+    # supply=rate (docs/model.md sec. 1): an empty start, appearances capped by the floor
+    "rate": (["+experiment=set1", "supply=rate", "supply.rate=0.2", "supply.initial=0", "timing.duration=90"], range(3)),
+    "rate_set2": (["+experiment=set2", "supply=rate", "supply.rate=[0.05,0.6]", "supply.initial=[2,0]",
+                   "timing.duration=90"], range(3)),
 }
 
 
