@@ -10,6 +10,12 @@ stream), and the trigonometric functions are numpy's on the step's arrays, so it
 ``forage.trial.run``'s exactly (tests/test_batch.py checks this); only the speed differs.
 The response thresholds (``step``, ``sigmoid``, learning) are written out here on scalars, not
 taken from ``forage.policies``: only the shipped policies have a reference.
+
+The rate supply (docs/model.md sec. 1) and the schedules (sec. 7) are written out too: the rate of
+each step read from ``supply.schedule`` (Poisson counts from the fourth stream, drawn for the run
+at the start), robots that fail (chosen with ``rng.choice`` from the sixth stream among the active
+ones, ascending) and join (the lowest never-active ones) at the end of a step, and P1 set by
+``algorithm.leave.schedule``.
 """
 from __future__ import annotations
 
@@ -19,8 +25,9 @@ import numpy as np
 
 from forage.arena import Arena
 from forage.config import Model
-from forage.state import RESTING, RETURNING, SEARCHING
-from forage.trial import (ARRIVE, LEAVE, PICKED, PICKUP_FAILURE, PICKUP_SUCCESS, PLACED, POOL,
+from forage.config import change_step
+from forage.state import INACTIVE, RESTING, RETURNING, SEARCHING
+from forage.trial import (ARRIVE, FAIL, JOIN, LEAVE, PICKED, PICKUP_FAILURE, PICKUP_SUCCESS, PLACED, POOL,
                           TIMEOUT, TrialRecord)
 
 
@@ -105,13 +112,35 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     cfg = model.cfg
     rb, sw, lv = cfg.robot, cfg.swarm, cfg.algorithm.leave
     arena = Arena.from_config(cfg.arena)
-    init_ss, step_ss, respawn_ss, _, policy_ss = np.random.SeedSequence(int(seed)).spawn(5)
+    init_ss, step_ss, respawn_ss, supply_ss, policy_ss, change_ss = np.random.SeedSequence(int(seed)).spawn(6)
     g_init = np.random.Generator(np.random.PCG64(init_ss))
     g_step = np.random.Generator(np.random.PCG64(step_ss))
     g_respawn = np.random.Generator(np.random.PCG64(respawn_ss))
+    g_change = np.random.Generator(np.random.PCG64(change_ss))
     N = model.n_robots
-    kind = [1] * model.n_objects[0] + [2] * model.n_objects[1]
+    dt = cfg.timing.dt
+    rate_supply = cfg.supply.name == "rate"
+    # supply=rate: swarm.objects + N slots per type, supply.initial of them on the floor at the start.
+    slots = [n + N for n in model.n_objects] if rate_supply else list(model.n_objects)
+    kind = [1] * slots[0] + [2] * slots[1]
     M = len(kind)
+    if rate_supply:
+        sched = cfg.supply.schedule if cfg.supply.schedule is not None else [[0.0, cfg.supply.rate]]
+        per_type = lambda r: list(r) if isinstance(r, (list, tuple)) else [r, r]
+        lam = []
+        for step in range(1, model.n_steps + 1):    # the entry made at the end of step k holds from k + 1
+            r = [per_type(v) for t, v in sched if change_step(t, dt) <= step - 1][-1]
+            lam.append([float(r[0]) * dt, float(r[1]) * dt])
+        appearances = np.random.Generator(np.random.PCG64(supply_ss)).poisson(np.array(lam), size=(model.n_steps, 2)).tolist()
+        first = [list(range(model.supply_initial[0])), list(range(slots[0], slots[0] + model.supply_initial[1]))]
+        initial = first[0] + first[1]
+    else:
+        initial = list(range(M))
+    # swarm.schedule: robots n0.. of the pool wait, inactive; changes at the end of their steps.
+    group = {change_step(t, dt): n for t, n in (cfg.swarm.schedule or [])[1:]}
+    n_start = cfg.swarm.schedule[0][1] if cfg.swarm.schedule is not None else N
+    p1_at = {change_step(t, dt): p for t, p in (lv.schedule or [])[1:]}
+    joined, failed = [math.nan] * N, [math.nan] * N
     modified, per_attempt = model.modified, model.pickup_per_attempt
     pmin_o, pmax_o, delta_o = model.pobj_min, model.pobj_max, model.pobj_delta
     # Only the shipped rules: a user's rule has no reference here.
@@ -150,14 +179,15 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
                 return px, py
 
     pool: list = []
-    for j in range(M):
+    for j in initial:
         ox[j], oy[j] = free_spot(g_init, pool)
         on_floor[j] = True
         floor.add(j, ox[j], oy[j])
 
-    phase, timer = [RESTING] * N, [0] * N
+    phase, timer = [RESTING if i < n_start else INACTIVE for i in range(N)], [0] * N
     assigned, carrying, carried, ignore = [0] * N, [0] * N, [-1] * N, [-1] * N
-    p1, ns1, nf1 = [math.nan if threshold else float(lv.p_initial)] * N, [0] * N, [0] * N
+    p_start = lv.schedule[0][1] if lv.schedule is not None else lv.p_initial
+    p1, ns1, nf1 = [math.nan if threshold else float(p_start)] * N, [0] * N, [0] * N
     # algorithm=threshold (docs/model.md sec. 6): no P1; each robot draws its threshold.
     theta = (np.random.Generator(np.random.PCG64(policy_ss)).uniform(*th.range, size=N).tolist()
              if threshold else [])
@@ -174,7 +204,9 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     extra = ("threshold",) if threshold else ()
     events = {k: [] for k in ("robot", "step", "kind", "object_type", "object", "p1", "pobj1", "pobj2", "x", "y") + extra}
     objects = {k: [] for k in ("object", "object_type", "step", "x", "y", "kind")}
-    traj = {k: [] for k in ("step", "x", "y", "phase", "carrying", "p1", "pobj1", "pobj2") + extra + ("robot",)}
+    changing = cfg.swarm.schedule is not None
+    traj = {k: [] for k in ("step", "x", "y", "phase", "carrying", "p1", "pobj1", "pobj2") + extra
+            + (("active",) if changing else ()) + ("robot",)}
     nest = {k: [] for k in ("step", "energy", "robots_out", "on_floor")}
 
     def event(i, step, k, otype, obj):
@@ -189,10 +221,10 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     def record(step):
         for i in range(N):
             row = ((step, x[i], y[i], phase[i], carrying[i], p1[i], pobj[i][0], pobj[i][1])
-                   + ((theta[i],) if threshold else ()) + (i,))
+                   + ((theta[i],) if threshold else ()) + ((phase[i] != INACTIVE,) if changing else ()) + (i,))
             for col, v in zip(traj, row):
                 traj[col].append(v)
-        out = sum(p != RESTING for p in phase)
+        out = sum(p > RESTING for p in phase)
         for col, v in zip(nest, (step, energy(), out, sum(on_floor))):
             nest[col].append(v)
 
@@ -201,7 +233,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
         pobj[i][t], nso[i][t], nfo[i][t] = pickup_rule(pobj[i][t], nso[i][t], nfo[i][t], success,
                                                pmin_o[t], pmax_o[t], delta_o[t])
 
-    for j in range(M):
+    for j in initial:
         object_event(j, 0, PLACED)
     record(0)
 
@@ -240,10 +272,10 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
         returning = [p == RETURNING for p in phase]
         other, any_obj, hit_obj = [-1] * N, [-1] * N, [-1] * N
         for i in range(N):
-            if phase[i] != RESTING:
+            if phase[i] > RESTING:
                 best = (r_robot2, -1)
                 for j in range(N):
-                    if j != i and phase[j] != RESTING:
+                    if j != i and phase[j] > RESTING:
                         d2 = (x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2
                         if d2 < best[0] or (d2 == best[0] and best[1] >= 0 and j < best[1]):
                             best = (d2, j)
@@ -300,7 +332,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
         # at the start of the step.
         x0, y0 = x[:], y[:]
         for i in range(N):
-            if phase[i] == RESTING and not picked[i]:
+            if phase[i] <= RESTING and not picked[i]:     # in the nest, or not part of the swarm
                 continue
             px, py = x0[i], y0[i]
             rx, ry = _unit(px, py)
@@ -382,34 +414,76 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
                     respawn.append(j)
                 carrying[i], carried[i], assigned[i] = 0, -1, 0
                 event(i, step, ARRIVE, k if k > 0 else 0, j if k > 0 else -1)
-        for j in respawn:
-            delivered[kind[j] - 1] += 1
+        def put(j):
             ox[j], oy[j] = free_spot(g_respawn, [])
             on_floor[j] = True
             floor.add(j, ox[j], oy[j])
             object_event(j, step, PLACED)
 
+        for j in respawn:
+            delivered[kind[j] - 1] += 1
+            if not rate_supply:
+                put(j)
+        if rate_supply:
+            # New objects while fewer than swarm.objects of the type lie on the floor, in the lowest
+            # slots neither on the floor nor carried, type 1 before type 2.
+            for t in range(2):
+                of_type = [j for j in range(M) if kind[j] == t + 1]
+                room = model.n_objects[t] - sum(on_floor[j] for j in of_type)
+                held = {carried[i] for i in range(N) if carrying[i] > 0}
+                free = [j for j in of_type if not on_floor[j] and j not in held]
+                for j in free[:max(0, min(appearances[step - 1][t], room))]:
+                    put(j)
+
         # The nest's energy (docs/model.md sec. 6): the robots in and out at the end of the step;
         # then, learning, each threshold falls while out and rises while resting.
-        out = sum(p != RESTING for p in phase)
-        spent += dt_resting * (N - out) + dt_out * out
+        out = sum(p > RESTING for p in phase)
+        present = sum(p != INACTIVE for p in phase)
+        spent += dt_resting * (present - out) + dt_out * out
         if threshold and th.learn:
             for i in range(N):
+                if phase[i] == INACTIVE:
+                    continue
                 change = -th.xi if phase[i] != RESTING else th.phi
                 theta[i] = min(max(theta[i] + change * th_dt, th_lo), th_hi)
+
+        # The schedules (docs/model.md sec. 7), at the end of the step: robots fail where they are
+        # (a carried object back to the supply), robots join, P1 is set.
+        if step in group:
+            active = [i for i in range(N) if phase[i] != INACTIVE]
+            n = group[step]
+            if n < len(active):
+                for i in sorted(g_change.choice(np.array(active), len(active) - n, replace=False).tolist()):
+                    event(i, step, FAIL, carrying[i], carried[i] if carrying[i] > 0 else -1)
+                    if carrying[i] > 0 and not rate_supply:
+                        put(carried[i])
+                    phase[i], carrying[i], carried[i], assigned[i], ignore[i], timer[i] = INACTIVE, 0, -1, 0, -1, 0
+                    failed[i] = step * dt
+            elif n > len(active):
+                fresh = [i for i in range(N) if phase[i] == INACTIVE and math.isnan(failed[i])]
+                for i in fresh[:n - len(active)]:
+                    phase[i] = RESTING
+                    joined[i] = step * dt
+                    event(i, step, JOIN, 0, -1)
+        if step in p1_at:
+            p1 = [p1_at[step]] * N
 
         if step % model.record_every == 0:
             record(step)
 
     robots = {
         "robot": np.arange(N), "capability_1": np.array([c[0] for c in cap]), "capability_2": np.array([c[1] for c in cap]),
-        "p1_initial": np.full(N, math.nan if threshold else float(lv.p_initial)), "p1_final": np.array(p1),
+        "p1_initial": np.full(N, math.nan if threshold else float(p_start)), "p1_final": np.array(p1),
         "pobj1_initial": np.full(N, model.pobj_initial[0] if modified else np.nan), "pobj1_final": np.array([p[0] for p in pobj]),
         "pobj2_initial": np.full(N, model.pobj_initial[1] if modified else np.nan), "pobj2_final": np.array([p[1] for p in pobj]),
         "trips": np.array(trips), "successes": np.array(successes), "failures": np.array(failures),
     }
     if threshold:
         robots["threshold"], robots["threshold_final"] = np.array(theta0), np.array(theta)
+    if changing:    # the robots ever active, with their join and failure times
+        ever = [i for i in range(N) if i < n_start or not math.isnan(joined[i])]
+        robots = {k: np.asarray(v)[ever] for k, v in robots.items()}
+        robots["joined_s"], robots["failed_s"] = np.array(joined)[ever], np.array(failed)[ever]
     as_arrays = lambda d: {k: np.array(v) for k, v in d.items()}
     return TrialRecord(seed=int(seed), robots=robots, events=as_arrays(events), trajectories=as_arrays(traj),
                        objects=as_arrays(objects), n_steps=model.n_steps, delivered=tuple(delivered),

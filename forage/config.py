@@ -40,6 +40,17 @@ SUPPLIES = ("respawn", "rate")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
+def _unscheduled(default: Any, *, _parent_) -> Any:
+    """``${forage_unscheduled:0.1}`` (conf/supply/rate.yaml): supply.rate's default only while no
+    supply.schedule is set, so ``supply=rate supply.schedule=...`` needs no ``supply.rate=null``
+    (docs/model.md sec. 7); a rate given on the command line replaces it, and validate refuses both."""
+    return None if _parent_.get("schedule") is not None else default
+
+
+if not OmegaConf.has_resolver("forage_unscheduled"):
+    OmegaConf.register_new_resolver("forage_unscheduled", _unscheduled)
+
+
 class ConfigError(ValueError):
     """A configuration value breaks a rule. The message names the key, the value and the rule."""
 
@@ -61,6 +72,8 @@ class VDRRule:
     p_max: float = 0.08
     delta: float = 0.0003
     rule: str = "vdr"
+    # docs/model.md sec. 7: [[t, p1], ...], P1 of every robot from time t on (rule=fixed only).
+    schedule: Any = None
 
 
 @dataclass
@@ -134,6 +147,8 @@ class SwarmConfig:
     objects: list[int] = field(default_factory=lambda: [30, 35])
     capability: list[float] = field(default_factory=lambda: [0.0, 1.0])
     object_radius: float = 0.025
+    # docs/model.md sec. 7: [[t, n], ...], robots of the pool (``robots``) active from time t on.
+    schedule: Any = None
 
 
 @dataclass
@@ -152,6 +167,8 @@ class SupplyConfig:
     name: str = "respawn"
     rate: Any = None
     initial: Any = None
+    # docs/model.md sec. 7 (supply=rate, in place of ``rate``): [[t, rate], ...], the rate from t on.
+    schedule: Any = None
 
 
 @dataclass
@@ -256,6 +273,9 @@ def _from_dict(data: Mapping) -> ForageConfig:
         for name in ("p_initial", "p_min", "p_max", "delta"):
             setattr(pk, name, _ints_as_floats(getattr(pk, name)))
     cfg.supply.rate = _ints_as_floats(cfg.supply.rate)
+    cfg.supply.schedule = _ints_as_floats(cfg.supply.schedule)
+    cfg.algorithm.leave.schedule = _ints_as_floats(cfg.algorithm.leave.schedule)
+    cfg.swarm.schedule = _times_as_floats(cfg.swarm.schedule)
     validate(cfg)
     return cfg
 
@@ -273,6 +293,13 @@ def _ints_as_floats(value: Any) -> Any:
     if isinstance(value, list):
         return [_ints_as_floats(v) for v in value]
     return float(value) if isinstance(value, int) and not isinstance(value, bool) else value
+
+
+def _times_as_floats(value: Any) -> Any:
+    """``swarm.schedule``'s times as floats (its counts stay integers), as ``_ints_as_floats``."""
+    if not isinstance(value, list):
+        return value
+    return [[_ints_as_floats(e[0])] + list(e[1:]) if isinstance(e, list) and e else e for e in value]
 
 
 def config_error(exc: OmegaConfBaseException, value: Any = None, data: Optional[Mapping] = None) -> ConfigError:
@@ -381,13 +408,17 @@ def model_dict(cfg: ForageConfig) -> dict:
             d.pop(key)
     if d["algorithm"]["threshold"] is None:
         d["algorithm"].pop("threshold")
+    # Unset schedules (docs/model.md sec. 7) are left out: run ids of configs without them stay.
+    for part in (d.get("supply"), d["swarm"], d["algorithm"]["leave"]):
+        if part is not None and part.get("schedule", 0) is None:
+            part.pop("schedule")
     return d
 
 
 @functools.lru_cache(maxsize=1)
 def _defaults() -> dict:
     d = to_dict(ForageConfig())
-    return {"supply": d["supply"], "nest": d["nest"]}
+    return {"supply": d["supply"], "nest": d["nest"]}   # with supply.schedule: None, as a default config's
 
 
 def config_hash(cfg: ForageConfig, n: int = 12) -> str:
@@ -475,6 +506,7 @@ def validate(cfg: ForageConfig) -> None:
     _validate_nest(cfg)
     _validate_timing(cfg)
     _validate_geometry(cfg)
+    _validate_schedules(cfg)
 
 
 def _validate_algorithm(cfg: ForageConfig) -> None:
@@ -590,18 +622,20 @@ def _validate_supply(cfg: ForageConfig) -> None:
     if sp.name not in SUPPLIES:
         raise ConfigError("supply.name", sp.name, f"unknown supply; valid: {', '.join(SUPPLIES)} (select it with supply=rate)")
     if sp.name == "respawn":
-        for key in ("rate", "initial"):
+        for key in ("rate", "initial", "schedule"):
             if getattr(sp, key) is not None:
                 raise ConfigError(f"supply.{key}", getattr(sp, key), "applies only to supply=rate (a respawned "
                                   "object reappears at once; select the rate supply with supply=rate)")
         return
-    if sp.rate is None:
-        raise ConfigError("supply.rate", None, "supply=rate needs supply.rate, objects per second per type (one number or [t1, t2])")
+    if sp.schedule is not None and sp.rate is not None:
+        raise ConfigError("supply.schedule", sp.schedule, "give supply.rate or supply.schedule, not both "
+                          "(a schedule's entries are the rates)")
+    if sp.rate is None and sp.schedule is None:
+        raise ConfigError("supply.rate", None, "supply=rate needs supply.rate, objects per second per type (one number or "
+                          "[t1, t2]), or supply.schedule")
     listed = lambda key, v, k: f"{key}[{k}]" if isinstance(v, (list, tuple)) else key
-    for k, r in enumerate(per_type(sp.rate, "supply.rate")):
-        key = listed("supply.rate", sp.rate, k)
-        if _number(key, r) < 0:
-            raise ConfigError(key, r, "must be >= 0 (objects per second)")
+    if sp.rate is not None:
+        _rate("supply.rate", sp.rate)
     initial = counts_per_type(sp.initial, "supply.initial", tuple(cfg.swarm.objects))
     for k, n in enumerate(initial):
         key = listed("supply.initial", sp.initial, k)
@@ -609,6 +643,77 @@ def _validate_supply(cfg: ForageConfig) -> None:
             raise ConfigError(key, n, "must be a non-negative integer (objects on the floor at the start)")
         if n > cfg.swarm.objects[k]:
             raise ConfigError(key, n, f"must be <= swarm.objects[{k}] ({cfg.swarm.objects[k]}), the most of that type on the floor")
+
+
+def _rate(key: str, value: Any) -> tuple[float, float]:
+    """A supply rate: one number or [t1, t2], objects per second per type, each >= 0."""
+    rates = per_type(value, key)
+    for k, r in enumerate(rates):
+        name = f"{key}[{k}]" if isinstance(value, (list, tuple)) else key
+        if _number(name, r) < 0:
+            raise ConfigError(name, r, "must be >= 0 (objects per second)")
+    return rates
+
+
+def _schedule(key: str, value: Any, cfg: ForageConfig, check) -> list:
+    """docs/model.md sec. 7: [[t, v], ...] as [(t, check(key, v))]: the first entry at t = 0, times
+    increasing, each in a control step of its own and before timing.duration."""
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ConfigError(key, value, "must be a non-empty list of [t, value] entries, the first at t = 0")
+    dt, duration = cfg.timing.dt, cfg.timing.duration
+    out = []
+    for i, entry in enumerate(value):
+        at = f"{key}[{i}]"
+        if not isinstance(entry, (list, tuple)) or len(entry) != 2:
+            raise ConfigError(at, entry, "must be an entry [t, value]")
+        t = _number(f"{at}[0]", entry[0])
+        if i == 0 and t != 0:
+            raise ConfigError(f"{at}[0]", entry[0], "the first entry must be at t = 0 (the value at the start)")
+        if i and t <= out[-1][0]:
+            raise ConfigError(f"{at}[0]", entry[0], f"times must increase (the entry before is at {out[-1][0]:g})")
+        if t >= duration:
+            raise ConfigError(f"{at}[0]", entry[0], f"must be < timing.duration ({duration:g}): a change at the end never takes effect")
+        if i and change_step(t, dt) == change_step(out[-1][0], dt):
+            raise ConfigError(f"{at}[0]", entry[0], f"falls in the control step of the entry before (timing.dt = {dt:g})")
+        out.append((t, check(f"{at}[1]", entry[1])))
+    return out
+
+
+def change_step(t: float, dt: float) -> int:
+    """docs/model.md sec. 7: a change at time t is made at the end of control step k (0: at the
+    start), so that it holds from the first step that starts at or after t."""
+    return math.ceil(t / dt - 1e-9)
+
+
+def _validate_schedules(cfg: ForageConfig) -> None:
+    """The three schedules (docs/model.md sec. 7): supply, group, fixed P1."""
+    if cfg.supply.schedule is not None:    # only with supply=rate, without supply.rate: _validate_supply
+        _schedule("supply.schedule", cfg.supply.schedule, cfg, _rate)
+    sw = cfg.swarm
+    if sw.schedule is not None:
+        def count(key, n):
+            if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+                raise ConfigError(key, n, "must be a non-negative integer (robots active)")
+            if n > sw.robots:
+                raise ConfigError(key, n, f"must be <= swarm.robots ({sw.robots}), the pool of robots that ever take part")
+            return n
+        entries = _schedule("swarm.schedule", sw.schedule, cfg, count)
+        need, before = entries[0][1], entries[0][1]
+        for i, (_, n) in enumerate(entries[1:], 1):
+            need += max(0, n - before)
+            before = n
+            if need > sw.robots:
+                raise ConfigError(f"swarm.schedule[{i}]", sw.schedule[i], f"the joins need {need} robots that were never "
+                                  f"active, more than the pool swarm.robots ({sw.robots}) has (a failed robot does not rejoin)")
+    lv = cfg.algorithm.leave
+    if lv.schedule is not None:
+        if cfg.algorithm.name == "threshold":
+            raise ConfigError("algorithm.leave.schedule", lv.schedule, "the threshold algorithm has no P1 (it leaves on the "
+                              "nest's energy); a P1 schedule applies to algorithm.leave.rule=fixed")
+        if lv.rule != "fixed":
+            raise ConfigError("algorithm.leave.schedule", lv.schedule, f"applies only to algorithm.leave.rule=fixed (a "
+                              f"learning rule, here {lv.rule!r}, sets P1 itself)")
+        _schedule("algorithm.leave.schedule", lv.schedule, cfg, _probability)
 
 
 def _validate_timing(cfg: ForageConfig) -> None:
@@ -719,6 +824,10 @@ class Model:
     supply_initial: Optional[tuple[int, int]] = None
     response: Optional[str] = None     # algorithm=threshold: the leave policy (policies.get); else None
     learn_threshold: bool = False
+    # Schedules (docs/model.md sec. 7) as ((change_step, value), ...); None where unset.
+    supply_schedule: Optional[tuple] = None   # value (r1, r2) objects per second; supply=rate: the rate alone
+    swarm_schedule: Optional[tuple] = None    # value: robots active
+    leave_schedule: Optional[tuple] = None    # value: P1 of every robot
 
     @property
     def threshold(self) -> bool:
@@ -753,6 +862,7 @@ class Model:
             supply_initial=tuple(int(n) for n in counts_per_type(cfg.supply.initial, "supply.initial", tuple(cfg.swarm.objects))),
             response=alg.threshold.response if alg.name == "threshold" else None,
             learn_threshold=alg.name == "threshold" and bool(alg.threshold.learn),
+            **_schedules(cfg),
         )
 
     @property
@@ -770,12 +880,14 @@ class Model:
         is built for (robot and object radii, clearance), and the supply with its initial objects.
         Everything else (probabilities, rules' parameters, speed, heading noise, search time,
         arena and nest size, capability range, dt at equal steps, supply rate) may differ per
-        trial (docs/performance.md, mixed batches)."""
+        trial (docs/performance.md, mixed batches). Of the schedules (docs/model.md sec. 7), only
+        whether the group changes is part of it (it adds the ``active`` trajectory column); the
+        supply and P1 schedules and the group's entries may differ per trial."""
         c = self.cfg
         return (self.n_robots, self.n_objects, self.n_steps, self.record_every, self.modified,
                 self.pickup_per_attempt, c.arena.shape, self.leave_rule, self.pickup_rule, self.assign,
                 c.robot.radius, c.swarm.object_radius, c.robot.clearance, self.supply, self.supply_initial,
-                self.response, self.learn_threshold)
+                self.response, self.learn_threshold, self.swarm_schedule is not None)
 
     def batch_key(self) -> str:
         """Runs whose model differs only in the seed share this key and can run as one batch."""
@@ -783,3 +895,15 @@ class Model:
         d.pop("seed")
         d.pop("experiment")
         return json.dumps(d, sort_keys=True)
+
+
+def _schedules(cfg: ForageConfig) -> dict:
+    """Model's schedule fields: the rate supply's (an unscheduled one as one entry at 0), the group's
+    and P1's, as ((change_step, value), ...) (docs/model.md sec. 7)."""
+    dt = cfg.timing.dt
+    steps = lambda value, f: None if value is None else tuple((change_step(t, dt), f(v)) for t, v in value)
+    sp = cfg.supply
+    supply = None if sp.name != "rate" else steps(sp.schedule if sp.schedule is not None else [[0.0, sp.rate]],
+                                                  lambda v: per_type(v, "supply.schedule"))
+    return dict(supply_schedule=supply, swarm_schedule=steps(cfg.swarm.schedule, int),
+                leave_schedule=steps(cfg.algorithm.leave.schedule, float))

@@ -30,11 +30,14 @@ import numpy as np
 
 from . import neighbours, policies
 from .arena import Arena
-from .state import RESTING, RETURNING, SEARCHING, Objects, Swarm
+from .state import INACTIVE, RESTING, RETURNING, SEARCHING, Objects, Swarm
 
 # Event kinds, in the order they are resolved within a step.
 LEAVE, PICKUP_SUCCESS, PICKUP_FAILURE, TIMEOUT, ARRIVE = range(5)
 EVENT_KINDS = ("leave", "pickup_success", "pickup_failure", "timeout", "arrive")
+# docs/model.md sec. 7 (swarm.schedule): a robot leaves the swarm or joins it, at the end of a step.
+FAIL, JOIN = 5, 6
+CHANGE_KINDS = ("fail", "join")
 PLACED, PICKED = 0, 1
 OBJECT_EVENTS = ("placed", "picked")
 
@@ -101,6 +104,7 @@ class Params:
     cap: tuple = ()              # supply=rate: most objects per type on the floor (swarm.objects)
     nest: NestParams = None      # the nest's energy (docs/model.md sec. 6)
     threshold: ThresholdParams = None   # algorithm=threshold; None: robots leave with P1
+    changes: bool = False        # swarm.schedule: robots fail and join (docs/model.md sec. 7)
 
 
 @dataclass
@@ -117,6 +121,7 @@ class World:
     trial: np.ndarray            # (K,) trial of each robot row
     kind_flat: np.ndarray        # (B*M,) type of each object row
     spent: np.ndarray = None     # (B,) energy the robots of each trial have used (docs/model.md sec. 6)
+    present: np.ndarray = None   # (B,) int64 robots of each trial part of the swarm (docs/model.md sec. 7)
 
 
 class Contacts(NamedTuple):
@@ -193,7 +198,7 @@ def respond(par: Params, st: Swarm, world: World, t: int, u_leave):
                            successes=st.successes[ri], failures=st.failures[ri])
     nest = policies.Nest(energy=energy, stimulus=policies.stimulus(energy, th.reference[ri]),
                          robots_out=st.robots_out()[b], delivered=world.delivered.sum(axis=1)[b],
-                         n_robots=np.full(ri.size, st.n_robots), time=(t - 1) * th.dt[ri])
+                         n_robots=world.present[b], time=(t - 1) * th.dt[ri])
     go = np.asarray(th.policy(robot, nest, u_leave[ri], th.steepness[ri]))
     if go.shape != ri.shape or go.dtype != bool:
         raise TypeError(f"the leave policy {getattr(th.policy, '__name__', th.policy)!r} returned {go.dtype} of shape "
@@ -656,10 +661,14 @@ def nest(par: Params, st: Swarm, world: World) -> None:
     ``cost_out`` per robot out, per second) and, under algorithm=threshold with learning, every
     threshold (Theraulaz et al. 1998: ``policies.learn``)."""
     out = st.robots_out()
-    world.spent += par.nest.dt_resting * (st.n_robots - out) + par.nest.dt_out * out
+    # Robots not part of the swarm (docs/model.md sec. 7) cost nothing: present - out rest.
+    world.spent += par.nest.dt_resting * (world.present - out) + par.nest.dt_out * out
     th = par.threshold
     if th is not None and th.learn:
-        st.threshold = policies.learn(st.threshold, st.phase != RESTING, th.dt, th.xi, th.phi, th.lo, th.hi)
+        learnt = policies.learn(st.threshold, st.phase > RESTING, th.dt, th.xi, th.phi, th.lo, th.hi)
+        if par.changes:
+            learnt = np.where(st.phase == INACTIVE, st.threshold, learnt)
+        st.threshold = learnt
 
 
 # ---------------------------------------------------------------------------------------------
@@ -677,7 +686,7 @@ def step(par: Params, st: Swarm, world: World, t: int, u) -> None:
     if left.size:
         log.events(LEAVE, t, left, st.assigned[left], -1, st)
     returning = st.phase == RETURNING
-    active = st.phase != RESTING
+    active = st.phase > RESTING
     seen = sense(par, st, world, t, active, left)                       # Sec. II-A, II-B
     bumps, events = pick_up(par, st, world, t, seen, u.pick)            # Sec. II-A-3, IV-B
     if events is not None:
@@ -699,3 +708,43 @@ def step(par: Params, st: Swarm, world: World, t: int, u) -> None:
     if u.supply is not None:
         appear(par, st, world, t, u.supply)                             # supply=rate (docs/model.md)
     nest(par, st, world)                                                # docs/model.md sec. 6
+    if u.change is not None:
+        change(par, st, world, t, u.change)                             # schedules (docs/model.md sec. 7)
+
+
+# ---------------------------------------------------------------------------------------------
+# Change (beyond the paper: docs/model.md sec. 7)
+
+
+class Change(NamedTuple):
+    """What the schedules change at the end of one step (``trial.changes``), flat rows ascending."""
+
+    fail: np.ndarray             # rows that leave the swarm (swarm.schedule)
+    join: np.ndarray             # rows that join it, never active before
+    p1_rows: np.ndarray          # rows whose P1 the leave schedule sets
+    p1: np.ndarray               # their new P1
+
+
+def change(par: Params, st: Swarm, world: World, t: int, ch: Change) -> None:
+    """docs/model.md sec. 7, at the end of step ``t``: robots fail where they are (the object one
+    carries goes back to the supply: under respawn it reappears at once at a random free place,
+    not counted as delivered; under supply=rate its slot is free again), robots join resting in
+    the nest with the state they started with, and the leave schedule sets P1."""
+    f = ch.fail
+    if f.size:
+        world.log.events(FAIL, t, f, st.carrying[f], np.where(st.carrying[f] > 0, st.carried[f], -1), st)
+        lost = f[st.carrying[f] > 0]
+        objs = st.carried[lost].astype(np.int64)
+        st.phase[f] = INACTIVE
+        st.carrying[f], st.carried[f], st.assigned[f], st.ignore[f], st.timer[f] = 0, -1, 0, -1, 0
+        st.clear_until[f] = np.inf          # never queried again (``sense``)
+        np.subtract.at(world.present, world.trial[f], 1)
+        if lost.size and par.respawn:
+            _put(par, st, world, t, world.trial[lost], objs)
+    j = ch.join
+    if j.size:
+        st.phase[j] = RESTING
+        np.add.at(world.present, world.trial[j], 1)
+        world.log.events(JOIN, t, j, np.zeros(j.size, np.int8), -1, st)
+    if ch.p1_rows.size:
+        st.p1[ch.p1_rows] = ch.p1

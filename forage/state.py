@@ -6,7 +6,8 @@ headings are (2, K) coordinate rows (one numpy call moves or clamps both coordin
 trial. Units: metres, control steps. Observers get ``Swarm.view()``: (B, N, ...) copies.
 
 Invariants (checked by the tests): robots stay in the arena; resting robots are in the nest;
-an object is either on the floor or carried by exactly one robot; under the paper's supply the count per type is
+an object is either on the floor or carried by exactly one robot; an inactive robot
+(``INACTIVE``, docs/model.md sec. 7) carries nothing and is in no contact; under the paper's supply the count per type is
 constant (under ``supply=rate`` at most ``swarm.objects`` per type lie on the floor); P1 and
 P_obj-k stay within their bounds (thresholds within theirs).
 """
@@ -19,6 +20,10 @@ import numpy as np
 
 RESTING, SEARCHING, RETURNING = 0, 1, 2
 PHASES = ("resting", "searching", "returning")
+# docs/model.md sec. 7 (swarm.schedule): a robot of the pool that is not part of the swarm (not yet
+# joined, or failed). Below RESTING, so ``phase > RESTING`` is "out of the nest" and
+# ``phase == RESTING`` "in the nest" without a mask of its own; stored as the phase "inactive".
+INACTIVE = -1
 
 
 @dataclass
@@ -29,7 +34,7 @@ class Swarm:
     n_robots: int
     xy: np.ndarray         # (2, K) float positions
     h: np.ndarray          # (2, K) unit headings
-    phase: np.ndarray      # int8: RESTING, SEARCHING, RETURNING
+    phase: np.ndarray      # int8: RESTING, SEARCHING, RETURNING (INACTIVE: not part of the swarm)
     timer: np.ndarray      # int32 control steps left in the search
     assigned: np.ndarray   # int8 object type assigned on leaving (0: any/none)
     carrying: np.ndarray   # int8 type carried (0: none)
@@ -54,7 +59,7 @@ class Swarm:
 
     def robots_out(self) -> np.ndarray:
         """(B,) robots of each trial out of the nest (searching or returning)."""
-        return (self.phase != RESTING).reshape(self.n_trials, self.n_robots).sum(axis=1)
+        return (self.phase > RESTING).reshape(self.n_trials, self.n_robots).sum(axis=1)
 
     @property
     def x(self):

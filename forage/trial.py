@@ -11,7 +11,8 @@ Randomness: trial ``b`` owns ``SeedSequence(seeds[b])``, spawned into three stre
 step, drawn in blocks) and ``respawn`` (new object positions, consumed only at deliveries, or at
 appearances under ``supply=rate``, whose Poisson counts per step and type come from a fourth
 child, spawn key 3, drawn for the whole run at the start); under ``algorithm=threshold`` a fifth
-child, spawn key 4, draws the robots' thresholds. The
+child, spawn key 4, draws the robots' thresholds; under ``swarm.schedule`` a sixth, spawn key 5,
+chooses the robots that fail (docs/model.md sec. 7), for the whole run at the start. The
 values a trial sees never depend on the other trials of the batch, so a trial's records are
 identical alone or at any position of any batch, mixed or not.
 
@@ -30,9 +31,10 @@ import numpy as np
 from . import neighbours, phases, policies, rules
 from .arena import Arena
 from .config import Model
-from .phases import (ARRIVE, EVENT_KINDS, LEAVE, OBJECT_EVENTS, PICKED, PICKUP_FAILURE,  # noqa: F401
-                     PICKUP_SUCCESS, PLACED, TIMEOUT, NestParams, Params, RuleParams, ThresholdParams, World)
-from .state import RESTING, Objects, Swarm
+from .phases import (ARRIVE, CHANGE_KINDS, EVENT_KINDS, FAIL, JOIN, LEAVE, OBJECT_EVENTS, PICKED,  # noqa: F401
+                     PICKUP_FAILURE, PICKUP_SUCCESS, PLACED, TIMEOUT, Change, NestParams, Params, RuleParams,
+                     ThresholdParams, World)
+from .state import INACTIVE, RESTING, Objects, Swarm
 
 # Columns of the per-step uniform draws.
 U_LEAVE, U_TYPE, U_NOISE, U_BOUNCE, U_PICK = range(5)
@@ -70,6 +72,7 @@ class Draws(NamedTuple):
     bounce: np.ndarray
     pick: np.ndarray
     supply: Optional[np.ndarray] = None   # (B, 2) appearances per trial and type (supply=rate), else None
+    change: Optional[Change] = None       # what the schedules change at the end of the step, else None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -139,7 +142,7 @@ class _Streams:
         # Children 0-2 are the same whatever the number spawned, so the fourth (supply=rate only)
         # and the fifth (algorithm=threshold only) leave the other streams, and every record of
         # the paper's model, as they were.
-        children = [np.random.SeedSequence(int(s)).spawn(5) for s in seeds]
+        children = [np.random.SeedSequence(int(s)).spawn(6) for s in seeds]
         self.init = [np.random.Generator(np.random.PCG64(c[0])) for c in children]
         # algorithm=threshold: the thresholds (docs/model.md sec. 6), from the fifth child.
         self.policy = [np.random.Generator(np.random.PCG64(c[4])) for c in children]
@@ -149,11 +152,15 @@ class _Streams:
         # supply=rate: the appearances of every step, (n_steps, B, 2), from the fourth stream.
         # Placement positions come from the ``respawn`` stream, which the rate supply does not
         # otherwise use.
+        # The rate of every step from supply.schedule (an unscheduled rate is one entry at 0):
+        # numpy's Poisson draws per element, so an array of equal rates draws what the rate does.
         self.supply = None
         if supply is not None:
             self.supply = np.stack([np.random.Generator(np.random.PCG64(c[3])).poisson(
-                np.multiply(m.supply_rate, m.cfg.timing.dt), size=(m.n_steps, 2)).astype(np.int32)
+                at_every_step(m.supply_schedule, m.n_steps) * m.cfg.timing.dt, size=(m.n_steps, 2)).astype(np.int32)
                 for c, m in zip(children, supply)], axis=1)
+        # swarm.schedule: which robots fail (docs/model.md sec. 7), from the sixth stream.
+        self.change = [np.random.Generator(np.random.PCG64(c[5])) for c in children]
         # Any block length gives the same numbers; cap it so a block stays a few tens of MB.
         self.block = max(1, min(block, _BLOCK_ELEMENTS // (9 * max(1, len(seeds) * n_robots))))
 
@@ -164,6 +171,51 @@ class _Streams:
         """
         raw = np.stack([g.random((k, N_DRAWS, self.n)) for g in self.step], axis=2)
         return raw.reshape(k, N_DRAWS, -1)
+
+
+def at_every_step(schedule, n_steps: int) -> np.ndarray:
+    """docs/model.md sec. 7: (n_steps, ...) a schedule's value at steps 1..n_steps; an entry made
+    at the end of step k holds from step k + 1 on."""
+    ks = [k for k, _ in schedule[1:]] + [n_steps]
+    return np.repeat(np.array([v for _, v in schedule], float), np.diff([0] + ks), axis=0)
+
+
+def roster(schedule, n_robots: int, rng) -> list[tuple[int, list, list]]:
+    """docs/model.md sec. 7: the robots of one trial that fail and join, [(step, fail, join)] after
+    the start (robots 0..n0-1 active at it). A decrease fails robots chosen at random among the
+    active ones (``rng.choice`` of the ascending active rows, without replacement); an increase
+    brings in the lowest never-active robots. A failed robot does not rejoin."""
+    n0 = schedule[0][1]
+    active, fresh = list(range(n0)), list(range(n0, n_robots))
+    out = []
+    for k, n in schedule[1:]:
+        fail, join = [], []
+        if n < len(active):
+            fail = sorted(rng.choice(np.array(active), len(active) - n, replace=False).tolist())
+            active = [i for i in active if i not in set(fail)]
+        elif n > len(active):
+            join, fresh = fresh[:n - len(active)], fresh[n - len(active):]
+            active = sorted(active + join)
+        out.append((k, fail, join))
+    return out
+
+
+def changes(models: Sequence[Model], streams: "_Streams") -> dict:
+    """step -> ``phases.Change``: the group's and P1's schedules of a batch, merged over its trials."""
+    N = models[0].n_robots
+    acc: dict = {}
+    for b, m in enumerate(models):
+        if m.swarm_schedule is not None:
+            for k, fail, join in roster(m.swarm_schedule, N, streams.change[b]):
+                e = acc.setdefault(k, ([], [], [], []))
+                e[0].extend(b * N + i for i in fail)
+                e[1].extend(b * N + i for i in join)
+        for k, p in (m.leave_schedule or ())[1:]:
+            e = acc.setdefault(k, ([], [], [], []))
+            e[2].extend(range(b * N, (b + 1) * N))
+            e[3].extend([p] * N)
+    rows = lambda x: np.array(x, np.int64)
+    return {k: Change(rows(f), rows(j), rows(r), np.array(p, float)) for k, (f, j, r, p) in acc.items()}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -319,6 +371,7 @@ def params(models: Sequence[Model]) -> Params:
                         per_item=per_trial(lambda n, dt: n.energy_per_item),
                         dt_resting=per_trial(lambda n, dt: dt * n.cost_resting), dt_out=per_trial(lambda n, dt: dt * n.cost_out)),
         threshold=_threshold_params(models, per_row) if m0.threshold else None,
+        changes=m0.swarm_schedule is not None,
     )
 
 
@@ -378,12 +431,16 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
         threshold = np.concatenate([rng.uniform(*m.cfg.algorithm.threshold.range, size=N)
                                     for rng, m in zip(streams.policy, models)])
     # No P1 under algorithm=threshold: the robots respond to the nest (docs/model.md sec. 6).
-    p1 = np.repeat([np.nan if m.threshold else float(m.cfg.algorithm.leave.p_initial) for m in models], N)
+    p1 = np.repeat([p1_initial(m) for m in models], N)
     if m0.modified:
         pobj = np.repeat(np.array([m.pobj_initial for m in models], float), N, axis=0)
     else:
         pobj = np.full((K, 2), np.nan)
     phase = zeros(dt=np.int8)
+    # swarm.schedule (docs/model.md sec. 7): robots n0.. of the pool are not active yet.
+    for b, m in enumerate(models):
+        if m.swarm_schedule is not None:
+            phase[b * N + m.swarm_schedule[0][1]:(b + 1) * N] = INACTIVE
     swarm = Swarm(
         n_trials=B, n_robots=N,
         xy=np.ascontiguousarray(pos.reshape(K, 2).T), h=np.ascontiguousarray(head.reshape(K, 2).T),
@@ -391,9 +448,16 @@ def init(models: Sequence[Model], streams: _Streams, arenas: Sequence[Arena]):
         carried=np.full(K, -1, np.int32), ignore=np.full(K, -1, np.int32), capability=cap.reshape(K, 2),
         p1=p1, n_succ=zeros(), n_fail=zeros(), pobj=pobj, n_succ_obj=zeros(2), n_fail_obj=zeros(2),
         threshold=threshold, trips=zeros(), successes=zeros(), failures=zeros(),
-        clear_until=np.where(phase == RESTING, np.inf, -np.inf), robot_clear_until=np.full(K, -np.inf),
+        clear_until=np.where(phase <= RESTING, np.inf, -np.inf), robot_clear_until=np.full(K, -np.inf),
     )
     return swarm, Objects(pos=opos, kind=kinds, on_floor=np.repeat(on_floor[None], B, axis=0))
+
+
+def p1_initial(m: Model) -> float:
+    """P1 at the start: algorithm.leave.p_initial, the leave schedule's first value, NaN under thresholds."""
+    if m.threshold:
+        return np.nan
+    return m.leave_schedule[0][1] if m.leave_schedule is not None else float(m.cfg.algorithm.leave.p_initial)
 
 
 def _check_finite(st: Swarm, objs: Objects, step: int, seeds: Sequence[int], m0: Model) -> None:
@@ -428,8 +492,8 @@ def _as_models(model, n: int) -> list[Model]:
     return models
 
 
-def _draws(streams: _Streams, noise, n_steps: int):
-    """The ``Draws`` of steps 1..n_steps, fetched in blocks."""
+def _draws(streams: _Streams, noise, n_steps: int, plan: dict):
+    """The ``Draws`` of steps 1..n_steps, fetched in blocks, with the step's ``Change`` of ``plan``."""
     step = 1
     while step <= n_steps:
         blk = min(streams.block, n_steps - step + 1)
@@ -438,13 +502,21 @@ def _draws(streams: _Streams, noise, n_steps: int):
         cos, sin = np.cos(ang), np.sin(ang)
         for k in range(blk):
             supply = None if streams.supply is None else streams.supply[step - 1]
-            yield step, Draws(u[k, U_LEAVE], u[k, U_TYPE], (cos[k], sin[k]), u[k, U_BOUNCE], u[k, U_PICK], supply)
+            yield step, Draws(u[k, U_LEAVE], u[k, U_TYPE], (cos[k], sin[k]), u[k, U_BOUNCE], u[k, U_PICK], supply,
+                              plan.get(step))
             step += 1
 
 
-def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: int) -> World:
+def objs_present(models: Sequence[Model], N: int) -> np.ndarray:
+    """(B, N) bool: the robots active at the start (docs/model.md sec. 7)."""
+    n0 = [N if m.swarm_schedule is None else m.swarm_schedule[0][1] for m in models]
+    return np.arange(N)[None, :] < np.array(n0)[:, None]
+
+
+def _world(models: Sequence[Model], par: Params, objs: Objects, arenas, streams: _Streams, N: int) -> World:
     """The objects' contact index, the robots' contact search, placement pools and the logs."""
     B, M = objs.on_floor.shape
+    m0 = models[0]
     margin = m0.cfg.swarm.object_radius + m0.cfg.robot.clearance
     # The index's cell is a little larger than the reach, so that a query also bounds how long
     # the robot stays clear of objects.
@@ -458,7 +530,7 @@ def _world(m0: Model, par: Params, objs: Objects, arenas, streams: _Streams, N: 
         robots=neighbours.robot_search(B, N, par.r_robot, par.step_len),
         pools=[_FloorPools(a, g, margin) for a, g in zip(arenas, streams.respawn)],
         log=log, delivered=np.zeros((B, 2), np.int64), trial=np.arange(B * N) // N, kind_flat=np.tile(objs.kind, B),
-        spent=np.zeros(B),
+        spent=np.zeros(B), present=np.count_nonzero(objs_present(models, N), axis=1).astype(np.int64),
     )
 
 
@@ -486,13 +558,14 @@ def run(model, seeds: Sequence[int], block: int = 128,
     streams = _Streams(seeds, m0.n_robots, block, models if m0.supply == "rate" else None)
     st, objs = init(models, streams, arenas)
     B, N = st.n_trials, st.n_robots
-    world = _world(m0, par, objs, arenas, streams, N)
+    world = _world(models, par, objs, arenas, streams, N)
     log = world.log
     n_steps, every = m0.n_steps, m0.record_every
     n_rec = n_steps // every + 1
     traj = {k: np.empty((n_rec, B * N), dt) for k, dt in
             (("x", float), ("y", float), ("phase", np.int8), ("carrying", np.int8),
-             ("p1", float), ("pobj1", float), ("pobj2", float)) + ((("threshold", float),) if m0.threshold else ())}
+             ("p1", float), ("pobj1", float), ("pobj2", float)) + ((("threshold", float),) if m0.threshold else ())
+            + ((("active", bool),) if par.changes else ())}
     nest = {k: np.empty((n_rec, B), dt) for k, dt in (("energy", float), ("robots_out", np.int64), ("on_floor", np.int64))}
     rec_steps = np.empty(n_rec, np.int64)
 
@@ -503,12 +576,15 @@ def run(model, seeds: Sequence[int], block: int = 128,
             traj[k][i] = v
         if m0.threshold:
             traj["threshold"][i] = st.threshold
+        if par.changes:
+            traj["active"][i] = st.phase != INACTIVE
         nest["energy"][i] = phases.nest_energy(par, world)
         nest["robots_out"][i] = st.robots_out()
         nest["on_floor"][i] = objs.on_floor.sum(axis=1)
 
     record(0, 0)
-    for step, u in _draws(streams, par.noise, n_steps):
+    plan = changes(models, streams)
+    for step, u in _draws(streams, par.noise, n_steps, plan):
         if progress is not None and step > 1 and (step - 1) % streams.block == 0:
             progress(step - 1)
         phases.step(par, st, world, step, u)
@@ -519,10 +595,10 @@ def run(model, seeds: Sequence[int], block: int = 128,
             observer(step, st.view(), objs)
     if progress is not None:
         progress(n_steps)
-    return _records(models, seeds, st, log, objs, traj, nest, rec_steps, world.delivered)
+    return _records(models, seeds, st, log, objs, traj, nest, rec_steps, world.delivered, plan)
 
 
-def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, nest, rec_steps, delivered) -> list[TrialRecord]:
+def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, nest, rec_steps, delivered, plan) -> list[TrialRecord]:
     """One TrialRecord per trial from the final state and the logs."""
     B, N = st.n_trials, st.n_robots
     n_rec = len(rec_steps)
@@ -533,10 +609,9 @@ def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, nest, rec_
     out = []
     for b, (seed, m) in enumerate(zip(seeds, models)):
         p_obj = m.pobj_initial if m.modified else (np.nan, np.nan)
-        p1_initial = np.nan if m.threshold else float(m.cfg.algorithm.leave.p_initial)
         robots = {
             "robot": np.arange(N), "capability_1": sw.capability[b, :, 0], "capability_2": sw.capability[b, :, 1],
-            "p1_initial": np.full(N, p1_initial), "p1_final": sw.p1[b].copy(),
+            "p1_initial": np.full(N, p1_initial(m)), "p1_final": sw.p1[b].copy(),
             "pobj1_initial": np.full(N, p_obj[0]), "pobj1_final": sw.pobj[b, :, 0].copy(),
             "pobj2_initial": np.full(N, p_obj[1]), "pobj2_final": sw.pobj[b, :, 1].copy(),
             "trips": sw.trips[b].copy(), "successes": sw.successes[b].copy(), "failures": sw.failures[b].copy(),
@@ -544,6 +619,8 @@ def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, nest, rec_
         if m.threshold:
             robots["threshold"] = traj3["threshold"][0, b].copy()
             robots["threshold_final"] = sw.threshold[b].copy()
+        if m.swarm_schedule is not None:
+            robots = _active_robots(robots, m, plan, b, N)
         tr = {"step": np.repeat(rec_steps, N)}
         tr.update({k: v[:, b, :].reshape(-1) for k, v in traj3.items()})
         tr["robot"] = np.tile(np.arange(N), n_rec)
@@ -552,3 +629,16 @@ def _records(models, seeds, st: Swarm, log: Log, objs: Objects, traj, nest, rec_
                                objects=objects[b], n_steps=m.n_steps,
                                delivered=(int(delivered[b, 0]), int(delivered[b, 1])), nest=ne))
     return out
+
+
+def _active_robots(robots: dict, m: Model, plan: dict, b: int, N: int) -> dict:
+    """docs/model.md sec. 7: the robots table of a trial under swarm.schedule: the robots that were
+    ever active, with ``joined_s`` and ``failed_s`` (NaN: active from the start, never failed)."""
+    dt = m.cfg.timing.dt
+    joined, failed = np.full(N, np.nan), np.full(N, np.nan)
+    for k in sorted(plan):
+        ch = plan[k]
+        joined[ch.join[ch.join // N == b] % N] = k * dt
+        failed[ch.fail[ch.fail // N == b] % N] = k * dt
+    ever = (np.arange(N) < m.swarm_schedule[0][1]) | ~np.isnan(joined)
+    return {**{c: v[ever] for c, v in robots.items()}, "joined_s": joined[ever], "failed_s": failed[ever]}

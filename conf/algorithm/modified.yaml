@@ -8,6 +8,7 @@ leave:
   p_max: 0.08
   delta: 0.0015
   rule: vdr         # learning rule of P1: vdr (Algorithm 1), constant, fixed, or package.module:function
+  schedule: null    # docs/model.md sec. 7 (rule=fixed only): [[t, p1], ...], P1 of every robot from time t on
 pickup:
   p_initial: 0.075  # one value for both types, or [type1, type2]
   p_min: 0.002

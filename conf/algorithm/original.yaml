@@ -8,3 +8,4 @@ leave:
   p_max: 0.08
   delta: 0.0003
   rule: vdr         # learning rule of P1: vdr (Algorithm 1), constant, fixed, or package.module:function
+  schedule: null    # docs/model.md sec. 7 (rule=fixed only): [[t, p1], ...], P1 of every robot from time t on
