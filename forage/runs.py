@@ -104,6 +104,14 @@ def _columns(table: str, cols: dict, per_run: dict) -> dict:
     return out
 
 
+def _phases(tr: dict) -> pa.Array:
+    """The phase names of the trajectory samples; under swarm.schedule (an ``active`` column) a
+    robot not part of the swarm (state.INACTIVE, -1) is ``inactive`` (docs/model.md sec. 7)."""
+    if "active" not in tr:
+        return _named(PHASES, tr["phase"])
+    return _named(PHASES + ("inactive",), tr["phase"] % (len(PHASES) + 1))
+
+
 def tables(cfg: ForageConfig, model: Model, rec: trial.TrialRecord, run_id: str, wall_s: float, prov: dict) -> dict:
     """The six store tables of one trial as column dicts (names and order of store.SCHEMAS)."""
     dt = cfg.timing.dt
@@ -112,8 +120,8 @@ def tables(cfg: ForageConfig, model: Model, rec: trial.TrialRecord, run_id: str,
     out = {
         "robots": _columns("robots", rec.robots, per_run),
         "events": _columns("events", dict(ev, seq=np.arange(len(ev["robot"])), t=ev["step"] * dt,
-                                          kind=_named(trial.EVENT_KINDS, ev["kind"])), per_run),
-        "trajectories": _columns("trajectories", dict(tr, t=tr["step"] * dt, phase=_named(PHASES, tr["phase"])), per_run),
+                                          kind=_named(trial.EVENT_KINDS + trial.CHANGE_KINDS, ev["kind"])), per_run),
+        "trajectories": _columns("trajectories", dict(tr, t=tr["step"] * dt, phase=_phases(tr)), per_run),
         "objects": _columns("objects", dict(ob, t=ob["step"] * dt, kind=_named(trial.OBJECT_EVENTS, ob["kind"])), per_run),
         "nest": _columns("nest", dict(ne, t=ne["step"] * dt), per_run),
     }

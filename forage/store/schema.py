@@ -62,7 +62,7 @@ SCHEMAS = {
         ("capability_1", _f), ("capability_2", _f), ("p1_initial", _f), ("p1_final", _f),
         ("pobj1_initial", _f), ("pobj1_final", _f), ("pobj2_initial", _f), ("pobj2_final", _f),
         ("trips", _i), ("successes", _i), ("failures", _i),
-        ("threshold", _f), ("threshold_final", _f),
+        ("threshold", _f), ("threshold_final", _f), ("joined_s", _f), ("failed_s", _f),
     ]),
     "events": pa.schema([
         ("run_id", _s), ("seed", _i), ("robot", _i), ("seq", _i), ("step", _i), ("t", _f),
@@ -71,7 +71,7 @@ SCHEMAS = {
     ]),
     "trajectories": pa.schema([
         ("run_id", _s), ("seed", _i), ("robot", _i), ("step", _i), ("t", _f), ("x", _f), ("y", _f),
-        ("phase", _s), ("carrying", _i), ("p1", _f), ("pobj1", _f), ("pobj2", _f), ("threshold", _f),
+        ("phase", _s), ("carrying", _i), ("p1", _f), ("pobj1", _f), ("pobj2", _f), ("threshold", _f), ("active", _b),
     ]),
     "objects": pa.schema([
         ("run_id", _s), ("seed", _i), ("object", _i), ("object_type", _i), ("step", _i), ("t", _f),
@@ -84,7 +84,11 @@ SCHEMAS = {
 # Columns of SCHEMAS (the last of their tables) that only some runs have: the response thresholds of
 # algorithm=threshold (initial, final; each event's and sample's). A batch's file has them iff its runs
 # supply them (a run of a batch where others do gets nulls); readers fill them with nulls elsewhere.
-OPTIONAL = {"robots": ("threshold", "threshold_final"), "events": ("threshold",), "trajectories": ("threshold",)}
+# Those of swarm.schedule (docs/model.md sec. 7): each robot's join and failure time (null: from the
+# start, never), and whether a sample's robot was part of the swarm; a file without them is a run
+# whose group never changed.
+OPTIONAL = {"robots": ("threshold", "threshold_final", "joined_s", "failed_s"), "events": ("threshold",),
+            "trajectories": ("threshold", "active")}
 # SCHEMAS holds the columns a caller of write_batch supplies (the OPTIONAL ones for some runs only);
 # write_batch appends to each runs row
 # the SHA-256 of each other table's file as written and the file's path, so a stored runs file has
