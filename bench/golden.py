@@ -5,7 +5,8 @@
 
 A refactor of the core must leave every record bit-identical (or name the deliberate change).
 The cases cover the three algorithms, both pick-up update modes, both arenas, per-type parameters,
-the dense and grid neighbour paths, a crowded batch and a single trial. Cases added later (and
+the dense and grid neighbour paths, a crowded batch and a single trial, the rate supply and the
+schedules. Cases added later (and
 the nest's records, added with the nest) are compared only against a set saved after them.
 """
 from __future__ import annotations
@@ -42,6 +43,15 @@ CASES = {
     "rate": (["+experiment=set1", "supply=rate", "supply.rate=0.2", "supply.initial=0", "timing.duration=90"], range(3)),
     "rate_set2": (["+experiment=set2", "supply=rate", "supply.rate=[0.05,0.6]", "supply.initial=[2,0]",
                    "timing.duration=90"], range(3)),
+    # The schedules (docs/model.md sec. 7), saved with the branch that added them.
+    "supply_schedule": (["+experiment=set2", "supply=rate", "supply.initial=0",
+                         "supply.schedule=[[0,0.25],[30,0.01],[60,[0.1,0.4]]]", "timing.duration=90"], range(3)),
+    "swarm_schedule": (["+experiment=set1", "swarm.robots=30", "swarm.schedule=[[0,15],[30,30],[60,5]]",
+                        "timing.duration=90"], range(3)),
+    "swarm_threshold": (["+experiment=set1", "algorithm=threshold", "algorithm.threshold.learn=true", "swarm.robots=25",
+                         "swarm.schedule=[[0,20],[30,6],[45,11]]", "timing.duration=60"], range(3)),
+    "leave_schedule": (["+experiment=set2", "algorithm.leave.rule=fixed",
+                        "algorithm.leave.schedule=[[0,0.01],[100,0.06],[200,0.02]]"], range(3)),
 }
 
 

@@ -250,3 +250,77 @@ def test_event_log_is_ordered_and_well_formed(tables, exp):
                 timeout = kinds == "timeout"
                 np.testing.assert_array_equal(otype[timeout], leave_type[timeout])
                 assert set(otype[kinds == "leave"]) <= {1, 2}
+
+
+# -- scheduled runs (docs/model.md sec. 7) ----------------------------------------------------------
+# A store of its own: the shared one (tests/conftest.py) holds no schedules.
+
+SCHEDULED = {
+    "set1-group": ("+experiment=set1", "swarm.robots=25", "swarm.schedule=[[0,15],[60,5],[120,15]]",
+                   "algorithm.leave.p_initial=0.06"),
+    "set2-group-trip": ("+experiment=set2", "supply=rate", "supply.schedule=[[0,0.3],[100,0.02],[200,[0.1,0.4]]]",
+                        "algorithm.pickup.update=trip", "swarm.robots=20", "swarm.schedule=[[0,12],[90,20],[180,6]]"),
+    "set2-fixed-schedule": ("+experiment=set2", "algorithm.leave.rule=fixed",
+                            "algorithm.leave.schedule=[[0,0.01],[100,0.06],[200,0.0]]"),
+}
+# A robot's life under a group schedule: it may join first (J), and it may fail (X) at any point of a trip.
+LIFE = re.compile(r"J?(LF*[ST]A)*(LF*[ST]?)?X?")
+
+
+@pytest.fixture(scope="module")
+def scheduled(tmp_path_factory):
+    from forage import runs
+    from conftest import compose_config
+    root = tmp_path_factory.mktemp("scheduled")
+    cfgs = []
+    for name, overrides in SCHEDULED.items():
+        for s in (0, 1):
+            cfg = compose_config(*overrides, f"seed={s}", f"store.root={root}")
+            cfg.experiment = name
+            cfgs.append(cfg)
+    assert all(o.status == "done" for o in runs.execute(cfgs))
+    return _Tables(type("Shared", (), {"root": root, "require": lambda self, *names: None})())
+
+
+@pytest.mark.parametrize("exp", ["set1-group", "set2-group-trip"])
+def test_replay_reproduces_stored_values_under_a_group_schedule(scheduled, exp):
+    """Robots that fail stop learning, robots that join start from the initial values: the replay
+    of each robot's own events gives its stored values; never-active robots have no row."""
+    runs, events, robots = scheduled[exp]
+    checked = 0
+    for _, run in runs.iterrows():
+        cfg = json.loads(run["config"])
+        ev_run = events[events.run_id == run["run_id"]]
+        rb = robots[robots.run_id == run["run_id"]].set_index("robot")
+        assert set(rb.index) == set(ev_run.robot) | set(range(cfg["swarm"]["schedule"][0][1]))
+        for r in rb.index:
+            ev = ev_run[ev_run.robot == r]
+            life = "".join({"join": "J", "fail": "X", **CODE}[k] for k in ev.kind)
+            assert LIFE.fullmatch(life), f"robot {r}: impossible event order {life}"
+            p1, pobj1, pobj2 = replay(ev, cfg, _mode(cfg))
+            np.testing.assert_array_equal(ev["p1"].to_numpy(), p1, err_msg=f"P1 of robot {r}")
+            assert rb.loc[r, "p1_final"] == (p1[-1] if len(p1) else cfg["algorithm"]["leave"]["p_initial"])
+            if pobj1 is not None:
+                np.testing.assert_array_equal(ev["pobj1"].to_numpy(), pobj1)
+                np.testing.assert_array_equal(ev["pobj2"].to_numpy(), pobj2)
+            joined = ev.kind.eq("join").any()
+            assert np.isnan(rb.loc[r, "joined_s"]) != joined
+            assert np.isnan(rb.loc[r, "failed_s"]) != ev.kind.eq("fail").any()
+            checked += len(ev)
+    assert checked > 0 and events.kind.eq("fail").any() and events.kind.eq("join").any()
+
+
+def test_a_scheduled_fixed_p1_replays_as_the_schedule(scheduled):
+    """Under ``algorithm.leave.schedule`` every event carries the P1 of the schedule's entry in force
+    at its step (made at the end of step ceil(t / dt): events of that step still see the old one)."""
+    runs, events, robots = scheduled["set2-fixed-schedule"]
+    for _, run in runs.iterrows():
+        cfg = json.loads(run["config"])
+        sched = cfg["algorithm"]["leave"]["schedule"]
+        ev = events[events.run_id == run["run_id"]]
+        k = np.array([round(t / run["dt"]) for t, _ in sched])
+        entry = np.searchsorted(k, ev.step.to_numpy(), side="left") - 1
+        entry[ev.step.to_numpy() == 0] = 0
+        np.testing.assert_array_equal(ev.p1.to_numpy(), np.array([p for _, p in sched])[np.maximum(entry, 0)])
+        assert (robots[robots.run_id == run["run_id"]].p1_initial == sched[0][1]).all()
+        assert not (ev.kind.eq("leave") & (ev.step > 2000)).any()     # P1 = 0 from 200 s on
