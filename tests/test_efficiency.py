@@ -322,3 +322,67 @@ def test_read_dry_is_dry_risk_of_the_stores_nest_table(small_store, tmp_path):
         f.unlink()
     with pytest.raises(MissingData, match="nest"):
         efficiency.read_dry(broken, "set2", ids, [60.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Robots that fail and join (swarm.schedule, docs/model.md sec. 7), and windows.
+
+FAILS = _events([
+    ("f", 0, 10, "leave", 0), ("f", 0, 20, "fail", 0),                        # fails searching: 10 out
+    ("f", 1, 5, "leave", 0), ("f", 1, 8, "pickup_success", 1), ("f", 1, 12, "fail", 1),   # returning: 3 + 4
+    ("f", 2, 3, "leave", 0), ("f", 2, 6, "timeout", 0), ("f", 2, 9, "arrive", 0), ("f", 2, 30, "fail", 0),  # resting
+    ("f", 3, 40, "join", 0), ("f", 3, 50, "leave", 0), ("f", 3, 60, "pickup_success", 2), ("f", 3, 70, "arrive", 2),
+])
+
+
+def test_a_failure_cuts_the_trip_open_at_it():
+    got = efficiency.from_events(FAILS, pd.Series({"f": 100}), pd.Series({"f": 1.0})).iloc[0]
+    assert got["robot_seconds_searching"] == 10 + 3 + 3 + 10 and got["robot_seconds_returning"] == 4 + 3 + 10
+    assert got["delivered"] == 1
+    early = efficiency.from_events(FAILS, pd.Series({"f": 100}), pd.Series({"f": 1.0}), until=[11.0]).iloc[0]
+    assert early["robot_seconds_searching"] == 1 + 3 + 3 and early["robot_seconds_returning"] == 3 + 3
+    # A robot with an event after its failure breaks the order.
+    with pytest.raises(ValueError, match="robot 0"):
+        efficiency.from_events(_events([("f", 0, 10, "leave", 0), ("f", 0, 20, "fail", 0), ("f", 0, 30, "arrive", 0)]),
+                               pd.Series({"f": 100}), pd.Series({"f": 1.0}))
+
+
+def test_robot_seconds_out_are_the_active_robots_out_in_a_scheduled_run(compose):
+    """Against the nest table sampled every step: the robot-seconds out up to T are the robots
+    out at the end of steps 0..T-1 times dt (a robot leaving at step a and arriving, or failing, at
+    b is out at the end of steps a..b-1; a failed robot is out no longer, a joined one rests)."""
+    cfg = compose("+experiment=set1", "swarm.robots=30", "swarm.schedule=[[0,20],[20,4],[40,14]]",
+                  "algorithm.leave.p_initial=0.08", "timing.duration=60", "record.every=0.1")
+    model = Model.from_config(cfg)
+    for rec in trial.run(model, [0, 1]):
+        ev = pd.DataFrame(rec.events).assign(run_id="r", seq=lambda d: np.arange(len(d)),
+                                             kind=lambda d: np.asarray(trial.EVENT_KINDS + trial.CHANGE_KINDS)[d["kind"]])
+        assert (ev["kind"] == "fail").any() and (ev["kind"] == "join").any()
+        got = efficiency.from_events(ev, pd.Series({"r": rec.n_steps}), pd.Series({"r": 0.1}), until=[10.0, 25.0, 60.0])
+        out = np.cumsum(rec.nest["robots_out"])          # sample s: the end of step s
+        for row in got.itertuples():
+            assert row.robot_seconds_out == pytest.approx(out[round(row.t / 0.1) - 1] * 0.1, abs=1e-9)
+
+
+def test_windows_are_the_differences_of_the_read_outs():
+    e = efficiency.edges(10.0, every=4.0)
+    assert e == [0.0, 4.0, 8.0, 10.0]
+    got = efficiency.windows(efficiency.from_events(LOG, N_STEPS, DT, until=e))
+    assert list(got.columns) == efficiency.WINDOW_COLUMNS
+    a = got[got.run_id == "a"]
+    assert a[["start", "end"]].values.tolist() == [[0.0, 4.0], [4.0, 8.0], [8.0, 10.0]]
+    # Windows up to the last edge (10 s) add up to the read-out there (run c ends at 1 s: one window).
+    full = efficiency.from_events(LOG, N_STEPS, DT, until=[10.0]).set_index("run_id")
+    assert got[got.run_id == "c"][["start", "end"]].values.tolist() == [[0.0, 1.0]]
+    for run, w in got.groupby("run_id"):
+        assert w["delivered"].sum() == full.loc[run, "delivered"]
+        assert w["robot_seconds_out"].sum() == pytest.approx(full.loc[run, "robot_seconds_out"])
+    # Run a's first delivery arrives at step 30 (3 s), its second at step 60 (6 s).
+    assert a["delivered"].tolist() == [1, 1, 0]
+    assert got[got.run_id == "c"]["efficiency"].isna().all()
+    cfg = {"supply": {"schedule": [[0.0, 0.2], [600.0, 0.01]]}, "swarm": {"schedule": [[0.0, 15], [900.0, 40]]},
+           "algorithm": {"leave": {}}}
+    assert efficiency.edges(1800.0, config=cfg) == [0.0, 600.0, 900.0, 1800.0]
+    assert efficiency.edges(1800.0, every=600.0, config=cfg) == [0.0, 600.0, 900.0, 1200.0, 1800.0]
+    with pytest.raises(ValueError, match="every"):
+        efficiency.edges(10.0)

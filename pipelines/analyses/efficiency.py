@@ -11,6 +11,11 @@ s2. Per robot, in ``seq`` order, ``leave``, end of search, ``arrive`` follow eac
 order, and steps never decrease; anything else raises ``ValueError`` naming the run, the robot,
 the kind and the seq.
 
+**Robots that fail and join** (``swarm.schedule``, docs/model.md sec. 7). Only robots part of the
+swarm count. A robot that joins starts resting (its ``join`` event opens nothing); a robot that
+``fail``s ends there: a trip open at its failure is cut at the failure's step (a search ends and its
+return takes no time; a return ends), and the robot has no event after it.
+
 **Read-outs.** At a read-out time t (seconds), everything is counted up to and including step
 T = round(t / dt), t capped at the run's duration n_steps dt; the ``t`` column is T dt. A trip
 still open at T is cut at T: per trip, searching = min(s1, T) - min(s0, T) and returning =
@@ -32,6 +37,10 @@ E (``ENERGY_PER_ITEM``) follows the energy convention of the ARGoS foraging exam
 (argos3-examples, ``experiments/foraging.argos``): a gain of 1000 per item and a cost of 1 per
 walking robot per control step at 10 steps per second, i.e. 100 robot-seconds outside per item;
 forage's control step is the same 0.1 s. net_energy > 0: the items repaid the time spent out.
+
+**Windows** (``windows``, ``edges``). The same quantities per time window [a, b) of a run: the
+differences of the read-outs at the window's edges, e.g. every 60 s, or the phases of a schedule
+(``edges(..., config=...)``): the one way every study reads how the swarm responds to a change.
 
 **The nest's risk of running dry** (``dry_risk``, ``read_dry``). Every run also records the
 nest's energy E (docs/model.md sec. 6; store table ``nest``) at every trajectory sample
@@ -65,10 +74,13 @@ COLUMNS = ["run_id", "t", "delivered", "robot_seconds_out", "robot_seconds_searc
 RUN_COLUMNS = ["experiment", "seed", "n_robots", "config"]   # added by ``read``, after COLUMNS
 # The stage of a trip each event kind opens: 0 searching, 1 returning, 2 resting in the nest.
 STAGE = {"leave": 0, "pickup_success": 1, "timeout": 1, "arrive": 2}
+FAIL = "fail"    # swarm.schedule: closes the trip open at it (module docstring)
 EVENT_COLUMNS = ["run_id", "robot", "seq", "step", "kind", "object_type"]
 RUNS_COLUMNS = ["run_id", "seed", "config", "n_steps", "dt", "n_robots", "delivered_1", "delivered_2"]
 DRY_COLUMNS = ["run_id", "until", "nest_energy", "dry_fraction", "first_dry_s", "sample_s"]
 NEST_COLUMNS = ["run_id", "t", "energy"]
+WINDOW_COLUMNS = ["run_id", "start", "end", "delivered", "robot_seconds_out", "robot_seconds_searching",
+                  "robot_seconds_returning", "efficiency", "net_energy", "energy_per_item"]
 
 
 def from_events(events: pd.DataFrame, n_steps: pd.Series, dt: pd.Series,
@@ -110,6 +122,8 @@ def from_events(events: pd.DataFrame, n_steps: pd.Series, dt: pd.Series,
     keep = stage_of[kinds] >= 0
     ev = events[keep]
     stage = stage_of[kinds[keep]]
+    if FAIL in names:
+        ev, stage = _close_at_failures(ev, stage, events[kinds == names.get_loc(FAIL)])
     ids, id_names = pd.factorize(ev["run_id"])
     if (runs.get_indexer(id_names) < 0).any():
         raise ValueError(f"events of run(s) not in n_steps: {sorted(id_names[runs.get_indexer(id_names) < 0])[:5]}")
@@ -141,6 +155,63 @@ def from_events(events: pd.DataFrame, n_steps: pd.Series, dt: pd.Series,
         "efficiency": eff, "net_energy": energy_per_item * delivered - out,
         "energy_per_item": float(energy_per_item),
     }, columns=COLUMNS)
+
+
+def _close_at_failures(ev: pd.DataFrame, stage: np.ndarray, fails: pd.DataFrame):
+    """The trip events with, for each ``fail`` of a robot out, the events that end its trip at the
+    failure's step: a searching robot's end of search and arrival, a returning robot's arrival (a
+    failed robot has no later event, so its trip events so far say where it is)."""
+    so_far = ev.groupby(["run_id", "robot"]).size()
+    at = so_far.reindex(pd.MultiIndex.from_frame(fails[["run_id", "robot"]])).fillna(0).to_numpy(np.int64) % 3
+    rows, stages = [ev], [stage]                        # at: 0 resting, 1 searching, 2 returning
+    for k, needs in ((1, at == 1), (2, at >= 1)):       # an end of search before the arrival
+        rows.append(fails[needs].assign(object_type=0)[list(ev.columns)])
+        stages.append(np.full(int(needs.sum()), k, np.int64))
+    return pd.concat(rows, ignore_index=True), np.concatenate(stages)
+
+
+def windows(readouts: pd.DataFrame) -> pd.DataFrame:
+    """Per run and window: the differences of ``from_events`` / ``read`` read-outs at its edges.
+
+    Args:
+        readouts: a frame of ``from_events`` or ``read`` with ``until`` = the windows' edges (``edges``),
+            ascending, the first 0.
+    Returns:
+        ``WINDOW_COLUMNS``: one row per run and window [start, end) (read-out times; a window past a
+        run's end is left out), ``delivered`` and the robot-seconds within it, ``efficiency`` and
+        ``net_energy`` of the window (NaN efficiency without robot-seconds out).
+    """
+    d = readouts.copy()
+    d["_order"] = np.arange(len(d))
+    d = d.sort_values(["run_id", "t", "_order"], kind="stable").drop_duplicates(["run_id", "t"])
+    by = d.groupby("run_id", sort=False)
+    out = pd.DataFrame({"run_id": d["run_id"], "start": by["t"].shift(), "end": d["t"]})
+    for c in ("delivered", "robot_seconds_out", "robot_seconds_searching", "robot_seconds_returning"):
+        out[c] = by[c].diff()
+    out = out[out["start"].notna()].copy()
+    out["delivered"] = out["delivered"].astype(np.int64)
+    e = d.loc[out.index, "energy_per_item"].to_numpy(float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out["efficiency"] = np.where(out["robot_seconds_out"] > 0, out["delivered"] / out["robot_seconds_out"], np.nan)
+    out["net_energy"] = e * out["delivered"] - out["robot_seconds_out"]
+    out["energy_per_item"] = e
+    return out[WINDOW_COLUMNS].reset_index(drop=True)
+
+
+def edges(duration: float, every: Optional[float] = None, config: Optional[dict] = None) -> list[float]:
+    """The edges of the windows of ``windows``: 0, every, 2 every, ... up to ``duration``, or (``config``,
+    a run's stored config) the times of its schedules' entries (docs/model.md sec. 7), or both."""
+    if every is None and config is None:
+        raise ValueError("edges: give every (seconds) or config (the phases of its schedules)")
+    if every is not None and not every > 0:
+        raise ValueError(f"edges: every must be > 0, got {every}")
+    times = {0.0, float(duration)}
+    if every is not None:
+        times.update(float(t) for t in np.arange(0.0, duration, every))
+    if config is not None:
+        for part in (config.get("supply") or {}, config.get("swarm") or {}, config["algorithm"]["leave"]):
+            times.update(float(t) for t, _ in part.get("schedule") or ())
+    return sorted(t for t in times if t <= duration)
 
 
 def _check_trips(ev: pd.DataFrame, run: np.ndarray, stage: np.ndarray, step: np.ndarray) -> None:
@@ -234,7 +305,7 @@ def read(root, experiment: str, run_ids: Optional[Sequence[str]] = None,
         part = runs.iloc[i:i + chunk]
         try:
             events = store.read(root, "events", filters=only + [("run_id", "in", list(part.index)),
-                                                                ("kind", "in", list(STAGE))],
+                                                                ("kind", "in", list(STAGE) + [FAIL])],
                                 columns=EVENT_COLUMNS, strict=True)
         except store.StoreError as e:
             raise MissingData(f"experiment '{experiment}' in {root}: {e}") from e
