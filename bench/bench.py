@@ -67,6 +67,8 @@ SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
 # Set I under response thresholds on the nest's energy (docs/model.md sec. 6), the step response
 # with learnt thresholds: the threshold algorithm's every per-step cost.
 THRESHOLD = ("+experiment=set1", "algorithm=threshold", "algorithm.threshold.learn=true")
+RATE = ("+experiment=set2", "supply=rate", "supply.rate=0.3")
+SCHEDULED = ("supply.schedule=[[0,0.3],[100,0.05],[200,0.3]]", "swarm.schedule=[[0,10],[100,15],[200,6]]")
 MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
 CONTACT_RADIUS = 0.08   # 2 robot radii + clearance (docs/model.md)
 
@@ -443,6 +445,9 @@ def throughput_cases(q: float = 1.0) -> dict:
         "n15_b1000": (15, 1000, _overrides(15, 60.0 * q)),
         "set1_b20": (15, 20, ["+experiment=set1", f"timing.duration={180.0 * q}"]),
         "threshold_b20": (15, 20, [*THRESHOLD, f"timing.duration={180.0 * q}"]),
+        # supply=rate, then the same with supply and group schedules (docs/model.md sec. 7)
+        "rate_b20": (15, 20, [*RATE, f"timing.duration={300.0 * q}"]),
+        "scheduled_b20": (15, 20, [*RATE[:2], *SCHEDULED, f"timing.duration={300.0 * q}"]),
         "n1000": (1000, 1, _overrides(1000, 100.0 * q)),
         "n10000": (10000, 1, _overrides(10000, 40.0 * q)),
     }

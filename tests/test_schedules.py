@@ -374,3 +374,27 @@ def test_schedules_run_from_the_command_line(tmp_path, name):
     assert (events["kind"] == "join").sum() == 50
     tr = store.read(root, "trajectories", strict=True)
     assert ((tr["phase"] == "inactive") == ~tr["active"]).all() and (~tr["active"]).any()
+
+
+# -- docs/queries.md: deliveries per minute under a schedule ----------------------------------------
+
+def test_the_recipe_gives_deliveries_per_window_with_the_changes(tmp_path, repo):
+    import re
+
+    from forage import runs
+    root = tmp_path / "store"
+    cfgs = [compose_config("+experiment=set1", "supply=rate", "supply.initial=0", "supply.schedule=[[0,0.25],[40,0.01],[80,0.25]]",
+                           "swarm.schedule=[[0,15],[60,40]]", "swarm.robots=40", "timing.duration=120", f"seed={s}",
+                           f"store.root={root}") for s in (0, 1)]
+    assert all(o.status == "done" for o in runs.execute(cfgs))
+    text = (repo / "docs" / "queries.md").read_text()
+    (block,) = re.findall(r"```python\n(.*?)```", text.split("## Deliveries per minute", 1)[1], re.S)
+    ns: dict = {}
+    exec(compile(block.replace('"outputs/store"', repr(str(root))), "docs/queries.md", "exec"), ns)
+    d = ns["deliveries"]
+    assert ns["changes"] == [40.0, 60.0, 80.0]
+    assert list(d.index) == [0.0, 40.0, 60.0, 80.0] and d["change"].tolist() == [False, True, True, True]
+    # The windows add up to the runs' deliveries.
+    total = store.read(root, "runs")[["delivered_1", "delivered_2"]].sum(axis=1).mean()
+    widths = np.diff(list(d.index) + [120.0])
+    assert (d["per_minute"] * widths / 60.0).sum() == pytest.approx(total)

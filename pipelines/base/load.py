@@ -110,9 +110,10 @@ class Experiment:
         ev = self.events[self.events["step"] <= n]
         tr = self.trajectories[self.trajectories["step"] <= n]
         at = tr[tr["step"] == n].set_index(["run_id", "robot"])
-        if len(at) != len(self.robots):
-            raise MissingData(f"experiment {self.name}: {len(self.robots) - len(at)} robot(s) have no sample at t = {t:g} s")
         key = pd.MultiIndex.from_frame(self.robots[["run_id", "robot"]])
+        # The robots table's robots (under swarm.schedule only those ever active, docs/model.md sec. 7).
+        if not key.isin(at.index).all():
+            raise MissingData(f"experiment {self.name}: {int((~key.isin(at.index)).sum())} robot(s) have no sample at t = {t:g} s")
         robots = self.robots.copy()
         for q in ("p1", "pobj1", "pobj2"):
             robots[f"{q}_final"] = at[q].reindex(key).to_numpy()
