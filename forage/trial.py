@@ -159,10 +159,13 @@ class _Streams:
             self.supply = np.stack([np.random.Generator(np.random.PCG64(c[3])).poisson(
                 at_every_step(m.supply_schedule, m.n_steps) * m.cfg.timing.dt, size=(m.n_steps, 2)).astype(np.int32)
                 for c, m in zip(children, supply)], axis=1)
-        # swarm.schedule: which robots fail (docs/model.md sec. 7), from the sixth stream.
-        self.change = [np.random.Generator(np.random.PCG64(c[5])) for c in children]
+        self.children = children
         # Any block length gives the same numbers; cap it so a block stays a few tens of MB.
         self.block = max(1, min(block, _BLOCK_ELEMENTS // (9 * max(1, len(seeds) * n_robots))))
+
+    def change(self, b: int) -> np.random.Generator:
+        """swarm.schedule: trial b's generator of the robots that fail (docs/model.md sec. 7), the sixth stream."""
+        return np.random.Generator(np.random.PCG64(self.children[b][5]))
 
     def block_draws(self, k: int) -> np.ndarray:
         """(k, N_DRAWS, B*N) uniforms in [0, 1) for the next k steps.
@@ -206,7 +209,7 @@ def changes(models: Sequence[Model], streams: "_Streams") -> dict:
     acc: dict = {}
     for b, m in enumerate(models):
         if m.swarm_schedule is not None:
-            for k, fail, join in roster(m.swarm_schedule, N, streams.change[b]):
+            for k, fail, join in roster(m.swarm_schedule, N, streams.change(b)):
                 e = acc.setdefault(k, ([], [], [], []))
                 e[0].extend(b * N + i for i in fail)
                 e[1].extend(b * N + i for i in join)

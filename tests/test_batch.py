@@ -47,7 +47,7 @@ def assert_same_record(a: trial.TrialRecord, b: trial.TrialRecord, what: str) ->
 def assert_eventful(recs) -> None:
     """The records contain every kind of event, so an equality is not vacuous."""
     kinds = set(np.concatenate([r.events["kind"] for r in recs]).tolist())
-    assert kinds == set(range(len(trial.EVENT_KINDS))), f"event kinds seen: {kinds}"
+    assert kinds >= set(range(len(trial.EVENT_KINDS))), f"event kinds seen: {kinds}"   # fail, join: schedules
     assert sum(sum(r.delivered) for r in recs) > 0
 
 
@@ -333,6 +333,24 @@ REFERENCE_CASES = dict(ALGORITHMS, **{
                                             "algorithm.threshold.range=[1.0,3.0]", "algorithm.threshold.bounds=[0.5,3.5]",
                                             "algorithm.threshold.steepness=4", "nest.cost_out=0.05") + SHORT,
 })
+SCHEDULE_CASES = {  # the rate supply (docs/model.md sec. 1) and the schedules (sec. 7)
+    "rate": ("+experiment=set1", "supply=rate", "supply.rate=0.3", "supply.initial=3") + SHORT,
+    "rate-set2": ("+experiment=set2", "supply=rate", "supply.rate=[0.1,0.5]", "supply.initial=[0,4]") + SHORT,
+    "supply-schedule": ("+experiment=set2", "supply=rate", "supply.initial=2",
+                        "supply.schedule=[[0,0.5],[10,0.02],[25,[0.3,1.0]]]") + SHORT,
+    "swarm-schedule": ("+experiment=set1", "swarm.robots=25", "swarm.schedule=[[0,10],[8,20],[20,4],[30,9]]",
+                       "algorithm.leave.p_initial=0.08") + SHORT,
+    "swarm-rate-trip": ("+experiment=set2", "supply=rate", "supply.rate=0.4", "swarm.robots=20", "algorithm.pickup.update=trip",
+                        "swarm.schedule=[[0,12],[15,6],[25,14]]", "algorithm.leave.p_initial=0.08") + SHORT,
+    "threshold-swarm": THRESHOLD + ("algorithm.threshold.learn=true", "swarm.robots=20", "nest.cost_resting=0.05",
+                                    "swarm.schedule=[[0,8],[12,20],[24,3]]") + SHORT,
+    "leave-schedule": ("+experiment=set2", "algorithm.leave.rule=fixed",
+                       "algorithm.leave.schedule=[[0,0.01],[12.05,0.08],[30,0.0]]") + SHORT,
+    "all-three": ("+experiment=set1", "supply=rate", "supply.schedule=[[0,0.2],[20,1.0]]", "swarm.robots=18",
+                  "swarm.schedule=[[0,15],[10,5],[30,8]]", "algorithm.leave.rule=fixed",
+                  "algorithm.leave.schedule=[[0,0.08],[25,0.02]]") + SHORT,
+}
+REFERENCE_CASES.update(SCHEDULE_CASES)
 LEARNING = {"threshold-learn", "threshold-sigmoid-learn"}
 
 
@@ -349,6 +367,8 @@ def test_the_vectorised_batch_equals_the_per_robot_reference(compose, reference,
     assert_eventful(fast)
     if name in LEARNING:
         assert any(not np.array_equal(r.robots["threshold"], r.robots["threshold_final"]) for r in fast)
+    if model.swarm_schedule is not None:
+        assert {trial.FAIL, trial.JOIN} & set(np.concatenate([r.events["kind"] for r in fast]).tolist())
     for rec in fast:
         ref = reference.run_trial(model, rec.seed)
         assert (rec.delivered, rec.n_steps) == (ref.delivered, ref.n_steps)
@@ -374,46 +394,3 @@ def test_the_reference_response_probability_is_the_cores_in_floating_point(refer
         core = policies.response_probability(s[:, None], theta[None, :], np.full((s.size, theta.size), n))
         ref = np.array([[reference._response_probability(float(a), float(b), n) for b in theta] for a in s])
         np.testing.assert_array_equal(ref, core, err_msg=f"steepness {n}")
-
-
-# The rate supply (docs/model.md sec. 1) and the schedules (sec. 7) against the reference: the
-# supply's rate per step, robots that fail (their objects back to the supply) and join, P1 set.
-SCHEDULE_CASES = {
-    "rate": ("+experiment=set1", "supply=rate", "supply.rate=0.3", "supply.initial=3") + SHORT,
-    "rate-set2": ("+experiment=set2", "supply=rate", "supply.rate=[0.1,0.5]", "supply.initial=[0,4]") + SHORT,
-    "supply-schedule": ("+experiment=set2", "supply=rate", "supply.initial=2",
-                        "supply.schedule=[[0,0.5],[10,0.02],[25,[0.3,1.0]]]") + SHORT,
-    "swarm-schedule": ("+experiment=set1", "swarm.robots=25", "swarm.schedule=[[0,10],[8,20],[20,4],[30,9]]",
-                       "algorithm.leave.p_initial=0.08") + SHORT,
-    "swarm-rate-trip": ("+experiment=set2", "supply=rate", "supply.rate=0.4", "swarm.robots=20", "algorithm.pickup.update=trip",
-                        "swarm.schedule=[[0,12],[15,6],[25,14]]", "algorithm.leave.p_initial=0.08") + SHORT,
-    "threshold-swarm": THRESHOLD + ("algorithm.threshold.learn=true", "swarm.robots=20", "nest.cost_resting=0.05",
-                                    "swarm.schedule=[[0,8],[12,20],[24,3]]") + SHORT,
-    "leave-schedule": ("+experiment=set2", "algorithm.leave.rule=fixed",
-                       "algorithm.leave.schedule=[[0,0.01],[12.05,0.08],[30,0.0]]") + SHORT,
-    "all-three": ("+experiment=set1", "supply=rate", "supply.schedule=[[0,0.2],[20,1.0]]", "swarm.robots=18",
-                  "swarm.schedule=[[0,15],[10,5],[30,8]]", "algorithm.leave.rule=fixed",
-                  "algorithm.leave.schedule=[[0,0.08],[25,0.02]]") + SHORT,
-}
-
-
-@pytest.mark.parametrize("name", SCHEDULE_CASES)
-def test_scheduled_runs_equal_the_per_robot_reference(compose, reference, name):
-    """As ``test_the_vectorised_batch_equals_the_per_robot_reference``, for the rate supply and the
-    schedules: every table value for value, two trials in one batch."""
-    model = Model.from_config(compose(*SCHEDULE_CASES[name]))
-    fast = trial.run(model, [3, 4])
-    kinds = set(np.concatenate([r.events["kind"] for r in fast]).tolist())
-    assert set(range(len(trial.EVENT_KINDS))) <= kinds and sum(sum(r.delivered) for r in fast) > 0
-    if model.swarm_schedule is not None:
-        assert {trial.FAIL, trial.JOIN} & kinds
-    for rec in fast:
-        ref = reference.run_trial(model, rec.seed)
-        assert (rec.delivered, rec.n_steps) == (ref.delivered, ref.n_steps)
-        for table in ("robots", "events", "trajectories", "objects", "nest"):
-            a, b = getattr(rec, table), getattr(ref, table)
-            assert list(a) == list(b), f"{name}: {table} columns"
-            for col in a:
-                x, y = np.asarray(a[col]), np.asarray(b[col]).astype(np.asarray(a[col]).dtype)
-                assert x.shape == y.shape, f"{name} seed {rec.seed}: {table}.{col} length"
-                assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{name} seed {rec.seed}: {table}.{col}"
