@@ -139,9 +139,9 @@ class _Streams:
     """Per-trial generators; step draws come in blocks of ``block`` steps."""
 
     def __init__(self, seeds: Sequence[int], n_robots: int, block: int, supply: Optional[Sequence[Model]] = None):
-        # Children 0-2 are the same whatever the number spawned, so the fourth (supply=rate only)
-        # and the fifth (algorithm=threshold only) leave the other streams, and every record of
-        # the paper's model, as they were.
+        # Children 0-2 are the same whatever the number spawned, so the fourth (supply=rate only),
+        # the fifth (algorithm=threshold only) and the sixth (swarm.schedule only) leave the other
+        # streams, and every record of the paper's model, as they were.
         children = [np.random.SeedSequence(int(s)).spawn(6) for s in seeds]
         self.init = [np.random.Generator(np.random.PCG64(c[0])) for c in children]
         # algorithm=threshold: the thresholds (docs/model.md sec. 6), from the fifth child.
@@ -510,7 +510,7 @@ def _draws(streams: _Streams, noise, n_steps: int, plan: dict):
             step += 1
 
 
-def objs_present(models: Sequence[Model], N: int) -> np.ndarray:
+def active_at_start(models: Sequence[Model], N: int) -> np.ndarray:
     """(B, N) bool: the robots active at the start (docs/model.md sec. 7)."""
     n0 = [N if m.swarm_schedule is None else m.swarm_schedule[0][1] for m in models]
     return np.arange(N)[None, :] < np.array(n0)[:, None]
@@ -533,7 +533,7 @@ def _world(models: Sequence[Model], par: Params, objs: Objects, arenas, streams:
         robots=neighbours.robot_search(B, N, par.r_robot, par.step_len),
         pools=[_FloorPools(a, g, margin) for a, g in zip(arenas, streams.respawn)],
         log=log, delivered=np.zeros((B, 2), np.int64), trial=np.arange(B * N) // N, kind_flat=np.tile(objs.kind, B),
-        spent=np.zeros(B), present=np.count_nonzero(objs_present(models, N), axis=1).astype(np.int64),
+        spent=np.zeros(B), present=np.count_nonzero(active_at_start(models, N), axis=1).astype(np.int64),
     )
 
 
