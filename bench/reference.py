@@ -205,8 +205,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     events = {k: [] for k in ("robot", "step", "kind", "object_type", "object", "p1", "pobj1", "pobj2", "x", "y") + extra}
     objects = {k: [] for k in ("object", "object_type", "step", "x", "y", "kind")}
     changing = cfg.swarm.schedule is not None
-    traj = {k: [] for k in ("step", "x", "y", "phase", "carrying", "p1", "pobj1", "pobj2") + extra
-            + (("active",) if changing else ()) + ("robot",)}
+    traj = {k: [] for k in ("step", "x", "y", "phase", "carrying", "p1", "pobj1", "pobj2") + extra + ("robot",)}
     nest = {k: [] for k in ("step", "energy", "robots_out", "on_floor")}
 
     def event(i, step, k, otype, obj):
@@ -221,7 +220,7 @@ def run_trial(model: Model, seed: int) -> TrialRecord:
     def record(step):
         for i in range(N):
             row = ((step, x[i], y[i], phase[i], carrying[i], p1[i], pobj[i][0], pobj[i][1])
-                   + ((theta[i],) if threshold else ()) + ((phase[i] != INACTIVE,) if changing else ()) + (i,))
+                   + ((theta[i],) if threshold else ()) + (i,))
             for col, v in zip(traj, row):
                 traj[col].append(v)
         out = sum(p > RESTING for p in phase)

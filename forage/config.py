@@ -881,7 +881,7 @@ class Model:
         Everything else (probabilities, rules' parameters, speed, heading noise, search time,
         arena and nest size, capability range, dt at equal steps, supply rate) may differ per
         trial (docs/performance.md, mixed batches). Of the schedules (docs/model.md sec. 7), only
-        whether the group changes is part of it (it adds the ``active`` trajectory column); the
+        whether the group changes is part of it (it adds the robots table's ``joined_s``, ``failed_s`` and masks inactive robots); the
         supply and P1 schedules and the group's entries may differ per trial."""
         c = self.cfg
         return (self.n_robots, self.n_objects, self.n_steps, self.record_every, self.modified,

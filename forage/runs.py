@@ -105,9 +105,9 @@ def _columns(table: str, cols: dict, per_run: dict) -> dict:
 
 
 def _phases(tr: dict) -> pa.Array:
-    """The phase names of the trajectory samples; under swarm.schedule (an ``active`` column) a
-    robot not part of the swarm (state.INACTIVE, -1) is ``inactive`` (docs/model.md sec. 7)."""
-    if "active" not in tr:
+    """The phase names of the trajectory samples; a robot not part of the swarm (swarm.schedule:
+    state.INACTIVE, -1) is ``inactive`` (docs/model.md sec. 7)."""
+    if not (tr["phase"] < 0).any():
         return _named(PHASES, tr["phase"])
     return _named(PHASES + ("inactive",), tr["phase"] % (len(PHASES) + 1))
 

@@ -567,8 +567,7 @@ def run(model, seeds: Sequence[int], block: int = 128,
     n_rec = n_steps // every + 1
     traj = {k: np.empty((n_rec, B * N), dt) for k, dt in
             (("x", float), ("y", float), ("phase", np.int8), ("carrying", np.int8),
-             ("p1", float), ("pobj1", float), ("pobj2", float)) + ((("threshold", float),) if m0.threshold else ())
-            + ((("active", bool),) if par.changes else ())}
+             ("p1", float), ("pobj1", float), ("pobj2", float)) + ((("threshold", float),) if m0.threshold else ())}
     nest = {k: np.empty((n_rec, B), dt) for k, dt in (("energy", float), ("robots_out", np.int64), ("on_floor", np.int64))}
     rec_steps = np.empty(n_rec, np.int64)
 
@@ -579,8 +578,6 @@ def run(model, seeds: Sequence[int], block: int = 128,
             traj[k][i] = v
         if m0.threshold:
             traj["threshold"][i] = st.threshold
-        if par.changes:
-            traj["active"][i] = st.phase != INACTIVE
         nest["energy"][i] = phases.nest_energy(par, world)
         nest["robots_out"][i] = st.robots_out()
         nest["on_floor"][i] = objs.on_floor.sum(axis=1)

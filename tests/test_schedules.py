@@ -77,8 +77,8 @@ def test_the_group_changes_at_the_scheduled_steps(scene):
         assert (active[JOIN_STEP - 1:] == 12).all()
         out = (ro.phase[:, b] > RESTING).sum(axis=1)
         np.testing.assert_array_equal(rec.nest["robots_out"][1:], out[model.record_every - 1::model.record_every])
-        np.testing.assert_array_equal(rec.trajectories["active"].reshape(-1, 26)[1:],
-                                      (ro.phase[model.record_every - 1::model.record_every, b] != INACTIVE))
+        np.testing.assert_array_equal(rec.trajectories["phase"].reshape(-1, 26)[1:],
+                                      ro.phase[model.record_every - 1::model.record_every, b])
 
 
 def test_a_failed_robot_has_no_event_after_its_failure_and_stays_where_it_failed(scene):
@@ -173,7 +173,7 @@ def test_a_robot_never_active_is_left_out_of_the_robots_table():
     assert list(rec.robots["robot"]) == list(range(20))
     tr = rec.trajectories
     never = tr["robot"] >= 20
-    assert not tr["active"][never].any() and (tr["phase"][never] == INACTIVE).all()
+    assert (tr["phase"][never] == INACTIVE).all() and (tr["phase"][~never] != INACTIVE).any()
     assert not np.isin(rec.events["robot"], np.arange(20, 30)).any()
 
 
@@ -373,7 +373,9 @@ def test_schedules_run_from_the_command_line(tmp_path, name):
     events = store.read(root, "events", strict=True)
     assert (events["kind"] == "join").sum() == 50
     tr = store.read(root, "trajectories", strict=True)
-    assert ((tr["phase"] == "inactive") == ~tr["active"]).all() and (~tr["active"]).any()
+    inactive = tr["phase"] == "inactive"
+    # 25 robots of each run wait until 30 s: inactive in the samples at t < 30 s, none after.
+    assert inactive.sum() == 2 * 25 * 30 and not inactive[tr["t"] >= 30.0 - 1e-9].any()
 
 
 # -- docs/queries.md: deliveries per minute under a schedule ----------------------------------------

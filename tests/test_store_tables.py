@@ -41,6 +41,8 @@ V3_COLUMNS = {
     "trajectories": ["run_id", "seed", "robot", "step", "t", "x", "y", "phase", "carrying", "p1", "pobj1", "pobj2"],
 }
 STORAGE = list(store.STORAGE_COLUMNS)
+# The OPTIONAL columns of swarm.schedule (docs/model.md sec. 7), which a threshold run without one lacks.
+SCHEDULE_COLUMNS = ("joined_s", "failed_s")
 
 
 def synthetic(experiment: str, seed: int, threshold: bool = False) -> store.Run:
@@ -384,9 +386,11 @@ def test_runs_of_threshold_and_other_algorithms_in_one_experiment(compose, tmp_p
         mine = set(pq.read_table(b).column("run_id").to_pylist())
         for t, cols in store.OPTIONAL.items():
             names = pq.read_schema(store.batch_path(root, t, "mix", b.stem)).names
-            assert names == (store.STORED[t].names if mine == ids["threshold"] else V3_COLUMNS[t]), (t, mine)
+            threshold = [c for c in store.STORED[t].names if c not in SCHEDULE_COLUMNS]
+            assert names == (threshold if mine == ids["threshold"] else V3_COLUMNS[t]), (t, mine)
     clean = values(root)
     for t, cols in store.OPTIONAL.items():
+        cols = [c for c in cols if c not in SCHEDULE_COLUMNS]
         df = clean[t]
         th = df.run_id.isin(ids["threshold"])
         assert th.any() and (~th).any(), t
@@ -396,5 +400,5 @@ def test_runs_of_threshold_and_other_algorithms_in_one_experiment(compose, tmp_p
     assert store.compact(root)["runs"] == 4
     assert_same(values(root), clean)
     [f] = store.files(root, "robots", "mix")
-    assert pq.read_schema(f).names == store.STORED["robots"].names
+    assert pq.read_schema(f).names == [c for c in store.STORED["robots"].names if c not in SCHEDULE_COLUMNS]
     assert_clean(root, [f"mix/{r}" for r in sorted(ids["threshold"] | ids["modified"])])

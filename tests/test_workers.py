@@ -163,8 +163,8 @@ def test_tables_take_their_columns_from_the_store_schemas(configs, compose, tmp_
     cfg = compose(*SMALL, "algorithm=threshold", "algorithm.pickup=null", f"store.root={tmp_path}")
     model = Model.from_config(cfg)
     built = runs.tables(cfg, model, trial.run(model, [0])[0], "abc", 0.1, runs.provenance.collect())
-    for t in store.TABLES:
-        assert list(built[t]) == store.SCHEMAS[t].names, t
+    for t in store.TABLES:   # all but the columns of swarm.schedule (docs/model.md sec. 7)
+        assert list(built[t]) == [c for c in store.SCHEMAS[t].names if c not in ("joined_s", "failed_s")], t
 
 
 # -- worker processes -------------------------------------------------------------------------------

@@ -71,7 +71,7 @@ SCHEMAS = {
     ]),
     "trajectories": pa.schema([
         ("run_id", _s), ("seed", _i), ("robot", _i), ("step", _i), ("t", _f), ("x", _f), ("y", _f),
-        ("phase", _s), ("carrying", _i), ("p1", _f), ("pobj1", _f), ("pobj2", _f), ("threshold", _f), ("active", _b),
+        ("phase", _s), ("carrying", _i), ("p1", _f), ("pobj1", _f), ("pobj2", _f), ("threshold", _f),
     ]),
     "objects": pa.schema([
         ("run_id", _s), ("seed", _i), ("object", _i), ("object_type", _i), ("step", _i), ("t", _f),
@@ -85,10 +85,10 @@ SCHEMAS = {
 # algorithm=threshold (initial, final; each event's and sample's). A batch's file has them iff its runs
 # supply them (a run of a batch where others do gets nulls); readers fill them with nulls elsewhere.
 # Those of swarm.schedule (docs/model.md sec. 7): each robot's join and failure time (null: from the
-# start, never), and whether a sample's robot was part of the swarm; a file without them is a run
-# whose group never changed.
+# start, never); a file without them is a run whose group never changed. (A robot not part of the
+# swarm has the trajectory phase ``inactive``: a bool column would read as object where all null.)
 OPTIONAL = {"robots": ("threshold", "threshold_final", "joined_s", "failed_s"), "events": ("threshold",),
-            "trajectories": ("threshold", "active")}
+            "trajectories": ("threshold",)}
 # SCHEMAS holds the columns a caller of write_batch supplies (the OPTIONAL ones for some runs only);
 # write_batch appends to each runs row
 # the SHA-256 of each other table's file as written and the file's path, so a stored runs file has

@@ -181,9 +181,7 @@ def windows(readouts: pd.DataFrame) -> pd.DataFrame:
         run's end is left out), ``delivered`` and the robot-seconds within it, ``efficiency`` and
         ``net_energy`` of the window (NaN efficiency without robot-seconds out).
     """
-    d = readouts.copy()
-    d["_order"] = np.arange(len(d))
-    d = d.sort_values(["run_id", "t", "_order"], kind="stable").drop_duplicates(["run_id", "t"])
+    d = readouts.drop_duplicates(["run_id", "t"])     # edges past a run's end read out at its end
     by = d.groupby("run_id", sort=False)
     out = pd.DataFrame({"run_id": d["run_id"], "start": by["t"].shift(), "end": d["t"]})
     for c in ("delivered", "robot_seconds_out", "robot_seconds_searching", "robot_seconds_returning"):
