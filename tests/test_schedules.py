@@ -8,10 +8,18 @@ records, ``rate`` and ``rate_set2`` among them).
 """
 from __future__ import annotations
 
-import pytest
+import json
+import re
+import shlex
 
-from forage.config import config_hash
-from conftest import compose_config
+import numpy as np
+import pytest
+from scipy import stats
+
+from forage import runs, store, trial
+from forage.config import ConfigError, Model, config_hash, model_dict
+from forage.state import INACTIVE, RESTING
+from conftest import compose_config, observe, run_forage
 
 # Computed with the code before the schedules (commit d251247): an unset schedule is left out of
 # model_dict, so these must not move.
@@ -33,19 +41,6 @@ def test_run_ids_without_schedules_are_those_before_schedules(overrides):
 
 
 # -- scenes: robots that fail and join (docs/model.md sec. 7) --------------------------------------
-
-import json  # noqa: E402
-import shlex  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-
-import numpy as np  # noqa: E402
-from scipy import stats  # noqa: E402
-
-from forage import store, trial  # noqa: E402
-from forage.config import ConfigError, Model, model_dict  # noqa: E402
-from forage.state import INACTIVE, RESTING  # noqa: E402
-from conftest import observe  # noqa: E402
 
 # 20 robots, 14 of them fail at 20 s (busy: P1 high, capable robots), 6 never-active ones join at 40 s.
 GROUP = ("+experiment=set1", "swarm.robots=26", "swarm.schedule=[[0,20],[20,6],[40,12]]", "swarm.capability=[0.8,1.0]",
@@ -324,9 +319,8 @@ def test_bad_schedules_name_key_value_and_rule(overrides, key, rule):
 
 def test_a_bad_schedule_on_the_command_line_writes_nothing(tmp_path):
     root = tmp_path / "store"
-    cmd = (f"{shlex.quote(sys.executable)} -m forage +experiment=set1 'swarm.schedule=[[0,10],[20,5],[40,12]]' "
-           f"-m 'seed=range(2)' store.root={root}")
-    res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    res = run_forage("+experiment=set1", "swarm.schedule=[[0,10],[20,5],[40,12]]", "-m", "seed=range(2)",
+                     f"store.root={root}", cwd=tmp_path, check=False)
     assert res.returncode != 0 and "swarm.schedule[2]" in res.stderr and "never active" in res.stderr, res.stderr[-2000:]
     assert not root.exists() or not any(root.rglob("*.parquet"))
 
@@ -357,14 +351,12 @@ CLI = {
 def test_schedules_run_from_the_command_line(tmp_path, name):
     """The issue's command, shortened (60 s, changes at 20, 30, 40 s), for every algorithm."""
     root = tmp_path / "store"
-    cmd = (f"{shlex.quote(sys.executable)} -m forage {CLI[name]} supply=rate supply.initial=0 "
-           f"'supply.schedule=[[0,0.25],[20,0.01],[40,0.25]]' 'swarm.schedule=[[0,15],[30,40]]' swarm.robots=40 "
-           f"timing.duration=60 -m 'seed=range(2)' store.root={root}")
-    res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr[-2000:]
-    runs = store.read(root, "runs", strict=True)
-    assert len(runs) == 2
-    for c in runs["config"]:
+    cmd = (f"{CLI[name]} supply=rate supply.initial=0 'supply.schedule=[[0,0.25],[20,0.01],[40,0.25]]' "
+           f"'swarm.schedule=[[0,15],[30,40]]' swarm.robots=40 timing.duration=60 -m 'seed=range(2)' store.root={root}")
+    run_forage(*shlex.split(cmd), cwd=tmp_path)     # as a shell splits it
+    stored = store.read(root, "runs", strict=True)
+    assert len(stored) == 2
+    for c in stored["config"]:
         cfg = json.loads(c)
         assert cfg["supply"]["schedule"] == [[0.0, 0.25], [20.0, 0.01], [40.0, 0.25]] and cfg["supply"]["rate"] is None
         assert cfg["swarm"]["schedule"] == [[0.0, 15], [30.0, 40]]
@@ -381,9 +373,6 @@ def test_schedules_run_from_the_command_line(tmp_path, name):
 # -- docs/queries.md: deliveries per minute under a schedule ----------------------------------------
 
 def test_the_recipe_gives_deliveries_per_window_with_the_changes(tmp_path, repo):
-    import re
-
-    from forage import runs
     root = tmp_path / "store"
     cfgs = [compose_config("+experiment=set1", "supply=rate", "supply.initial=0", "supply.schedule=[[0,0.25],[40,0.01],[80,0.25]]",
                            "swarm.schedule=[[0,15],[60,40]]", "swarm.robots=40", "timing.duration=120", f"seed={s}",
