@@ -2,8 +2,9 @@
 
 ``step`` calls them in the paper's order: ``leave``, ``sense``, ``pick_up``, ``move_searching``,
 ``move_returning``, ``advance``, ``timeout``, ``arrive``, ``deliver`` (which calls ``respawn``
-under the paper's supply), under ``supply=rate``, ``appear``, and last ``nest`` (the nest's
-energy, beyond the paper: docs/model.md sec. 6). Each phase
+under the paper's supply), under ``supply=rate``, ``appear``, then ``nest`` (the nest's
+energy, beyond the paper: docs/model.md sec. 6), and at a step where a schedule changes something,
+``change`` (robots fail and join, P1 is set: docs/model.md sec. 7). Each phase
 is a function of the parameters (``Params``), the state (``state.Swarm``, updated in place), the
 world around it (``World``: objects and their contact index, placement pools, the logs) and its
 inputs (draws, contacts), and returns what a later phase needs as a small explicit result.
