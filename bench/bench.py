@@ -67,6 +67,8 @@ SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
 # Set I under response thresholds on the nest's energy (docs/model.md sec. 6), the step response
 # with learnt thresholds: the threshold algorithm's every per-step cost.
 THRESHOLD = ("+experiment=set1", "algorithm=threshold", "algorithm.threshold.learn=true")
+RATE = ("+experiment=set2", "supply=rate", "supply.rate=0.3")
+SCHEDULED = ("supply.schedule=[[0,0.3],[100,0.05],[200,0.3]]", "swarm.schedule=[[0,10],[100,15],[200,6]]")
 MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
 SMOKE_CASES = ("n15_b1", "set1_b20", "threshold_b20", "n1000")   # --smoke's throughput cases (and n15_b20, short)
 CELLS_DURATION = 20.0   # the 200-cell value sweep and its 200 seeds (issue 26): Set I, 20 s each
@@ -114,11 +116,13 @@ def _model(overrides):
     from hydra import compose, initialize_config_dir, initialize_config_module
     from omegaconf import OmegaConf
 
-    import forage.__main__  # noqa: F401  registers the schema
+    from forage import composition
     from forage.config import from_dict
     from forage.model import Model
 
-    conf = Path(forage.__main__.__file__).resolve().parents[1] / "conf"
+    composition.register()   # the schema and the launcher plugin
+
+    conf = Path(composition.__file__).resolve().parents[1] / "conf"
     init = (initialize_config_dir(version_base="1.3", config_dir=str(conf)) if (conf / "config.yaml").is_file()
             else initialize_config_module(version_base="1.3", config_module="forage.conf"))
     with init:
@@ -333,9 +337,12 @@ def child_sweep_overhead(spec: dict) -> dict:
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.types import RunMode
 
-    import forage.__main__  # noqa: F401  registers the schema
+    from forage import composition
     from forage import launcher, runs
-    from forage.config import Model, config_hash, from_dict
+    from forage.config import config_hash, from_dict
+    from forage.model import Model
+
+    composition.register()   # the schema and the launcher plugin
 
     k = spec["cells"]
     task = ["+experiment=set1", "timing.duration=1", "timing.search_time=1",
@@ -501,6 +508,9 @@ def throughput_cases(q: float = 1.0) -> dict:
         "n15_b1000": (15, 1000, _overrides(15, 60.0 * q)),
         "set1_b20": (15, 20, ["+experiment=set1", f"timing.duration={180.0 * q}", *search]),
         "threshold_b20": (15, 20, [*THRESHOLD, f"timing.duration={180.0 * q}", *search]),
+        # supply=rate, then the same with supply and group schedules (docs/model.md sec. 7)
+        "rate_b20": (15, 20, [*RATE, f"timing.duration={300.0 * q}", *search]),
+        "scheduled_b20": (15, 20, [*RATE[:2], *SCHEDULED, f"timing.duration={300.0 * q}", *search]),
         "n1000": (1000, 1, _overrides(1000, 100.0 * q)),
         "n10000": (10000, 1, _overrides(10000, 40.0 * q)),
     }

@@ -114,10 +114,12 @@ def child_store_write(spec: dict) -> dict:
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
 
-    import forage.__main__  # noqa: F401  registers the schema
+    from forage import composition
     from forage import provenance, records, runs, store, trial
     from forage.config import config_hash, from_dict, model_dict
     from forage.model import Model
+
+    composition.register()   # the schema and the launcher plugin
 
     n = spec["runs"]
     with initialize_config_module(version_base="1.3", config_module="forage.conf"):

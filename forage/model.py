@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
-from .config import ForageConfig, PickupRule, counts_per_type, model_dict, per_type, validate
+from .config import ForageConfig, PickupRule, change_step, counts_per_type, model_dict, per_type, validate
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,10 @@ class Model:
     supply_initial: Optional[tuple[int, int]] = None
     response: Optional[str] = None     # algorithm=threshold: the leave policy (policies.get); else None
     learn_threshold: bool = False
+    # Schedules (docs/model.md sec. 7) as ((change_step, value), ...); None where unset.
+    supply_schedule: Optional[tuple] = None   # value (r1, r2) objects per second; supply=rate: the rate alone
+    swarm_schedule: Optional[tuple] = None    # value: robots active
+    leave_schedule: Optional[tuple] = None    # value: P1 of every robot
 
     @property
     def threshold(self) -> bool:
@@ -73,6 +77,7 @@ class Model:
             supply_initial=tuple(int(n) for n in counts_per_type(cfg.supply.initial, "supply.initial", tuple(cfg.swarm.objects))),
             response=alg.threshold.response if alg.name == "threshold" else None,
             learn_threshold=alg.name == "threshold" and bool(alg.threshold.learn),
+            **_schedules(cfg),
         )
 
     @property
@@ -90,12 +95,15 @@ class Model:
         is built for (robot and object radii, clearance), and the supply with its initial objects.
         Everything else (probabilities, rules' parameters, speed, heading noise, search time,
         arena and nest size, capability range, dt at equal steps, supply rate) may differ per
-        trial (docs/performance.md, mixed batches)."""
+        trial (docs/performance.md, mixed batches). Of the schedules (docs/model.md sec. 7), only
+        whether the group changes is part of it (it adds the robots table's ``joined_s`` and
+        ``failed_s`` and masks inactive robots); the supply and P1 schedules and the group's
+        entries may differ per trial."""
         c = self.cfg
         return (self.n_robots, self.n_objects, self.n_steps, self.record_every, self.modified,
                 self.pickup_per_attempt, c.arena.shape, self.leave_rule, self.pickup_rule, self.assign,
                 c.robot.radius, c.swarm.object_radius, c.robot.clearance, self.supply, self.supply_initial,
-                self.response, self.learn_threshold)
+                self.response, self.learn_threshold, self.swarm_schedule is not None)
 
     def batch_key(self) -> str:
         """Runs whose model differs only in the seed share this key and can run as one batch."""
@@ -103,3 +111,15 @@ class Model:
         d.pop("seed")
         d.pop("experiment")
         return json.dumps(d, sort_keys=True)
+
+
+def _schedules(cfg: ForageConfig) -> dict:
+    """Model's schedule fields: the rate supply's (an unscheduled one as one entry at 0), the group's
+    and P1's, as ((change_step, value), ...) (docs/model.md sec. 7)."""
+    dt = cfg.timing.dt
+    steps = lambda value, f: None if value is None else tuple((change_step(t, dt), f(v)) for t, v in value)
+    sp = cfg.supply
+    supply = None if sp.name != "rate" else steps(sp.schedule if sp.schedule is not None else [[0.0, sp.rate]],
+                                                  lambda v: per_type(v, "supply.schedule"))
+    return dict(supply_schedule=supply, swarm_schedule=steps(cfg.swarm.schedule, int),
+                leave_schedule=steps(cfg.algorithm.leave.schedule, float))

@@ -14,9 +14,11 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
-import forage.__main__  # noqa: F401  registers the schema
+from forage import composition
 from forage import compose
 from forage.config import config_hash, from_dict
+
+composition.register()   # the schema and the launcher plugin
 
 _store = ConfigStore.instance()
 # Experiment files of the corpus (names no real experiment uses): references between task keys,
