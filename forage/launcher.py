@@ -216,6 +216,12 @@ def precompose(loader, master: DictConfig, job_overrides: Sequence[Sequence[str]
     _composed[(id(master), tuple(tuple(o) for o in job_overrides))] = compose_jobs(loader, master, job_overrides)
 
 
+def hand_over(master: DictConfig, job_overrides: Sequence[Sequence[str]], composed: Sequence[dict]) -> None:
+    """Keep task configs a sweeper has composed already (``compose_jobs``) for ``launch``, as
+    ``precompose`` keeps its own (forage.tune composes a batch to check its trials first)."""
+    _composed[(id(master), tuple(tuple(o) for o in job_overrides))] = list(composed)
+
+
 @dataclass
 class SubmititConf:
     """``hydra.launcher.submitit``: how each batch runs as a job with ``executor: submitit``
