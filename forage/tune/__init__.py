@@ -55,7 +55,7 @@ class TuneSweeperConf:
     held_out_from: int = HELD_OUT_FROM
     top: int = 4                       # trials re-scored on the held-out seeds
     sampler: str = "TPESampler"        # any class of optuna.samplers
-    sampler_kwargs: Dict[str, Any] = field(default_factory=dict)
+    sampler_kwargs: Any = None         # the sampler's arguments, e.g. {n_startup_trials: 4}
     seed: int = 0                      # the sampler's seed (reseeded per trial from it and the trial number)
     name: Optional[str] = None         # null: the experiment and the searched keys
     out: str = "outputs"               # outputs go to <out>/tune/<name>/

@@ -87,6 +87,7 @@ def write_best(folder: Path, name: str, fixed: Sequence[str], groups: dict, para
         header: comment lines (the scores).
     """
     defaults, values = [], {}
+    fixed = [o for o in fixed if not o.lstrip("+~").startswith("store.")]   # where runs go is no setting
     for o in fixed:
         key, _, value = o.partition("=")
         bare = key.lstrip("+~")

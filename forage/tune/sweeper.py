@@ -16,8 +16,9 @@
    as failed, with its reason (user attribute ``failed``), not an abort. The batch's other runs
    go to the sweep's launcher in one launch (forage's launcher: vectorised batches over the
    cores, into the store; runs already stored are skipped), are scored from the store and told.
-   A tuning killed in a batch finds its asked trials RUNNING in the journal: it asks the rest of
-   that batch, if any, and runs and tells them as the uninterrupted tuning would have.
+   A trial is written to the journal once, when told: a tuning killed in a batch asks that batch
+   again of the same told trials, with the same samplers, and runs and tells the trials not told
+   (``search``), as the uninterrupted tuning would have.
 4. **Selection**: the extra candidates (``extra``) are scored on the tuning seeds beside the
    trials; the ``top`` best of them all are scored again on ``held_out`` seeds disjoint from the
    tuning seeds, and the best there is chosen; its tuning score minus its held-out score (in the
@@ -25,6 +26,7 @@
 """
 from __future__ import annotations
 
+import copy
 import inspect
 import json
 import logging
@@ -45,7 +47,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
 from .. import launcher as forage_launcher
-from ..config import ConfigError, config_hash, from_dict
+from ..config import ConfigError, config_hash, from_dict, model_dict
 from . import outputs
 from . import space as sp
 from .objective import Objective
@@ -63,6 +65,18 @@ def _plain(v):
 def _first_line(e: BaseException) -> str:
     lines = str(e).strip().splitlines()
     return f"{type(e).__name__}: {lines[0] if lines else ''}"
+
+
+def _interpolates(master) -> bool:
+    """Whether a value of the task part of a composed config (not its ``hydra`` node) interpolates."""
+    def walk(node) -> bool:
+        if isinstance(node, dict):
+            return any(walk(v) for v in node.values())
+        if isinstance(node, list):
+            return any(walk(v) for v in node)
+        return isinstance(node, str) and "${" in node
+
+    return walk({k: v for k, v in OmegaConf.to_container(master, resolve=False).items() if k != "hydra"})
 
 
 def _count(key: str, v, low: int) -> int:
@@ -119,12 +133,20 @@ class Tuner:
             for k, v in extra.items():
                 sp.check_key(k, v, master, self.groups)
             self.extras.append(dict(extra))
+        self.bases = {}
         for cell in self.cells:   # the fixed part of the config, in every cell
             job = self.fixed + list(cell)
             try:
-                from_dict(forage_launcher.compose_jobs(self.hydra_context.config_loader, master, [job])[0])
+                self.bases[cell] = forage_launcher.compose_jobs(self.hydra_context.config_loader, master, [job])[0]
+                from_dict(self.bases[cell])
             except (HydraException, OmegaConfBaseException, AssertionError) as e:
                 raise ConfigError("overrides", " ".join(job), f"does not compose: {_first_line(e)}") from None
+        values = {*self.space, *(k for e in self.extras for k in e)}
+        # Copies of a cell's composition with the searched values set are its trials' compositions
+        # where no searched key is a config group and no task value interpolates (checked against
+        # one full composition in ``compose``).
+        self.fast = not (values & set(self.groups)) and not _interpolates(master)
+        self.checked = False
         experiment = str(master.get("experiment", "forage"))
         self.name = c["name"] or re.sub(r"[^\w.=-]+", "_", "-".join([experiment, *self.space]))
         self.folder = Path(c["out"]) / "tune" / self.name
@@ -132,7 +154,7 @@ class Tuner:
             "fixed": self.fixed, "cells": self.cells, "space": {k: distribution_to_json(d) for k, d in self.space.items()},
             "objective": c["objective"], "combine": c["combine"], "direction": self.objective.direction,
             "until": c["until"], "energy_per_item": self.objective.energy_per_item, "seeds": n, "seeds_from": lo,
-            "sampler": c["sampler"], "sampler_kwargs": c["sampler_kwargs"], "seed": c["seed"], "batch": self.batch}))
+            "sampler": c["sampler"], "sampler_kwargs": c["sampler_kwargs"] or {}, "seed": c["seed"], "batch": self.batch}))
 
     def sampler_for(self, number: int) -> optuna.samplers.BaseSampler:
         """The sampler that asks trial ``number``: seeded from ``seed`` and the number."""
@@ -158,31 +180,45 @@ class Tuner:
                               f"settings ({', '.join(keys)}): choose another hydra.sweeper.name or delete that folder")
         return study
 
+    def ask(self, told: list, start: int, stop: int) -> list[dict]:
+        """The parameters of trials ``start`` .. ``stop - 1``, asked of an in-memory study that holds
+        the told trials ``told`` (those before ``start``), the sampler made for each trial."""
+        shadow = optuna.create_study(direction=self.objective.direction, sampler=self.sampler_for(start))
+        shadow.add_trials(told)
+        out = []
+        for number in range(start, stop):
+            shadow.sampler = self.sampler_for(number)
+            out.append(dict(shadow.ask(fixed_distributions=self.space).params))
+        return out
+
     def search(self, study: optuna.Study) -> None:
-        """Ask, run and tell until ``trials`` trials are told, resuming an interrupted batch."""
+        """Ask, run and tell until ``trials`` trials are told.
+
+        Batch b is trials b k .. b k + k - 1 (k = ``batch``), asked knowing the trials before it.
+        A trial is written to the journal once, when told (``add_trial``: one record, the
+        parameters, value or failure, and the runs with their values), so a killed tuning has
+        told trials and nothing else there; started again, it asks batch b again of the same
+        trials, with the same samplers (the same parameters), runs the trials not told (their
+        runs stored already are read, not simulated) and tells them.
+        """
         while True:
-            trials = study.get_trials(deepcopy=False)
-            n = len(trials)
-            pending = [t for t in trials if t.state == TrialState.RUNNING]
-            if not pending and n >= self.trials:
+            told = study.get_trials(deepcopy=False)
+            n = len(told)
+            if n >= self.trials:
                 return
-            if n < self.trials and (not pending or n % self.batch):
-                for number in range(n, min((n // self.batch + 1) * self.batch, self.trials)):
-                    study.sampler = self.sampler_for(number)
-                    study.ask(fixed_distributions=self.space)
-                pending = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.RUNNING]
-            results = self.evaluate([(t.number, dict(t.params)) for t in pending], self.seeds, "tuning")
-            for t, r in zip(pending, results):
-                handle = optuna.trial.Trial(study, t._trial_id)
-                handle.set_user_attr("runs", r["rows"])
-                if r["reason"] is None:
-                    study.tell(t.number, r["value"])
-                else:
-                    handle.set_user_attr("failed", r["reason"])
-                    study.tell(t.number, state=TrialState.FAIL)
-                    log.warning("forage: trial %d failed: %s", t.number, r["reason"])
-            done = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
-            if done:
+            start = n // self.batch * self.batch
+            stop = min(start + self.batch, self.trials)
+            params = self.ask(told[:start], start, stop)[n - start:]
+            results = self.evaluate(list(zip(range(n, stop), params)), self.seeds, "tuning")
+            for r in results:
+                failed = r["reason"] is not None
+                study.add_trial(optuna.trial.create_trial(
+                    state=TrialState.FAIL if failed else TrialState.COMPLETE, value=None if failed else r["value"],
+                    params=r["params"], distributions=self.space,
+                    user_attrs={"runs": r["rows"], **({"failed": r["reason"]} if failed else {})}))
+                if failed:
+                    log.warning("forage: trial %d failed: %s", r["number"], r["reason"])
+            if any(t.state == TrialState.COMPLETE for t in study.get_trials(deepcopy=False)):
                 best = study.best_trial
                 log.info("forage: tuning %s: %d of %d trials told; best %s = %.6g (trial %d: %s)", self.name,
                          len(study.trials), self.trials, self.objective.name, best.value, best.number, best.params)
@@ -192,7 +228,7 @@ class Tuner:
 
     def evaluate(self, candidates: list[tuple[int, dict]], seeds: list[int], role: str) -> list[dict]:
         """Run and score each candidate (number, params) on ``seeds`` in every cell: one launch."""
-        loader, master = self.hydra_context.config_loader, self.config
+        master = self.config
         results = [{"number": n, "params": p, "role": role, "value": math.nan, "reason": None, "rows": []}
                    for n, p in candidates]
         jobs, composed, owners = [], [], []
@@ -200,7 +236,7 @@ class Tuner:
             mine = [(cell, s) for cell in self.cells for s in seeds]
             these = [self.fixed + list(cell) + sp.overrides(params) + [f"seed={s}"] for cell, s in mine]
             try:
-                got = forage_launcher.compose_jobs(loader, master, these)
+                got = self.compose(these, [(cell, params, s) for cell, s in mine])
                 cfgs = [from_dict(d) for d in got]
             except ConfigError as e:
                 results[k]["reason"] = f"config rejected: {e}"
@@ -249,6 +285,34 @@ class Tuner:
             if not math.isfinite(r["value"]):
                 r["reason"], r["value"] = f"the objective is {r['value']} (e.g. efficiency with no robot-second out)", math.nan
         return results
+
+    def compose(self, jobs: list[list[str]], settings: list[tuple]) -> list[dict]:
+        """The task configs of a candidate's jobs: copies of its cells' compositions with the
+        values set (``fast``), else Hydra's composition of each (``forage.launcher.compose_jobs``:
+        one per cell). The first copy of a tuning is checked against a full composition; on a
+        difference every later candidate is composed."""
+        loader, master = self.hydra_context.config_loader, self.config
+        if not self.fast:
+            return forage_launcher.compose_jobs(loader, master, jobs)
+        out = []
+        for cell, params, seed in settings:
+            d = copy.deepcopy(self.bases[cell])
+            for key, v in {**params, "seed": seed}.items():
+                node = d
+                *head, last = key.split(".")
+                for h in head:
+                    node = node[h]
+                node[last] = v
+            out.append(d)
+        if not self.checked:
+            self.checked = True
+            full = forage_launcher.compose_jobs(loader, master, jobs[:1])[0]
+            if model_dict(from_dict(full)) != model_dict(from_dict(out[0])):
+                log.warning("forage: a copy of a cell's config with the trial's values differs from its composition; "
+                            "composing every trial")
+                self.fast = False
+                return forage_launcher.compose_jobs(loader, master, jobs)
+        return out
 
     # -----------------------------------------------------------------------------------------
     # Selection and outputs
