@@ -22,10 +22,10 @@ that there is no cycle); the simulator is never imported, only ``forage.store`` 
   HTML and Markdown) and ``check`` (every output present).
 - ``studies``: beyond one experiment, each never importing another: ``regime`` (where the claims
   hold), ``baselines`` and ``adaptation`` (does adaptation pay), ``sensitivity_map``, ``drift``,
-  ``animation``.
+  ``animation``, ``tuning`` (the figure of a tuning of ``hydra/sweeper=tune``).
 
 ``python -m pipelines`` runs the analyses and the report (``__main__``); the studies keep their
 documented commands ``python -m pipelines.regime`` (``.baselines``, ``.adaptation``,
-``.sensitivity``, ``.drift``, ``.animate``), thin shims here. docs/analysis.md gives the rules,
+``.sensitivity``, ``.drift``, ``.animate``, ``.tuning``), thin shims here. docs/analysis.md gives the rules,
 the statistical methods (each with its module) and the verdict thresholds.
 """

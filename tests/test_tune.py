@@ -25,6 +25,7 @@ import pytest
 from forage import measures, runs
 from forage.config import config_hash, from_dict
 from forage.tune import HELD_OUT_FROM, SEEDS_FROM
+from pipelines.studies import tuning as tuning_figure
 from pipelines.studies.adaptation.design import P1_GRID
 from conftest import compose_config
 
@@ -203,7 +204,17 @@ def test_held_out_seeds_are_disjoint_from_the_tuning_seeds(tmp_path):
     assert not tuning & held
     assert trials[trials.role == "held_out"]["trial"].nunique() == 2
     # best.yaml names the held-out score of the chosen setting and how far its tuning score was from it.
-    assert "held-out" in (tmp_path / "tune" / "h" / "best.yaml").read_text()
+    best = (tmp_path / "tune" / "h" / "best.yaml").read_text()
+    held_scores = trials[trials.role == "held_out"].groupby("trial")["score"].first()
+    chosen = trials[trials.chosen]
+    assert chosen["trial"].nunique() == 1 and chosen["trial"].iat[0] == held_scores.idxmax()   # the best held out
+    assert f"held-out {held_scores.max():.6g}" in best
+    # The figure, drawn on the analysis side from trials.parquet alone.
+    figure = tuning_figure.draw(tmp_path / "tune" / "h")
+    assert figure.name == "best_value.png" and figure.stat().st_size > 0
+    per = tuning_figure.scores(trials)
+    so_far = tuning_figure.best_so_far(per[(per.role == "tuning") & (per.trial >= 0)], "maximize")
+    assert so_far.is_monotonic_increasing and so_far.iat[-1] == per[per.role == "tuning"]["score"].max()
     res = tune(tmp_path, "swarm.robots=5", "algorithm.leave.delta=tag(log,interval(1e-5,1e-2))",
                "hydra.sweeper.seeds=5", f"hydra.sweeper.held_out_from={SEEDS_FROM + 4}", "hydra.sweeper.name=h2",
                check=False)

@@ -5,8 +5,9 @@ journal, ``journal.log``, is written by Optuna; the figure by ``python -m pipeli
 number; the extra candidates -1, -2, ...), ``state`` (complete, failed, extra), one column per
 parameter (named by its key), ``cell`` (the cell's overrides, "" without cells), ``seed``,
 ``role`` (``tuning`` or ``held_out``), ``value`` (the run's value), ``score`` (the trial's value
-on that role's seeds), ``run_id`` (null where the config was rejected) and ``reason`` (why a
-trial failed, else null), ordered by role, trial, cell and seed.
+on that role's seeds), ``run_id`` (null where the config was rejected), ``reason`` (why a
+trial failed, else null), ``direction`` (the objective's) and ``chosen`` (the rows of the chosen
+candidate), ordered by role, trial, cell and seed.
 """
 from __future__ import annotations
 
@@ -22,16 +23,17 @@ from .space import value_text
 TRIALS = "trials.parquet"
 BEST = "best.yaml"
 JOURNAL = "journal.log"
-FIXED_COLUMNS = ["trial", "state", "cell", "seed", "role", "value", "score", "run_id", "reason"]
 
 
-def trials_frame(results: Sequence[dict], keys: Sequence[str]) -> pd.DataFrame:
+def trials_frame(results: Sequence[dict], keys: Sequence[str], direction: str, chosen=None) -> pd.DataFrame:
     """The rows of ``trials.parquet`` from evaluated candidates.
 
     Args:
         results: one dict per candidate and role: number, state, params, role, value (the
             trial's), reason, rows (cell, seed, run_id, value per run).
         keys: the parameter columns, in order.
+        direction: the objective's (maximize, minimize), on every row.
+        chosen: the number of the chosen candidate (its rows have ``chosen`` true), or None.
     """
     frames = []
     for r in results:
@@ -40,10 +42,12 @@ def trials_frame(results: Sequence[dict], keys: Sequence[str]) -> pd.DataFrame:
         for k in keys:
             rows[k] = r["params"].get(k)
         frames.append(rows)
-    cols = ["trial", "state", *keys, "cell", "seed", "role", "value", "score", "run_id", "reason"]
+    cols = ["trial", "state", *keys, "cell", "seed", "role", "value", "score", "run_id", "reason", "direction", "chosen"]
     if not frames:
         return pd.DataFrame(columns=cols)
-    out = pd.concat(frames, ignore_index=True)[cols]
+    out = pd.concat(frames, ignore_index=True).assign(direction=direction)
+    out["chosen"] = out["trial"] == chosen if chosen is not None else False
+    out = out[cols]
     out["role_order"] = out["role"].map({"tuning": 0, "held_out": 1})
     out = out.sort_values(["role_order", "trial", "cell", "seed"], kind="stable").drop(columns="role_order")
     out = out.astype({"trial": "int64", "seed": "int64", "value": "float64", "score": "float64",

@@ -154,11 +154,20 @@ class Tuner:
             "fixed": self.fixed, "cells": self.cells, "space": {k: distribution_to_json(d) for k, d in self.space.items()},
             "objective": c["objective"], "combine": c["combine"], "direction": self.objective.direction,
             "until": c["until"], "energy_per_item": self.objective.energy_per_item, "seeds": n, "seeds_from": lo,
-            "sampler": c["sampler"], "sampler_kwargs": c["sampler_kwargs"] or {}, "seed": c["seed"], "batch": self.batch}))
+            "sampler": c["sampler"], "sampler_kwargs": self.kwargs(), "seed": c["seed"], "batch": self.batch}))
+
+    def kwargs(self) -> dict:
+        """The sampler's arguments but its seed: ``sampler_kwargs``, and for TPE the constant liar
+        where a batch holds several trials (they are asked before any is told: the liar spreads
+        them out, Optuna's advice for batches; ``sampler_kwargs={constant_liar:false}`` turns it off)."""
+        kwargs = dict(self.conf["sampler_kwargs"] or {})
+        if self.sampler_cls is optuna.samplers.TPESampler:
+            kwargs.setdefault("constant_liar", self.batch > 1)
+        return kwargs
 
     def sampler_for(self, number: int) -> optuna.samplers.BaseSampler:
         """The sampler that asks trial ``number``: seeded from ``seed`` and the number."""
-        kwargs = dict(self.conf["sampler_kwargs"] or {})
+        kwargs = self.kwargs()
         if "seed" in inspect.signature(self.sampler_cls).parameters:
             kwargs["seed"] = int(np.random.SeedSequence([int(self.conf["seed"]), number]).generate_state(1)[0])
         return self.sampler_cls(**kwargs)
@@ -336,8 +345,9 @@ class Tuner:
         for r, h in zip(top, held):
             h["state"] = r["state"]
         keys = list(dict.fromkeys([*self.space, *(k for e in self.extras for k in e)]))
-        outputs.write_trials(self.folder, outputs.trials_frame(told + extras + held, keys))
+        frame = lambda chosen: outputs.trials_frame(told + extras + held, keys, self.objective.direction, chosen)
         if not ranked:
+            outputs.write_trials(self.folder, frame(None))
             raise RuntimeError(f"every trial of the tuning {self.name} failed (reasons in {self.folder / outputs.TRIALS})")
         scored = [(h, r) for h, r in zip(held, top) if h["reason"] is None]
         if scored:
@@ -353,6 +363,7 @@ class Tuner:
             header = [f"objective {self.objective.name} ({self.objective.direction}); candidate {r['number']}, the best "
                       f"on {len(self.seeds)} tuning seeds (no held-out seeds: hydra.sweeper.held_out=0)",
                       f"tuning {r['value']:.6g}"]
+        outputs.write_trials(self.folder, frame(r["number"]))
         outputs.write_best(self.folder, self.name, self.fixed, self.groups, r["params"], header)
         log.info("forage: tuning %s chose candidate %d %s: tuning %s = %.6g, held-out %s; optimism %.6g; outputs in %s",
                  self.name, r["number"], r["params"], self.objective.name, r["value"],
@@ -368,4 +379,8 @@ class Tuner:
             print(f"forage: tuning rejected before any run: {e}", file=sys.stderr)
             raise SystemExit(2) from None
         self.search(study)
-        return self.select(study)
+        try:
+            return self.select(study)
+        except RuntimeError as e:   # every trial failed: nothing to choose
+            print(f"forage: {e}", file=sys.stderr)
+            raise SystemExit(1) from None
