@@ -234,3 +234,48 @@ def test_a_bad_search_space_is_refused_in_one_line_and_nothing_is_written(tmp_pa
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and words in lines[0], res.stderr
     assert not (tmp_path / "store").exists() and not (tmp_path / "tune").exists()
+
+
+def test_the_tuners_measures_are_the_studies_on_the_same_runs(tmp_path):
+    # forage.measures.per_run (the tuner's) against pipelines' efficiency.read and read_dry.
+    from pipelines.analyses import efficiency
+
+    root = tmp_path / "store"
+    composed = asdict(compose_config("+experiment=set1", "swarm.robots=8", "timing.duration=20", f"store.root={root}"))
+    cfgs = []
+    for delta, seed in ((1e-4, 0), (1e-3, 1), (1e-2, 2)):
+        d = copy.deepcopy(composed)
+        d["algorithm"]["leave"]["delta"], d["seed"] = delta, seed
+        cfgs.append(from_dict(d))
+    runs.execute(cfgs)
+    ids = [config_hash(c) for c in cfgs]
+    for until in (None, 12.0):
+        studies = efficiency.read(root, "set1", ids, None if until is None else [until]).set_index("run_id")
+        dry = efficiency.read_dry(root, "set1", ids, [20.0 if until is None else until]).set_index("run_id")
+        for q in ("net_energy", "efficiency", "delivered", "robot_seconds_out"):
+            got = measures.per_run(root, "set1", ids, q, until)
+            assert np.allclose(got.to_numpy(), studies.loc[ids, q].to_numpy(float), equal_nan=True), q
+        for q in ("nest_energy", "dry_fraction"):
+            got = measures.per_run(root, "set1", ids, q, until)
+            assert np.allclose(got.to_numpy(), dry.loc[ids, q].to_numpy(float), equal_nan=True), q
+    with pytest.raises(ValueError, match="unknown quantity"):
+        measures.per_run(root, "set1", ids, "energy")
+
+
+def per_cell_normalised(runs: pd.DataFrame) -> float:
+    return float((runs["value"] / runs.groupby("cell")["value"].transform("max")).mean())
+
+
+def test_a_user_combine_receives_the_trials_runs_with_their_cells():
+    from forage.tune.objective import Objective
+
+    runs_ = pd.DataFrame({"cell": ["a", "a", "b", "b"], "seed": [0, 1, 0, 1], "run_id": list("wxyz"),
+                          "value": [1.0, 3.0, 10.0, 30.0]})
+    assert Objective("net_energy").trial_value(runs_) == (2.0 + 20.0) / 2   # mean over cells of the seeds' mean
+    # A user's function normalises per cell: each run's value over the best of its cell.
+    assert math.isclose(Objective("net_energy", combine="test_tune:per_cell_normalised").trial_value(runs_), 2 / 3)
+    with pytest.raises(Exception, match="hydra.sweeper.combine"):
+        Objective("net_energy", combine="no_such_module:f")
+    with pytest.raises(Exception, match="hydra.sweeper.objective"):
+        Objective("energy")
+    assert Objective("dry_fraction").direction == "minimize" and Objective("net_energy").direction == "maximize"
