@@ -11,8 +11,9 @@
 3. **Batches**: trials are asked ``batch`` at a time (Optuna's ask-and-tell), the sampler made
    afresh for each trial with a seed drawn from ``seed`` and the trial's number, so a trial asks
    the same whatever was interrupted before it. A trial is run on the tuning seeds in every cell;
-   its configs are composed (one composition per cell: ``forage.launcher.compose_jobs``) and
-   validated, and a trial whose config is rejected (say p_min above p_initial) is told to Optuna
+   its configs are copies of the cell's composition with its values set (``compose``; Hydra
+   composes each trial where that would not be exact), validated as a run's, and a trial whose
+   config is rejected (say p_min above p_initial) is told to Optuna
    as failed, with its reason (user attribute ``failed``), not an abort. The batch's other runs
    go to the sweep's launcher in one launch (forage's launcher: vectorised batches over the
    cores, into the store; runs already stored are skipped), are scored from the store and told.
