@@ -1,12 +1,53 @@
-"""Per-run measures of foraging, in numpy below both the tuner and the studies: items, robot-seconds
-outside the nest, efficiency, net energy, and the nest's energy and dry share.
+"""Per-run measures of foraging, below both the tuner and the studies: items, robot-seconds outside
+the nest, efficiency, net energy, and the nest's energy and dry share, in numpy and pandas.
 
-The definitions (trips, read-outs, ``COLUMNS``, ``ENERGY_PER_ITEM``, the nest's dry risk) are
-documented in ``pipelines/analyses/efficiency.py``, whose readers use them. ``per_run`` reads the
-runs a caller names from the store and returns one value each, for the tuner
-(``hydra/sweeper=tune``, forage/tune/); ``Run`` gives a user's objective function one run's
-tables. Everything is computed from the store, so a run read back is scored exactly as a run
-just written.
+Every study that weighs items against the robots' time (the baselines, the adaptation study,
+through ``pipelines.analyses.efficiency``) and the tuner (``hydra/sweeper=tune``, forage/tune/)
+read these quantities from here, so they mean one thing everywhere. ``from_events`` works on an
+events frame, ``dry_risk`` on the nest's samples; ``per_run`` reads the runs a caller names from
+the store and returns one value each, and ``Run`` gives a user's objective function one run's
+tables. Everything is computed from the store, so a run read back is scored exactly as a run just
+written.
+
+**Trips.** A robot starts resting in the nest. A trip is ``leave`` at step s0; the robot searches
+until the step s1 of its ``pickup_success`` or ``timeout`` (the event that makes it return;
+``pickup_failure`` events during the search do not end it); it returns until ``arrive`` at step
+s2. Per robot, in ``seq`` order, ``leave``, end of search, ``arrive`` follow each other in that
+order, and steps never decrease; anything else raises ``ValueError`` naming the run, the robot,
+the kind and the seq.
+
+**Read-outs.** At a read-out time t (seconds), everything is counted up to and including step
+T = round(t / dt), t capped at the run's duration n_steps dt; the ``t`` column is T dt. A trip
+still open at T is cut at T: per trip, searching = min(s1, T) - min(s0, T) and returning =
+min(s2, T) - min(s1, T) steps (a missing s1 or s2 counts as after T), so steps outside =
+s2 - s0 for a finished trip (arrive step minus leave step).
+
+**Columns** (``COLUMNS``), one row per (run, read-out):
+
+- ``robot_seconds_searching``, ``robot_seconds_returning``: the steps above summed over the
+  run's trips, times dt; ``robot_seconds_out`` = searching + returning (exactly: it is their sum).
+- ``delivered``: ``arrive`` events with ``object_type`` > 0 at step <= T (at the full duration,
+  the runs table's delivered_1 + delivered_2).
+- ``efficiency`` = delivered / robot_seconds_out in items per robot-second outside, the
+  retrieving efficiency of Labella, Dorigo & Deneubourg (objects retrieved over the total time
+  the robots spend out of the nest); NaN when robot_seconds_out is 0.
+- ``net_energy`` = E delivered - robot_seconds_out (robot-seconds), E = ``energy_per_item``.
+
+E (``ENERGY_PER_ITEM``) follows the energy convention of the ARGoS foraging example
+(argos3-examples, ``experiments/foraging.argos``): a gain of 1000 per item and a cost of 1 per
+walking robot per control step at 10 steps per second, i.e. 100 robot-seconds outside per item;
+forage's control step is the same 0.1 s. net_energy > 0: the items repaid the time spent out.
+
+**The nest's risk of running dry** (``dry_risk``; ``pipelines.analyses.efficiency.read_dry``). Every run records the
+nest's energy E (docs/model.md sec. 6; store table ``nest``) at every trajectory sample
+(``record.every``). At a read-out time u the window is the samples with 0 < t <= u, each standing
+for the ``record.every`` seconds that end at it: ``dry_fraction`` is the share of those samples
+with E <= 0 (the share of the window's time the nest is dry, at the resolution of the sampling
+interval), ``first_dry_s`` the time of the first sample with E <= 0 (t = 0 included; NaN: never
+dry up to u; the nest first ran dry in the interval that ends there), ``nest_energy`` E at the window's last sample,
+``sample_s`` the run's sampling interval. This is the nest model's energy, not ``net_energy``:
+with the nest's costs c_r (resting) and c_o (out) per robot-second and e per item,
+E(t) = E0 - c_r N t + e delivered - (c_o - c_r) robot-seconds out (docs/analysis.md).
 """
 from __future__ import annotations
 

@@ -2,7 +2,8 @@
 
 Layers, each a subpackage importing only those below it (tests/test_layers.py checks it, and
 that no module imports a higher layer, no study another study or the report's internals, and
-that there is no cycle); the simulator is never imported, only ``forage.store`` and ``forage.rules``:
+that there is no cycle); the simulator is never imported, only ``forage.store``, ``forage.rules`` and
+``forage.measures`` (the per-run measures the tuner uses too):
 
 - ``base``: reading the store (``load``: an experiment, its cells, the run-status check;
   ``events``: the event definitions), output paths (``paths``), figures (``plotting``: the house

@@ -1,9 +1,10 @@
-"""Definitions on the ``events`` table shared by every reader of it."""
+"""Definitions on the ``events`` table shared by every reader of it.
+
+``delivering`` is defined in ``forage.measures`` (with the other per-run measures, below the
+tuner and the studies) and re-exported here for the pipelines.
+"""
 from __future__ import annotations
 
-import pandas as pd
+from forage.measures import delivering
 
-
-def delivering(events: pd.DataFrame) -> pd.Series:
-    """The deliveries: ``arrive`` events that carry an object (``object_type`` > 0)."""
-    return (events["kind"] == "arrive") & (events["object_type"] > 0)
+__all__ = ["delivering"]
