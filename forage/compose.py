@@ -403,3 +403,9 @@ def compose_jobs(loader, master: DictConfig, job_overrides: Sequence[Sequence[st
 def precompose(loader, master: DictConfig, job_overrides: Sequence[Sequence[str]]) -> None:
     """Compose the jobs now (raising composition errors) and keep them for the launcher."""
     _composed[(id(master), tuple(tuple(o) for o in job_overrides))] = compose_jobs(loader, master, job_overrides)
+
+
+def hand_over(master: DictConfig, job_overrides: Sequence[Sequence[str]], composed: Sequence[dict]) -> None:
+    """Keep task configs a sweeper has composed already (``compose_jobs``) for ``launch``, as
+    ``precompose`` keeps its own (forage.tune composes a batch to check its trials first)."""
+    _composed[(id(master), tuple(tuple(o) for o in job_overrides))] = list(composed)

@@ -48,7 +48,7 @@ from . import progress, runs  # noqa: E402
 # imports forage.runs with numpy, pyarrow and the store, as this one just did (measured here, as in
 # ``python -m forage``; where this process had imported part of them before, forage.runs' estimate).
 WORKER_START_S = runs.WORKER_START_S if _imported_before else time.perf_counter() - _t0 + runs.INTERPRETER_S
-from .compose import _seed_override, compose_jobs, job_config, master_cell, precompose  # noqa: F401  (re-exported)
+from .compose import _seed_override, compose_jobs, hand_over, job_config, master_cell, precompose  # noqa: F401  (re-exported)
 from .config import ConfigError, from_dict
 
 log = logging.getLogger("forage")

@@ -4,8 +4,9 @@ Layers, each a subpackage importing only those below it (tests/test_layers.py ch
 that no module imports a higher layer, no study another study or the report's internals, and
 that there is no cycle). Of forage, a layer imports only the modules ``FORAGE_MODULES`` names for
 it or a layer below: every layer the store (``forage.store``, its package interface), the config
-(``forage.config``: its dataclasses and ConfigError), the learning rules (``forage.rules``) and
-Hydra composition (``forage.composition``); the studies also ``forage.runs``, to run their
+(``forage.config``: its dataclasses and ConfigError), the learning rules (``forage.rules``),
+the per-run measures the tuner uses too (``forage.measures``) and Hydra composition
+(``forage.composition``); the studies also ``forage.runs``, to run their
 designs. tests/test_layers.py checks the imports as written (``ast``, an import inside a function
 included). At run time composing a config (``forage.composition.compose``) makes Hydra import
 its plugins, forage's launcher plugin among them, and through it ``forage.launcher`` and the
@@ -29,11 +30,11 @@ simulator; importing any module of pipelines loads neither (tests/test_pipelines
   HTML and Markdown) and ``check`` (every output present).
 - ``studies``: beyond one experiment, each never importing another: ``regime`` (where the claims
   hold), ``baselines`` and ``adaptation`` (does adaptation pay), ``sensitivity_map``, ``drift``,
-  ``animation``.
+  ``animation``, ``tuning`` (the figure of a tuning of ``hydra/sweeper=tune``).
 
 ``python -m pipelines`` runs the analyses and the report (``__main__``); the studies keep their
 documented commands ``python -m pipelines.regime`` (``.baselines``, ``.adaptation``,
-``.sensitivity``, ``.drift``, ``.animate``), thin shims here. docs/analysis.md gives the rules,
+``.sensitivity``, ``.drift``, ``.animate``, ``.tuning``), thin shims here. docs/analysis.md gives the rules,
 the statistical methods (each with its module) and the verdict thresholds.
 """
 
