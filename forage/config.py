@@ -244,6 +244,7 @@ def from_dict(data: Mapping) -> ForageConfig:
     cfg = _by_section(data)
     if cfg is None:
         return _from_dict(data)
+    _numbers_as_floats(cfg)
     validate(cfg)
     return cfg
 
@@ -319,13 +320,7 @@ def _typed_section(name: str, key: str):
         if typed is None:
             return None
         fields[field_name] = _fresh(typed[0])
-    typed = cls(**fields)
-    if name == "algorithm" and typed.pickup is not None:
-        for field_name in ("p_initial", "p_min", "p_max", "delta"):
-            setattr(typed.pickup, field_name, _ints_as_floats(getattr(typed.pickup, field_name)))
-    if name == "supply":
-        typed.rate = _ints_as_floats(typed.rate)
-    return typed
+    return cls(**fields)
 
 
 @functools.lru_cache(maxsize=16384)
@@ -370,6 +365,14 @@ def _from_dict(data: Mapping) -> ForageConfig:
         cfg = OmegaConf.to_object(OmegaConf.merge(_schema(), data))
     except OmegaConfBaseException as e:
         raise config_error(e, _at(data, e.full_key) if e.value is None else e.value, data) from None
+    _numbers_as_floats(cfg)
+    validate(cfg)
+    return cfg
+
+
+def _numbers_as_floats(cfg: ForageConfig) -> None:
+    """The untyped (``Any``) fields that hold rates, probabilities and times as floats, in place
+    (``1`` and ``1.0`` are one value and one run id); the counts of ``swarm.schedule`` stay integers."""
     if cfg.algorithm.pickup is not None:
         pk = cfg.algorithm.pickup
         for name in ("p_initial", "p_min", "p_max", "delta"):
@@ -378,8 +381,6 @@ def _from_dict(data: Mapping) -> ForageConfig:
     cfg.supply.schedule = _ints_as_floats(cfg.supply.schedule)
     cfg.algorithm.leave.schedule = _ints_as_floats(cfg.algorithm.leave.schedule)
     cfg.swarm.schedule = _times_as_floats(cfg.swarm.schedule)
-    validate(cfg)
-    return cfg
 
 
 @functools.cache

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterator, Optional, Sequence
 
 import numpy as np
+import pyarrow as pa
 
 from . import progress, provenance, records, store, trial
 from .config import ForageConfig, config_hash

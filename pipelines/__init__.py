@@ -40,7 +40,7 @@ the statistical methods (each with its module) and the verdict thresholds.
 
 # The forage modules each layer may import (and each layer above it): see the docstring.
 FORAGE_MODULES = {
-    "base": ("forage.store", "forage.config", "forage.rules", "forage.composition"),
+    "base": ("forage.store", "forage.config", "forage.rules", "forage.measures", "forage.composition"),
     "stats": (),
     "analyses": (),
     "report": (),

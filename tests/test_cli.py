@@ -149,7 +149,7 @@ finally:
 @pytest.mark.parametrize("args, loads, seeds", [
     (["+experiment=set2", "-m", "seed=range(3)"], 1, [0, 1, 2]),         # the mission's command: the master only
     (["+experiment=set2", "seed=4"], 1, [4]),                             # a single run
-    (["-m", "seed=0,1", "swarm.robots=10,12"], 3, [0, 0, 1, 1]),         # the master and one per cell
+    (["-m", "seed=0,1", "swarm.robots=10,12"], 2, [0, 0, 1, 1]),         # the master and one per choice of groups (issue 26)
     (["hydra.mode=MULTIRUN", "seed=0,1"], 2, [0, 1]),                     # no -m: Hydra's own detection runs
 ], ids=["seed-sweep", "single-run", "two-cells", "mode-override"])
 def test_a_command_composes_its_config_once_per_cell(tmp_path, args, loads, seeds):
