@@ -14,7 +14,7 @@ Hydra hands a launcher every job of a sweep at once. This one
 3. reports every failed job with its overrides and error, and a one-line summary.
 
 Composition is the costly part of a sweep in Hydra (about 70-300 ms a job, against ~2 ms of
-simulation per trial of Set II), so ``compose_jobs`` (forage.compose) composes once per choice of
+simulation per trial of Set II), so ``compose_jobs`` (forage.job_configs) composes once per choice of
 config groups and applies each job's value overrides (``robot.speed=0.2``, ``seed=3``) to that
 composition with Hydra's own override code; the cell that the sweep's master config already is
 (``+experiment=set2 -m 'seed=range(20)'``) is not composed at all.
@@ -48,7 +48,7 @@ from . import progress, runs  # noqa: E402
 # imports forage.runs with numpy, pyarrow and the store, as this one just did (measured here, as in
 # ``python -m forage``; where this process had imported part of them before, forage.runs' estimate).
 WORKER_START_S = runs.WORKER_START_S if _imported_before else time.perf_counter() - _t0 + runs.INTERPRETER_S
-from .compose import _seed_override, compose_jobs, hand_over, job_config, master_cell, precompose  # noqa: F401  (re-exported)
+from .job_configs import _seed_override, compose_jobs, hand_over, job_config, master_cell, precompose  # noqa: F401  (re-exported)
 from .config import ConfigError, from_dict
 
 log = logging.getLogger("forage")

@@ -27,7 +27,6 @@
 """
 from __future__ import annotations
 
-import copy
 import inspect
 import json
 import logging
@@ -48,7 +47,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
 from .. import launcher as forage_launcher
-from ..config import ConfigError, config_hash, from_dict, model_dict
+from ..config import ConfigError, config_hash, from_dict
 from . import outputs
 from . import space as sp
 from .objective import Objective
@@ -66,18 +65,6 @@ def _plain(v):
 def _first_line(e: BaseException) -> str:
     lines = str(e).strip().splitlines()
     return f"{type(e).__name__}: {lines[0] if lines else ''}"
-
-
-def _interpolates(master) -> bool:
-    """Whether a value of the task part of a composed config (not its ``hydra`` node) interpolates."""
-    def walk(node) -> bool:
-        if isinstance(node, dict):
-            return any(walk(v) for v in node.values())
-        if isinstance(node, list):
-            return any(walk(v) for v in node)
-        return isinstance(node, str) and "${" in node
-
-    return walk({k: v for k, v in OmegaConf.to_container(master, resolve=False).items() if k != "hydra"})
 
 
 def _count(key: str, v, low: int) -> int:
@@ -134,20 +121,12 @@ class Tuner:
             for k, v in extra.items():
                 sp.check_key(k, v, master, self.groups)
             self.extras.append(dict(extra))
-        self.bases = {}
         for cell in self.cells:   # the fixed part of the config, in every cell
             job = self.fixed + list(cell)
             try:
-                self.bases[cell] = forage_launcher.compose_jobs(self.hydra_context.config_loader, master, [job])[0]
-                from_dict(self.bases[cell])
+                from_dict(forage_launcher.compose_jobs(self.hydra_context.config_loader, master, [job])[0])
             except (HydraException, OmegaConfBaseException, AssertionError) as e:
                 raise ConfigError("overrides", " ".join(job), f"does not compose: {_first_line(e)}") from None
-        values = {*self.space, *(k for e in self.extras for k in e)}
-        # Copies of a cell's composition with the searched values set are its trials' compositions
-        # where no searched key is a config group and no task value interpolates (checked against
-        # one full composition in ``compose``).
-        self.fast = not (values & set(self.groups)) and not _interpolates(master)
-        self.checked = False
         experiment = str(master.get("experiment", "forage"))
         self.name = c["name"] or re.sub(r"[^\w.=-]+", "_", "-".join([experiment, *self.space]))
         self.folder = Path(c["out"]) / "tune" / self.name
@@ -246,7 +225,7 @@ class Tuner:
             mine = [(cell, s) for cell in self.cells for s in seeds]
             these = [self.fixed + list(cell) + sp.overrides(params) + [f"seed={s}"] for cell, s in mine]
             try:
-                got = self.compose(these, [(cell, params, s) for cell, s in mine])
+                got = self.compose(these)
                 cfgs = [from_dict(d) for d in got]
             except ConfigError as e:
                 results[k]["reason"] = f"config rejected: {e}"
@@ -296,33 +275,10 @@ class Tuner:
                 r["reason"], r["value"] = f"the objective is {r['value']} (e.g. efficiency with no robot-second out)", math.nan
         return results
 
-    def compose(self, jobs: list[list[str]], settings: list[tuple]) -> list[dict]:
-        """The task configs of a candidate's jobs: copies of its cells' compositions with the
-        values set (``fast``), else Hydra's composition of each (``forage.launcher.compose_jobs``:
-        one per cell). The first copy of a tuning is checked against a full composition; on a
-        difference every later candidate is composed."""
-        loader, master = self.hydra_context.config_loader, self.config
-        if not self.fast:
-            return forage_launcher.compose_jobs(loader, master, jobs)
-        out = []
-        for cell, params, seed in settings:
-            d = copy.deepcopy(self.bases[cell])
-            for key, v in {**params, "seed": seed}.items():
-                node = d
-                *head, last = key.split(".")
-                for h in head:
-                    node = node[h]
-                node[last] = v
-            out.append(d)
-        if not self.checked:
-            self.checked = True
-            full = forage_launcher.compose_jobs(loader, master, jobs[:1])[0]
-            if model_dict(from_dict(full)) != model_dict(from_dict(out[0])):
-                log.warning("forage: a copy of a cell's config with the trial's values differs from its composition; "
-                            "composing every trial")
-                self.fast = False
-                return forage_launcher.compose_jobs(loader, master, jobs)
-        return out
+    def compose(self, jobs: list[list[str]]) -> list[dict]:
+        """The task configs of a candidate's jobs, as the launcher composes a sweep's
+        (``forage.launcher.compose_jobs``: once per cell, the trial's values applied to it)."""
+        return forage_launcher.compose_jobs(self.hydra_context.config_loader, self.config, jobs)
 
     # -----------------------------------------------------------------------------------------
     # Selection and outputs

@@ -1,4 +1,4 @@
-"""The launcher composes a sweep once per choice of config groups (forage.compose): over a corpus
+"""The launcher composes a sweep once per choice of config groups (forage.job_configs): over a corpus
 of override sets, every job's task config, run id and error is the one Hydra's full composition
 of that job gives, and a value sweep of k cells is composed once."""
 from __future__ import annotations
@@ -15,7 +15,7 @@ from hydra.types import RunMode
 from omegaconf import OmegaConf
 
 from forage import composition
-from forage import compose
+from forage import job_configs
 from forage.config import config_hash, from_dict
 
 composition.register()   # the schema and the launcher plugin
@@ -95,11 +95,11 @@ def _run_id(task):
 
 def _both_ways(loader, task):
     master, jobs = _jobs(loader, task)
-    composer = compose.Composer(loader, master)
+    composer = job_configs.Composer(loader, master)
     out = []
     for job in jobs:
         fast = _outcome(lambda: composer.job(list(job)))
-        full = _outcome(lambda: compose.job_config(loader.load_sweep_config(master, list(job))))
+        full = _outcome(lambda: job_configs.job_config(loader.load_sweep_config(master, list(job))))
         out.append((job, fast, full))
     return out, composer
 
@@ -153,7 +153,7 @@ def test_a_value_sweep_of_k_cells_is_composed_once(loader, monkeypatch, cells):
     calls = []
     real = loader.load_sweep_config
     monkeypatch.setattr(loader, "load_sweep_config", lambda m, o: calls.append(tuple(o)) or real(m, o))
-    got = compose.compose_jobs(loader, master, jobs)
+    got = job_configs.compose_jobs(loader, master, jobs)
     assert len(calls) == 1 and len(got) == 2 * cells
     assert sorted({c["robot"]["speed"] for c in got}) == sorted(float(s) for s in speeds.split(","))
 
@@ -162,7 +162,7 @@ def test_group_choices_are_composed_once_each_and_slow_jobs_every_time(loader):
     _, composer = _both_ways(loader, ["algorithm=original,modified", "robot.speed=0.1,0.2,0.3"])
     assert composer.compositions == 2              # one per group choice (the full side composes its 6 itself)
     master, jobs = _jobs(loader, ["+experiment=set1", "+swarm.extra=1,2,3"])
-    composer = compose.Composer(loader, master)
+    composer = job_configs.Composer(loader, master)
     for job in jobs:
         _outcome(lambda: composer.job(list(job)))
     assert composer.compositions == 3              # '+key=' is composed by Hydra, job by job
@@ -170,7 +170,7 @@ def test_group_choices_are_composed_once_each_and_slow_jobs_every_time(loader):
 
 def test_the_seed_cell_of_the_master_config_is_not_composed(loader):
     master, jobs = _jobs(loader, ["+experiment=set2", "seed=range(5)"])
-    composer = compose.Composer(loader, master)
+    composer = job_configs.Composer(loader, master)
     got = composer.jobs(jobs)
     assert composer.compositions == 0
     assert [c["seed"] for c in got] == list(range(5))
@@ -190,7 +190,7 @@ def test_from_dict_types_as_one_merge_does(loader):
     from forage import config
 
     master, _ = _jobs(loader, ["+experiment=set2"])
-    data = compose.job_config(master)
+    data = job_configs.job_config(master)
     cases = [data, dict(data, seed=5), {**data, "robot": {**data["robot"], "speed": 1}},
              {**data, "robot": {**data["robot"], "speed": "x"}}, {**data, "robot": {**data["robot"], "sped": 1}},
              {**data, "swarm": {**data["swarm"], "objects": [1.0, 2]}}, {**data, "extra": 1}, {**data, "robot": 5},
@@ -211,7 +211,7 @@ def test_from_dict_types_as_one_merge_does(loader):
                                "robot.speed=nan", "+seed=3", "~seed=3", "seed@pkg=3", "seed=3,4", "a/b=1"])
 def test_a_plain_number_is_read_as_the_grammar_reads_it(s):
     parser = OverridesParser.create()
-    fast, want = _outcome(lambda: compose.parse_override(parser, s)), _outcome(lambda: parser.parse_overrides([s])[0])
+    fast, want = _outcome(lambda: job_configs.parse_override(parser, s)), _outcome(lambda: parser.parse_overrides([s])[0])
     if want[1] is not None:
         assert fast[1] == want[1]
         return

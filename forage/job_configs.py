@@ -31,7 +31,7 @@ config overrides, so its jobs share the first stage. ``compose_jobs``:
    a resolver (``${now:...}``, ``${hydra:...}``) or into ``hydra``, or an override Hydra rejects,
    makes the job slow.
 
-tests/test_compose_fast.py composes a corpus of override sets both ways and requires the same
+tests/test_job_configs.py composes a corpus of override sets both ways and requires the same
 task configs, run ids and error messages, and counts the compositions.
 """
 from __future__ import annotations
@@ -66,7 +66,7 @@ def parse_override(parser: OverridesParser, s: str):
     """One override as Hydra's grammar parses it (``OverridesParser.parse_overrides([s])[0]``);
     ``key=<number>`` in its simplest forms is built without the grammar (the grammar takes ~0.5 ms
     an override, the cost of a large value sweep), the same Override the grammar builds
-    (tests/test_compose_fast.py compares them)."""
+    (tests/test_job_configs.py compares them)."""
     m = _PLAIN_NUMBER.fullmatch(s)
     if m is None:
         return parser.parse_overrides([s])[0]
