@@ -246,8 +246,10 @@ def test_same_values_alone_as_in_the_sweep(tmp_path, forage_cli, reference, comp
 
 def test_sweep_reports_every_failed_job(tmp_path):
     root = tmp_path / "store"
+    # One process: the planted failure patches this process's trial.run, which a worker would not
+    # see (whether a sweep uses workers depends on measured costs, so on the machine's load).
     res = _child("fail-delta 0.0009,0.0012", *SMALL, "-m", "algorithm.leave.delta=0.0006,0.0009,0.0012", "seed=0,1",
-                 f"store.root={root}", cwd=tmp_path)
+                 "hydra.launcher.n_jobs=1", f"store.root={root}", cwd=tmp_path)
     out = res.stdout + res.stderr
     assert res.returncode == 1, out
     for delta in ("0.0009", "0.0012"):
