@@ -337,8 +337,7 @@ def child_sweep_overhead(spec: dict) -> dict:
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.types import RunMode
 
-    from forage import composition
-    from forage import launcher, runs
+    from forage import composition, launcher, runs
     from forage.config import config_hash, from_dict
     from forage.model import Model
 
