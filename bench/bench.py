@@ -68,7 +68,11 @@ SET2_SWEEP = ("+experiment=set2", "-m", "seed=range(20)")
 # with learnt thresholds: the threshold algorithm's every per-step cost.
 THRESHOLD = ("+experiment=set1", "algorithm=threshold", "algorithm.threshold.learn=true")
 RATE = ("+experiment=set2", "supply=rate", "supply.rate=0.3")
-SCHEDULED = ("supply.schedule=[[0,0.3],[100,0.05],[200,0.3]]", "swarm.schedule=[[0,10],[100,15],[200,6]]")
+def scheduled(duration: float) -> tuple:
+    """Supply and group schedules changing at a third and two thirds of ``duration`` (at 300 s:
+    100 s and 200 s), so that --quick's shorter runs keep every change inside the run."""
+    a, b = round(duration / 3, 1), round(2 * duration / 3, 1)
+    return (f"supply.schedule=[[0,0.3],[{a},0.05],[{b},0.3]]", f"swarm.schedule=[[0,10],[{a},15],[{b},6]]")
 MIXED_SPEEDS, MIXED_DELTAS = ("0.1", "0.2", "0.3"), ("0.0003", "0.001")
 SMOKE_CASES = ("n15_b1", "set1_b20", "threshold_b20", "n1000")   # --smoke's throughput cases (and n15_b20, short)
 CELLS_DURATION = 20.0   # the 200-cell value sweep and its 200 seeds (issue 26): Set I, 20 s each
@@ -509,7 +513,7 @@ def throughput_cases(q: float = 1.0) -> dict:
         "threshold_b20": (15, 20, [*THRESHOLD, f"timing.duration={180.0 * q}", *search]),
         # supply=rate, then the same with supply and group schedules (docs/model.md sec. 7)
         "rate_b20": (15, 20, [*RATE, f"timing.duration={300.0 * q}", *search]),
-        "scheduled_b20": (15, 20, [*RATE[:2], *SCHEDULED, f"timing.duration={300.0 * q}", *search]),
+        "scheduled_b20": (15, 20, [*RATE[:2], *scheduled(300.0 * q), f"timing.duration={300.0 * q}", *search]),
         "n1000": (1000, 1, _overrides(1000, 100.0 * q)),
         "n10000": (10000, 1, _overrides(10000, 40.0 * q)),
     }
