@@ -53,6 +53,19 @@ dry up to u; the nest first ran dry in the interval that ends there), ``nest_ene
 ``sample_s`` the run's sampling interval. This is the nest model's energy, not ``net_energy``:
 with the nest's costs c_r (resting) and c_o (out) per robot-second and e per item,
 E(t) = E0 - c_r N t + e delivered - (c_o - c_r) robot-seconds out (docs/analysis.md).
+
+**One energy accounting** (``Costs``, ``ACCOUNTINGS``, ``energy``; docs/analysis.md, "One energy
+accounting"). The nest's energy is the one measure of what an allocation earns: e per item
+delivered, c_r per robot-second resting and c_o per robot-second out, relative to its start,
+E(T) - E0 = e delivered - c_o out - c_r (active - out), with ``active`` the robot-seconds of the
+robots part of the swarm up to T (``active_robot_seconds``: the group and its schedule, counted
+as the nest counts them, step by step). For an allocation that does not read the nest (every
+rule but ``algorithm=threshold``) this is a function of the event log under any costs, so one
+stored run serves every accounting; a threshold swarm reads its nest, so its runs are made with
+the accounting's costs in ``nest``. From the event log the out time of a robot still out at T
+is one control step shorter than the nest's (the nest charges from the step a robot leaves in),
+the same bound as in docs/analysis.md. ``net_energy`` with E = e / c_o is this energy at
+c_r = 0, times 1/c_o: ``ACCOUNTINGS["no_resting_cost"]`` keeps the net energy's ranking.
 """
 from __future__ import annotations
 
@@ -64,6 +77,7 @@ import numpy as np
 import pandas as pd
 
 from . import store
+from .config import change_step
 
 ENERGY_PER_ITEM = 100.0      # robot-seconds outside repaid by one item (ARGoS foraging example)
 COLUMNS = ["run_id", "t", "delivered", "robot_seconds_out", "robot_seconds_searching",
@@ -74,6 +88,57 @@ FAIL = "fail"    # swarm.schedule: closes the trip open at it (module docstring)
 EVENT_COLUMNS = ["run_id", "robot", "seq", "step", "kind", "object_type"]
 DRY_COLUMNS = ["run_id", "until", "nest_energy", "dry_fraction", "first_dry_s", "sample_s"]
 NEST_COLUMNS = ["run_id", "t", "energy"]
+
+
+@dataclass(frozen=True)
+class Costs:
+    """The nest's accounting (docs/model.md sec. 6.1): ``energy_per_item`` e per item delivered,
+    ``cost_resting`` c_r per robot-second in the nest, ``cost_out`` c_o per robot-second out."""
+
+    energy_per_item: float
+    cost_resting: float
+    cost_out: float
+
+    def nest_overrides(self) -> list[str]:
+        """The command-line overrides that give a run's nest these costs (for ``algorithm=threshold``,
+        whose stimulus is this energy)."""
+        return [f"nest.energy_per_item={self.energy_per_item!r}", f"nest.cost_resting={self.cost_resting!r}",
+                f"nest.cost_out={self.cost_out!r}"]
+
+
+# The studies' two accountings (docs/analysis.md, "One energy accounting"): an item repays 100
+# robot-seconds out (E = ENERGY_PER_ITEM, so the first keeps the net energy's ranking), and
+# resting costs nothing or a quarter of being out (the nest default's ratio, 0.005 / 0.02).
+ACCOUNTINGS = {"no_resting_cost": Costs(1.0, 0.0, 1.0 / ENERGY_PER_ITEM),
+               "resting_cost": Costs(1.0, 0.25 / ENERGY_PER_ITEM, 1.0 / ENERGY_PER_ITEM)}
+
+
+def active_robot_seconds(config: dict, t) -> np.ndarray:
+    """Robot-seconds of the robots part of the swarm from the start up to each read-out time ``t``
+    (s), as the nest charges them: steps 1..T with T = round(t / dt) capped at the run's steps,
+    a robot costed in the step it fails in and from the step after it joins (docs/model.md sec. 7).
+
+    Args:
+        config: a run's stored config (``model_dict``: swarm.robots, swarm.schedule, timing).
+        t: read-out times in seconds.
+    """
+    tm = config["timing"]
+    dt = float(tm["dt"])
+    n_steps = int(round(float(tm["duration"]) / dt))
+    T = np.minimum(np.rint(np.asarray(t, float) / dt).astype(np.int64), n_steps)
+    schedule = (config.get("swarm") or {}).get("schedule") or [[0.0, config["swarm"]["robots"]]]
+    starts = [change_step(float(ti), dt) for ti, _ in schedule] + [np.iinfo(np.int64).max]
+    steps = np.zeros(T.shape, np.int64)
+    for (_, n), a, b in zip(schedule, starts[:-1], starts[1:]):
+        steps += int(n) * np.clip(np.minimum(T, b) - a, 0, None)
+    return steps * dt
+
+
+def energy(delivered, robot_seconds_out, active_seconds, costs: Costs):
+    """E(T) - E0 of the nest under ``costs`` (module docstring): e delivered - c_o out - c_r (active - out)."""
+    out = np.asarray(robot_seconds_out, float)
+    return (costs.energy_per_item * np.asarray(delivered, float) - costs.cost_out * out
+            - costs.cost_resting * (np.asarray(active_seconds, float) - out))
 
 
 def delivering(events: pd.DataFrame) -> pd.Series:

@@ -12,9 +12,15 @@ imported here: one definition, whoever measures.
 **Windows** (``windows``, ``edges``). The same quantities per time window [a, b) of a run: the
 differences of the read-outs at the window's edges, e.g. every 60 s, or the phases of a schedule
 (``edges(..., config=...)``): the one way every study reads how the swarm responds to a change.
+
+**Energy** (``with_energy``): the nest's energy under an accounting (``forage.measures.Costs``,
+``ACCOUNTINGS``) from the same read-outs, with the active robot-seconds of each run's group and
+schedule; ``windows`` carries both through as differences, so a window's energy is what the
+nest gained in it.
 """
 from __future__ import annotations
 
+import json
 import logging
 from typing import Optional, Sequence
 
@@ -22,8 +28,9 @@ import numpy as np
 import pandas as pd
 
 from forage import store
-from forage.measures import (COLUMNS, DRY_COLUMNS, ENERGY_PER_ITEM, EVENT_COLUMNS, NEST_COLUMNS,  # noqa: F401
-                             FAIL, STAGE, dry_risk, from_events)
+from forage.measures import (ACCOUNTINGS, COLUMNS, DRY_COLUMNS, ENERGY_PER_ITEM, EVENT_COLUMNS,  # noqa: F401
+                             NEST_COLUMNS, FAIL, STAGE, Costs, active_robot_seconds, dry_risk, from_events)
+from forage.measures import energy as nest_energy
 
 from ..base.load import MissingData, experiments_in
 
@@ -131,7 +138,31 @@ def read_dry(root, experiment: str, run_ids: Sequence[str], until: Sequence[floa
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=DRY_COLUMNS)
 
 
-def windows(readouts: pd.DataFrame) -> pd.DataFrame:
+def with_energy(readouts: pd.DataFrame, costs: Costs, configs: Optional[pd.Series] = None,
+                name: str = "energy") -> pd.DataFrame:
+    """``readouts`` (``from_events`` or ``read``) with ``active_robot_seconds`` and ``name``, the nest's
+    energy E(t) - E0 under ``costs`` (``forage.measures.energy``).
+
+    Args:
+        configs: each run's stored config (JSON string or dict) by run_id; default: the frame's
+            ``config`` column (``read`` adds it).
+    """
+    if configs is None:
+        if "config" not in readouts:
+            raise ValueError("with_energy: give configs, or readouts with a config column (efficiency.read)")
+        configs = readouts.drop_duplicates("run_id").set_index("run_id")["config"]
+    out = readouts.copy()
+    active = np.zeros(len(out))
+    for run_id, rows in out.groupby("run_id", sort=False).indices.items():
+        c = configs[run_id]
+        c = json.loads(c) if isinstance(c, str) else c
+        active[rows] = active_robot_seconds(c, out["t"].to_numpy(float)[rows])
+    out["active_robot_seconds"] = active
+    out[name] = nest_energy(out["delivered"], out["robot_seconds_out"], active, costs)
+    return out
+
+
+def windows(readouts: pd.DataFrame, extra: Sequence[str] = ()) -> pd.DataFrame:
     """Per run and window: the differences of ``from_events`` / ``read`` read-outs at its edges.
 
     Args:
@@ -140,12 +171,14 @@ def windows(readouts: pd.DataFrame) -> pd.DataFrame:
     Returns:
         ``WINDOW_COLUMNS``: one row per run and window [start, end) (read-out times; a window past a
         run's end is left out), ``delivered`` and the robot-seconds within it, ``efficiency`` and
-        ``net_energy`` of the window (NaN efficiency without robot-seconds out).
+        ``net_energy`` of the window (NaN efficiency without robot-seconds out), and the
+        differences of each cumulative column named in ``extra`` (e.g. ``active_robot_seconds``
+        and the energy of ``with_energy``) after them.
     """
     d = readouts.drop_duplicates(["run_id", "t"])     # edges past a run's end read out at its end
     by = d.groupby("run_id", sort=False)
     out = pd.DataFrame({"run_id": d["run_id"], "start": by["t"].shift(), "end": d["t"]})
-    for c in ("delivered", "robot_seconds_out", "robot_seconds_searching", "robot_seconds_returning"):
+    for c in ("delivered", "robot_seconds_out", "robot_seconds_searching", "robot_seconds_returning", *extra):
         out[c] = by[c].diff()
     out = out[out["start"].notna()].copy()
     out["delivered"] = out["delivered"].astype(np.int64)
@@ -154,7 +187,7 @@ def windows(readouts: pd.DataFrame) -> pd.DataFrame:
         out["efficiency"] = np.where(out["robot_seconds_out"] > 0, out["delivered"] / out["robot_seconds_out"], np.nan)
     out["net_energy"] = e * out["delivered"] - out["robot_seconds_out"]
     out["energy_per_item"] = e
-    return out[WINDOW_COLUMNS].reset_index(drop=True)
+    return out[WINDOW_COLUMNS + list(extra)].reset_index(drop=True)
 
 
 def edges(duration: float, every: Optional[float] = None, config: Optional[dict] = None) -> list[float]:
