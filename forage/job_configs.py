@@ -26,10 +26,11 @@ config overrides, so its jobs share the first stage. ``compose_jobs``:
    Where the base holds no interpolation and the job's overrides reach disjoint keys, the job's
    task config is the base's with those effects: what OmegaConf computes applying them in turn,
    since an update only reads and writes the node at its key. Where the base or a value
-   interpolates (plain references to task keys only, ``${timing.dt}``), the overrides are applied
+   interpolates (plain references to task keys, ``${timing.dt}``, and forage's own resolver of
+   the task config, ``${forage_unscheduled:0.1}`` of ``supply=rate``), the overrides are applied
    to a copy of the base's task part and resolved after, as Hydra does. An interpolation through
-   a resolver (``${now:...}``, ``${hydra:...}``) or into ``hydra``, or an override Hydra rejects,
-   makes the job slow.
+   another resolver (``${now:...}``, ``${hydra:...}``) or into ``hydra``, or an override Hydra
+   rejects, makes the job slow.
 
 tests/test_job_configs.py composes a corpus of override sets both ways and requires the same
 task configs, run ids and error messages, and counts the compositions.
@@ -50,6 +51,9 @@ _composed: dict = {}
 
 # A plain reference to a task key, the only interpolation the fast path resolves itself.
 _REFERENCE = re.compile(r"\$\{(\.*[A-Za-z_][\w-]*(?:\.[A-Za-z_][\w-]*)*)\}")
+# forage's own resolvers, pure functions of the task config (forage.config): resolved after the
+# overrides like a plain reference, so ``supply=rate supply.rate=...`` sweeps stay fast.
+_TASK_RESOLVER = re.compile(r"\$\{forage_unscheduled:[^${}]*\}")
 # A dotted key of mappings (no list index).
 _DOTTED = re.compile(r"[A-Za-z_][\w-]*(?:\.[A-Za-z_][\w-]*)*")
 # ``seed=<int>`` as Hydra's grammar reads an int (no leading zeros, optional sign).
@@ -113,12 +117,13 @@ def _strings(node):
 
 def _interpolation(node) -> Optional[bool]:
     """None if no string of a plain container holds ``${``; True if each that does is made of
-    plain references to task keys (``_REFERENCE``, not into ``hydra``); False otherwise."""
+    plain references to task keys (``_REFERENCE``, not into ``hydra``) and forage's own resolvers
+    (``_TASK_RESOLVER``); False otherwise."""
     found = None
     for s in _strings(node):
         if "${" not in s:
             continue
-        if "\\${" in s or "${" in _REFERENCE.sub("", s) \
+        if "\\${" in s or "${" in _REFERENCE.sub("", _TASK_RESOLVER.sub("", s)) \
                 or any(m.group(1).lstrip(".").split(".")[0] == "hydra" for m in _REFERENCE.finditer(s)):
             return False
         found = True

@@ -65,6 +65,10 @@ CORPUS = {
     "sweeper_params": ["+experiment=_cf_params"],
     "hydra_override": ["+experiment=set1", "hydra.job.chdir=false", "robot.speed=0.1,0.2"],
     "experiments": ["+experiment=set1,set2,sensitivity,baselines_set1,regime_set2,adaptation", "seed=0"],
+    "rate_values": ["+experiment=adaptation", "supply=rate", "supply.initial=0", "supply.rate=0.01,0.25",
+                    "swarm.robots=5,80"],
+    "rate_schedule": ["+experiment=set1", "supply=rate", "supply.schedule=[[0,0.2],[30,0.01]],null",
+                      "supply.rate=null,0.05"],
     "threshold": ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range=[0,2],[1,3]",
                   "algorithm.threshold.learn=true,false"],
 }
@@ -156,6 +160,14 @@ def test_a_value_sweep_of_k_cells_is_composed_once(loader, monkeypatch, cells):
     got = job_configs.compose_jobs(loader, master, jobs)
     assert len(calls) == 1 and len(got) == 2 * cells
     assert sorted({c["robot"]["speed"] for c in got}) == sorted(float(s) for s in speeds.split(","))
+
+
+def test_a_rate_supply_sweep_is_composed_once(loader):
+    # conf/supply/rate.yaml's rate is ${forage_unscheduled:0.1}: forage's own resolver of the task
+    # config, resolved after the overrides, so the sweep takes the fast path.
+    _, composer = _both_ways(loader, ["+experiment=adaptation", "supply=rate", "supply.rate=0.01,0.05,0.25",
+                                      "swarm.robots=5,80", "seed=0,1"])
+    assert composer.compositions == 1
 
 
 def test_group_choices_are_composed_once_each_and_slow_jobs_every_time(loader):
