@@ -21,6 +21,9 @@ ENTRY = len(LAYERS)      # pipelines/__init__, __main__ and the command-line shi
 # What a study may use of the report: its rules for judging a claim, not its summary, figures or page.
 REPORT_PUBLIC = {"pipelines.report.verdicts"}
 MAX_LINES = 400
+# A study that builds on another's results may import it (and nothing else of another study): the
+# changing environments study (issue 29) takes its per-phase oracle and P1 grid from the adaptation study.
+BUILDS_ON = {"changing": {"adaptation"}}
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:
@@ -103,7 +106,7 @@ def problems(graph: dict[str, set[str]]) -> list[str]:
                 out.append(f"{a} imports the entry point {b}")
             elif layer(b) > layer(a):
                 out.append(f"{a} ({LAYERS[layer(a)]}) imports {b}, a higher layer ({LAYERS[layer(b)]})")
-            elif study(a) and study(b) and study(a) != study(b):
+            elif study(a) and study(b) and study(a) != study(b) and study(b) not in BUILDS_ON.get(study(a), ()):
                 out.append(f"study {a} imports another study, {b}")
             elif study(a) and layer(b) == LAYERS.index("report") and b not in REPORT_PUBLIC:
                 out.append(f"study {a} imports the report's internals, {b}")
