@@ -74,6 +74,10 @@ def adaptation_dir(out) -> Path:
     return Path(out) / "adaptation"
 
 
+def changing_dir(out) -> Path:
+    return Path(out) / "changing"
+
+
 def report_dir(out) -> Path:
     return Path(out) / "report"
 

@@ -244,10 +244,26 @@ NO_ADAPTATION = ("## When adaptation pays\n\nNot computed for this report: `make
                  "of the VDR against the best fixed P1 over group size and object supply and adds this section.\n")
 
 
+NO_CHANGING = ("## When the environment changes\n\nNot computed for this report: `make changing` runs the study of the "
+               "allocations against the per-phase oracle in environments that change during a run and adds this section.\n")
+
+
 def adaptation_section(out) -> str:
-    """The section written by ``python -m pipelines.adaptation analyse`` (``adaptation/section.md``), or a note that it is absent."""
+    """The section written by ``python -m pipelines.adaptation analyse`` (``adaptation/section.md``), or a note
+    that it is absent, followed by the generalist and specialist comparisons of ``python -m pipelines.changing
+    analyse`` (``changing/adaptation_extension.md``) where they exist."""
     path = paths.adaptation_dir(out) / "section.md"
-    return path.read_text() if path.is_file() else NO_ADAPTATION
+    body = path.read_text() if path.is_file() else NO_ADAPTATION
+    extension = paths.changing_dir(out) / "adaptation_extension.md"
+    if extension.is_file():
+        body = body.rstrip("\n") + "\n\n" + extension.read_text()
+    return body
+
+
+def changing_section(out) -> str:
+    """The section written by ``python -m pipelines.changing analyse`` (``changing/section.md``), or a note that it is absent."""
+    path = paths.changing_dir(out) / "section.md"
+    return path.read_text() if path.is_file() else NO_CHANGING
 
 
 def regime_section(out) -> str:
@@ -361,6 +377,7 @@ def write(out, experiments: list[str]) -> list[Path]:
     summaries = read_summaries(out, experiments)
     plotting.save(verdict_figure(summaries), paths.figure_path(out, VERDICTS_FIGURE))
     d = paths.report_dir(out)
-    section = regime_section(out).rstrip("\n") + "\n\n" + adaptation_section(out)
+    section = (regime_section(out).rstrip("\n") + "\n\n" + adaptation_section(out).rstrip("\n") + "\n\n"
+               + changing_section(out))
     return [files.write_text(d / "index.md", markdown(summaries, section)),
             files.write_text(d / "index.html", html_page(summaries, section))]

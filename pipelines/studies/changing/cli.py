@@ -18,7 +18,7 @@ from typing import Optional, Sequence
 
 import pandas as pd
 
-from ...base import cli, files, plotting
+from ...base import cli, files, paths, plotting
 from ...base.load import MissingData
 from . import metrics
 from .design import ALLOCATIONS, GENERALIST, SEEDS, SELECTION_SEEDS, Design, check_names, labelled, schedules
@@ -33,12 +33,6 @@ def generalist_module():
     from . import generalist
 
     return generalist
-
-
-def out_dir(out):
-    from pathlib import Path
-
-    return Path(out) / "changing"
 
 
 def _pick(names: Optional[Sequence[str]]):
@@ -111,7 +105,7 @@ def analyse(root, out, seed: int = 0, adaptation_store: Optional[str] = None, se
     w = metrics.windows(root, pd.concat([grid, scored], ignore_index=True), design.schedules)
     s = metrics.summarise(w, seed=seed)
     rec = metrics.recovery(w, design.schedules, seed=seed)
-    d = out_dir(out)
+    d = paths.changing_dir(out)
     w_out = w.assign(p1=w["p1"].map(lambda p: None if not isinstance(p, (tuple, list, float, int)) or p != p else
                                     (" ".join(f"{v:g}" for v in p) if isinstance(p, (tuple, list)) else f"{p:g}")))
     written.update({"windows": files.write_parquet(w_out, d / "windows.parquet"),
