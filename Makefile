@@ -12,7 +12,7 @@ PYTEST_ARGS ?=
 # worker, so module fixtures are built once); 0 runs them in one process.
 PYTEST_WORKERS ?= 2
 
-.PHONY: help install test reproduce sweeps convergence figures check-outputs verify beyond baselines adaptation regime bench clean
+.PHONY: help install test reproduce sweeps convergence figures check-outputs verify beyond baselines adaptation changing regime bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -63,6 +63,13 @@ adaptation: sweeps ## when adaptation pays: VDR and response thresholds vs the b
 	$(BIN)/python -m pipelines.adaptation analyse --store $(STORE) --out $(OUT)
 	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
 
+changing: sweeps ## when the environment changes or is unknown: generalist settings, 10 changing schedules vs the per-phase oracle, $(SEEDS) seeds (the adaptation store first; budget: docs/analysis.md)
+	$(BIN)/python -m pipelines.adaptation run --store $(STORE) --seeds $(SEEDS)
+	$(BIN)/python -m pipelines.adaptation analyse --store $(STORE) --out $(OUT)
+	$(BIN)/python -m pipelines.changing run --store $(STORE) --out $(OUT) --seeds $(SEEDS)
+	$(BIN)/python -m pipelines.changing analyse --store $(STORE) --out $(OUT) --seeds $(SEEDS)
+	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
+
 CELLS ?= 64
 regime: sweeps ## where the claims hold: $(CELLS) design cells + the defaults, $(SEEDS) seeds, 5 x the paper's duration (~9 min on 2 cores)
 	$(BIN)/python -m pipelines.regime run --store $(STORE) --cells $(CELLS) --seeds $(SEEDS)
@@ -73,4 +80,4 @@ bench: install ## throughput benchmark (prints a table, writes outputs/bench/)
 	$(BIN)/python bench/bench.py
 
 clean: ## remove generated outputs (keeps .venv)
-	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra outputs/animation outputs/regime outputs/baselines outputs/adaptation
+	rm -rf outputs/store outputs/figures outputs/analysis outputs/report outputs/bench outputs/hydra outputs/animation outputs/regime outputs/baselines outputs/adaptation outputs/changing
