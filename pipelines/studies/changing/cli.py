@@ -73,13 +73,13 @@ def run(root: str, out: str = "outputs", seeds: int = SEEDS, selection_seeds: in
     sch = schedules_ if schedules_ is not None else _pick(schedule_names)
     adaptation_store = adaptation_store or root
     jobs = cli.jobs(n_jobs)
+    design = Design(root, seeds, selection_seeds, sch, allocations)
+    oracle, _ = metrics.oracle_p1(adaptation_store, design.schedules)     # MissingData before any run
     counts: dict = {}
     if generalist and any(a in GENERALIST for a in allocations):
         g = generalist_module()
         counts["generalist_tune"] = g.tune(root, out, n_jobs=n_jobs)
         counts["generalist_run"] = g.run(root, out, seeds=seeds, n_jobs=n_jobs)
-    design = Design(root, seeds, selection_seeds, sch, allocations)
-    oracle, _ = metrics.oracle_p1(adaptation_store, design.schedules)     # MissingData before any run
     settings = _settings(out, design.allocations)
     grid_rows = design.grid_rows()
     first = runs.execute([from_dict(d) for _, d in grid_rows], n_jobs=jobs)

@@ -13,6 +13,13 @@ from .metrics import REFERENCES, SLIDE, TOLERANCE
 NAMES = {"best_fixed": "the best single fixed P1", "oracle": "the per-phase oracle", "vdr": "the VDR (paper's parameters)",
          "vdr_generalist": "the generalist VDR", "threshold_step_generalist": "the generalist step threshold",
          "threshold_sigmoid_generalist": "the generalist sigmoid threshold"}
+def palette() -> dict:
+    """One colour per allocation, the same in every figure."""
+    import seaborn as sns
+
+    return dict(zip(ALLOCATIONS, sns.color_palette(n_colors=len(ALLOCATIONS))))
+
+
 ACCOUNTING_NAMES = {"no_resting_cost": "no resting cost", "resting_cost": "a resting cost"}
 
 
@@ -22,7 +29,8 @@ def plot_rate(r: pd.DataFrame, changes: dict[str, list[float]]):
     import seaborn as sns
 
     order = [a for a in ALLOCATIONS if a in set(r["allocation"])]
-    grid = sns.relplot(data=r, x="mid", y="rate", hue="allocation", hue_order=order, row="schedule", col="accounting",
+    grid = sns.relplot(data=r, x="mid", y="rate", hue="allocation", hue_order=order, palette=palette(), row="schedule",
+                       col="accounting",
                        kind="line", height=1.9, aspect=3.0, facet_kws={"sharey": False}, lw=0.9)
     for (name, _), ax in grid.axes_dict.items():
         for c in changes.get(name, ()):
@@ -37,7 +45,6 @@ def plot_rate(r: pd.DataFrame, changes: dict[str, list[float]]):
 def plot_regret(s: pd.DataFrame):
     """Dynamic regret (oracle's energy - the allocation's) per schedule and allocation, with its 95 % interval."""
     import matplotlib.pyplot as plt
-    import seaborn as sns
 
     d = s[s["allocation"] != "oracle"].copy()
     order = [a for a in ALLOCATIONS if a in set(d["allocation"])]
@@ -45,7 +52,7 @@ def plot_regret(s: pd.DataFrame):
     accs = list(dict.fromkeys(d["accounting"]))
     fig, axes = plt.subplots(1, len(accs), figsize=(6.0 * len(accs), 0.45 * len(scheds) * len(order) / 3 + 1.5),
                              squeeze=False, sharey=True)
-    colours = dict(zip(order, sns.color_palette(n_colors=len(order))))
+    colours = palette()
     for ax, acc in zip(axes[0], accs):
         g = d[d["accounting"] == acc]
         for k, alloc in enumerate(order):
@@ -70,7 +77,8 @@ def sentences(s: pd.DataFrame, rec: pd.DataFrame) -> list[str]:
     """One sentence per accounting, allocation and reference (and per allocation the gap and the recovery)."""
     out = []
     for acc, g in s.groupby("accounting", sort=False):
-        for alloc in [a for a in ALLOCATIONS if a in set(g["allocation"])]:
+        order = ["oracle", "best_fixed"] + [a for a in ALLOCATIONS if a not in REFERENCES]
+        for alloc in [a for a in order if a in set(g["allocation"])]:
             a = g[g["allocation"] == alloc]
             for ref in REFERENCES:
                 if alloc == ref or (alloc == "best_fixed" and ref == "oracle"):
@@ -83,27 +91,39 @@ def sentences(s: pd.DataFrame, rec: pd.DataFrame) -> list[str]:
                            f"{int((v == 'lower').sum())} ({_list(a[v == 'lower'])}), no detectable difference in "
                            f"{int((v == 'no difference').sum())}; {what} from {est.min():.3g} to {est.max():.3g}, median "
                            f"{est.median():.3g}.")
-            if alloc in REFERENCES:
+            if alloc == "oracle":
                 continue
-            closed = a[a["gap_defined"]]["gap_closed"]
-            rr = a["relative_regret"].dropna()
-            out.append(f"- With {ACCOUNTING_NAMES.get(acc, acc)}, {NAMES[alloc]} closes a median "
-                       f"{100 * closed.median():.0f} % of the gap from the best fixed P1 to the oracle over the "
-                       f"{len(closed)} schedules with a gap (range {100 * closed.min():.0f} % to {100 * closed.max():.0f} %; "
-                       f"{len(a) - len(closed)} without one)" + (f"; its regret is a median {100 * rr.median():.0f} % of what "
-                       f"the oracle earns over nobody foraging ({len(rr)} schedules where the oracle earns more than that)."
-                       if len(rr) else "; the oracle earns no more than nobody foraging in every schedule.") if len(closed) else
-                       f"- With {ACCOUNTING_NAMES.get(acc, acc)}, no schedule has a gap between the best fixed P1 and the "
-                       f"oracle for {NAMES[alloc]} to close.")
-            r = rec[(rec["accounting"] == acc) & (rec["allocation"] == alloc)]
-            if len(r):
-                ok = r[r["recovered"]]
-                out.append(f"- With {ACCOUNTING_NAMES.get(acc, acc)}, {NAMES[alloc]} recovers within its phase after "
-                           f"{len(ok)} of {len(r)} changes, a median {ok['recovery_s'].median():.0f} s after the change"
-                           if len(ok) else f"- With {ACCOUNTING_NAMES.get(acc, acc)}, {NAMES[alloc]} recovers after none "
-                           f"of the {len(r)} changes")
-                out[-1] += f" (never: {_list(r[~r['recovered']].drop_duplicates('schedule'))})."
+            if alloc != "best_fixed":
+                out.append(_gap(acc, alloc, a))
+            out.append(_recovery(acc, alloc, rec[(rec["accounting"] == acc) & (rec["allocation"] == alloc)]))
     return out
+
+
+def _gap(acc: str, alloc: str, a: pd.DataFrame) -> str:
+    """The gap from the best fixed P1 to the oracle that ``alloc`` closes, and its relative regret."""
+    with_ = ACCOUNTING_NAMES.get(acc, acc)
+    closed = a[a["gap_defined"]]["gap_closed"]
+    if not len(closed):
+        return f"- With {with_}, no schedule has a gap between the best fixed P1 and the oracle for {NAMES[alloc]} to close."
+    rr = a["relative_regret"].dropna()
+    tail = (f"; its regret is a median {100 * rr.median():.0f} % of what the oracle earns over nobody foraging "
+            f"(over the {len(rr)} schedules where the oracle earns more than that)." if len(rr) else
+            "; the oracle earns no more than nobody foraging in any schedule.")
+    return (f"- With {with_}, {NAMES[alloc]} closes a median {100 * closed.median():.0f} % of the gap from the best fixed "
+            f"P1 to the oracle over the {len(closed)} schedules with a gap (range {100 * closed.min():.0f} % to "
+            f"{100 * closed.max():.0f} %; {len(a) - len(closed)} without one){tail}")
+
+
+def _recovery(acc: str, alloc: str, r: pd.DataFrame) -> str:
+    """After how many changes ``alloc`` recovers, and how fast."""
+    with_ = ACCOUNTING_NAMES.get(acc, acc)
+    ok = r[r["recovered"]]
+    never = _list(r[~r["recovered"]].drop_duplicates("schedule"))
+    if not len(ok):
+        return f"- With {with_}, {NAMES[alloc]} recovers after none of the {len(r)} changes (never: {never})."
+    return (f"- With {with_}, {NAMES[alloc]} recovers within the phase after {len(ok)} of {len(r)} changes, a median "
+            f"{ok['recovery_s'].median():.0f} s after the change (range {ok['recovery_s'].min():.0f}-"
+            f"{ok['recovery_s'].max():.0f} s; never in: {never}).")
 
 
 def table(s: pd.DataFrame) -> list[str]:
