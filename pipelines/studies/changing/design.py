@@ -213,7 +213,9 @@ class Design:
                         make = lambda seed: self._fixed(s, best[(name, acc)], seed)
                         lab["p1"] = best[(name, acc)]
                     elif alloc == "oracle":
-                        make = lambda seed: self._fixed(s, list(oracle[(name, acc)]), seed)
+                        # The same P1 in every phase is that fixed P1 (the run of best_fixed, if it chose it too).
+                        p = [float(x) for x in oracle[(name, acc)]]
+                        make = lambda seed, p=p: self._fixed(s, p[0] if len(set(p)) == 1 else p, seed)
                         lab["p1"] = tuple(oracle[(name, acc)])
                     elif alloc == "vdr":
                         make = lambda seed: self._setting(s, (), seed)
