@@ -28,12 +28,13 @@ simulator; importing any module of pipelines loads neither (tests/test_pipelines
 - ``report``: ``summary`` (the numbers of an experiment, its tables), ``figures``, ``verdicts``
   (the paper's claims judged; the one report module a study may use), ``page`` (the report,
   HTML and Markdown) and ``check`` (every output present).
-- ``studies``: beyond one experiment, each never importing another: ``regime`` (where the claims
-  hold), ``baselines`` and ``adaptation`` (does adaptation pay), ``sensitivity_map``, ``drift``,
-  ``animation``, ``tuning`` (the figure of a tuning of ``hydra/sweeper=tune``).
+- ``studies``: beyond one experiment, each never importing another (but ``changing``, which builds
+  on ``adaptation``'s results): ``regime`` (where the claims hold), ``baselines`` and ``adaptation``
+  (does adaptation pay), ``changing`` (when the environment is unknown or changes),
+  ``sensitivity_map``, ``drift``, ``animation``, ``tuning`` (the figure of a tuning of ``hydra/sweeper=tune``).
 
 ``python -m pipelines`` runs the analyses and the report (``__main__``); the studies keep their
-documented commands ``python -m pipelines.regime`` (``.baselines``, ``.adaptation``,
+documented commands ``python -m pipelines.regime`` (``.baselines``, ``.adaptation``, ``.changing``,
 ``.sensitivity``, ``.drift``, ``.animate``, ``.tuning``), thin shims here. docs/analysis.md gives the rules,
 the statistical methods (each with its module) and the verdict thresholds.
 """
