@@ -205,3 +205,46 @@ def test_schedules_straddle_the_settling_time_and_phases_are_right():
     d = sw.apply(compose("adaptation"))
     assert d["supply"]["rate"] is None and d["supply"]["schedule"][1] == [150.0, 0.01] and d["supply"]["initial"] == 0
     from_dict(d)     # a valid config
+
+
+def _synthetic(energies: dict, name="s", acc="no_resting_cost", active=1000.0) -> pd.DataFrame:
+    """Windows of one-window runs with the given cumulative energies per allocation."""
+    rows = []
+    for alloc, values in energies.items():
+        for i, e in enumerate(values):
+            rows.append({"schedule": name, "allocation": alloc, "accounting": acc, "role": "scored", "seed": i,
+                         "run_id": f"{alloc}{i}", "p1": 0.01, "start": 0.0, "end": 100.0, "energy": e,
+                         "active_robot_seconds": active, "rate": e / 100})
+    return pd.DataFrame(rows)
+
+
+def test_verdicts_and_gap_find_a_real_difference_and_none_where_there_is_none():
+    rng = np.random.default_rng(3)
+    base = rng.normal(0, 1, 20)
+    w = pd.concat([_synthetic({"oracle": 100 + base, "best_fixed": 50 + base[::-1], "vdr": 75 + rng.normal(0, 1, 20),
+                               "vdr_generalist": 100 + rng.normal(0, 1, 20)}, name=n) for n in ("a", "b")])
+    s = metrics.summarise(w, n_boot=500).set_index(["schedule", "allocation"])
+    assert (s.loc[(slice(None), "vdr"), "vs_oracle_verdict"] == "lower").all()
+    assert (s.loc[(slice(None), "vdr"), "vs_best_fixed_verdict"] == "higher").all()
+    assert (s.loc[(slice(None), "vdr_generalist"), "vs_oracle_verdict"] == "no difference").all()
+    closed = s.loc[("a", "vdr")]
+    assert abs(closed["gap_closed"] - 0.5) < 0.05 and closed["gap_closed_low"] < 0.5 < closed["gap_closed_high"]
+    assert math.isclose(closed["regret"], 100 + base.mean() - closed["energy"], abs_tol=1e-9)
+    # No gap between the oracle and the best fixed P1: the share closed is not computed.
+    w = _synthetic({"oracle": 10 + base, "best_fixed": 10 + base[::-1], "vdr": 5 + base})
+    s = metrics.summarise(w, n_boot=500)
+    assert not s["gap_defined"].any() and s["gap_closed"].isna().all()
+
+
+def test_recovery_is_the_first_window_near_the_oracle_and_never_when_it_stays_below():
+    ph = [design.Phase(0.0, 120.0, 5, 0.25), design.Phase(120.0, 360.0, 5, 0.01)]
+    edges = np.array([0.0, 60.0, 120.0, 180.0, 240.0, 300.0, 360.0])
+    oracle = np.array([0.0, 60.0, 120.0, 120.0, 120.0, 120.0, 120.0])     # rate 1, then 0
+    assert math.isclose(metrics.tolerance(edges, oracle, ph), 0.1)            # 10 % of (1 - 0)
+    # The allocation loses 0.5 per s for 60 s after the change, then matches the oracle: its
+    # 120 s window still holds the loss at 240 s (rate -0.25), not at 300 s.
+    alloc = np.array([0.0, 60.0, 120.0, 90.0, 90.0, 90.0, 90.0])
+    assert metrics.recovery_times(edges, alloc, oracle, ph, 0.1)[0] == 300.0 - 120.0
+    never = np.array([0.0, 60.0, 120.0, 90.0, 60.0, 30.0, 0.0])
+    assert np.isnan(metrics.recovery_times(edges, never, oracle, ph, 0.1)[0])
+    assert metrics.recovery_times(edges, oracle, oracle, ph, 0.1)[0] == 60.0

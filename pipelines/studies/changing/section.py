@@ -69,6 +69,10 @@ def plot_regret(s: pd.DataFrame):
     return fig
 
 
+def _n(k: int, word: str) -> str:
+    return f"{k} {word}" + ("" if k == 1 else "s")
+
+
 def _list(rows: pd.DataFrame) -> str:
     return ", ".join(rows["schedule"]) if len(rows) else "none"
 
@@ -87,7 +91,7 @@ def sentences(s: pd.DataFrame, rec: pd.DataFrame) -> list[str]:
                 est = a["regret"] if ref == "oracle" else a["vs_best_fixed"]
                 what = "regret (oracle - it)" if ref == "oracle" else "difference (it - best fixed)"
                 out.append(f"- With {ACCOUNTING_NAMES.get(acc, acc)}, {NAMES[alloc]} against {NAMES[ref]}: higher energy "
-                           f"in {int((v == 'higher').sum())} of {len(a)} schedules ({_list(a[v == 'higher'])}), lower in "
+                           f"in {int((v == 'higher').sum())} of {_n(len(a), 'schedule')} ({_list(a[v == 'higher'])}), lower in "
                            f"{int((v == 'lower').sum())} ({_list(a[v == 'lower'])}), no detectable difference in "
                            f"{int((v == 'no difference').sum())}; {what} from {est.min():.3g} to {est.max():.3g}, median "
                            f"{est.median():.3g}.")
@@ -107,10 +111,10 @@ def _gap(acc: str, alloc: str, a: pd.DataFrame) -> str:
         return f"- With {with_}, no schedule has a gap between the best fixed P1 and the oracle for {NAMES[alloc]} to close."
     rr = a["relative_regret"].dropna()
     tail = (f"; its regret is a median {100 * rr.median():.0f} % of what the oracle earns over nobody foraging "
-            f"(over the {len(rr)} schedules where the oracle earns more than that)." if len(rr) else
+            f"(over the {_n(len(rr), 'schedule')} where the oracle earns more than that)." if len(rr) else
             "; the oracle earns no more than nobody foraging in any schedule.")
     return (f"- With {with_}, {NAMES[alloc]} closes a median {100 * closed.median():.0f} % of the gap from the best fixed "
-            f"P1 to the oracle over the {len(closed)} schedules with a gap (range {100 * closed.min():.0f} % to "
+            f"P1 to the oracle over the {_n(len(closed), 'schedule')} with a gap (range {100 * closed.min():.0f} % to "
             f"{100 * closed.max():.0f} %; {len(a) - len(closed)} without one){tail}")
 
 
@@ -120,8 +124,8 @@ def _recovery(acc: str, alloc: str, r: pd.DataFrame) -> str:
     ok = r[r["recovered"]]
     never = _list(r[~r["recovered"]].drop_duplicates("schedule"))
     if not len(ok):
-        return f"- With {with_}, {NAMES[alloc]} recovers after none of the {len(r)} changes (never: {never})."
-    return (f"- With {with_}, {NAMES[alloc]} recovers within the phase after {len(ok)} of {len(r)} changes, a median "
+        return f"- With {with_}, {NAMES[alloc]} recovers after none of the {_n(len(r), 'change')} (never: {never})."
+    return (f"- With {with_}, {NAMES[alloc]} recovers within the phase after {len(ok)} of {_n(len(r), 'change')}, a median "
             f"{ok['recovery_s'].median():.0f} s after the change (range {ok['recovery_s'].min():.0f}-"
             f"{ok['recovery_s'].max():.0f} s; never in: {never}).")
 
@@ -137,13 +141,13 @@ def table(s: pd.DataFrame) -> list[str]:
 def section(s: pd.DataFrame, rec: pd.DataFrame, duration: float, seeds: int) -> str:
     """Markdown of "When the environment changes"."""
     lines = ["## When the environment changes", "",
-             f"`make changing`: {s['schedule'].nunique()} schedules of {duration:g} s (the supply switching between "
-             "plentiful and scarce, the group shrinking and growing), every allocation on "
-             f"{seeds} scored seeds. Energy: the nest's E(T) - E0 under each accounting; regret: the per-phase "
-             "oracle's energy minus the allocation's; verdicts: two-sided Mann-Whitney per schedule, Holm-adjusted "
-             f"across the schedules (alpha {ALPHA}); recovery: the first time the allocation's energy rate over a "
-             f"{SLIDE:g} s sliding window comes within {100 * TOLERANCE:.0f} % of the spread of the oracle's phase "
-             "rates of the oracle's rate. Method: docs/analysis.md, \"When the environment changes\".", ""]
+             f"`make changing`: {_n(s['schedule'].nunique(), 'schedule')} of {duration:g} s "
+             f"({', '.join(dict.fromkeys(s['schedule']))}), every allocation on {seeds} scored seeds. Energy: the nest's "
+             "E(T) - E0 under each accounting; regret: the per-phase oracle's energy minus the allocation's; verdicts: "
+             "two-sided Mann-Whitney per schedule, Holm-adjusted across the schedules (alpha "
+             f"{ALPHA}); recovery: the first time the allocation's energy rate over a {SLIDE:g} s sliding window comes "
+             f"within a tolerance of the oracle's over the same window ({100 * TOLERANCE:.0f} % of the spread of the "
+             "oracle's phase rates in the schedule). Method: docs/analysis.md, \"When the environment changes\".", ""]
     lines += sentences(s, rec) + ["", "![regret per schedule and allocation](../changing/regret.png)", ""]
     lines += text.fold("Every schedule and allocation: energy, regret, verdicts, gap closed", table(s))
     lines += ["", "![energy rate over time](../changing/rate.png)", ""]
