@@ -1,0 +1,1 @@
+"""Does adaptation pay when the environment is unknown or changes? (issue 29)."""
