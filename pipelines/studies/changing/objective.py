@@ -185,7 +185,8 @@ def verdicts(frame: pd.DataFrame, prefix: str, by: Sequence[str], alpha: float =
     ``<prefix>_verdict``: higher / lower (adjusted p < alpha, by the sign of the estimate) or no difference."""
     out = frame.copy()
     out[f"{prefix}_p_holm"] = np.nan
-    for _, idx in out.groupby(list(by), sort=False).groups.items():
+    for _, part in out.groupby(list(by), sort=False):
+        idx = part.index
         p = out.loc[idx, f"{prefix}_p"].to_numpy(float)
         ok = np.isfinite(p)
         adj = np.full(len(p), np.nan)
