@@ -48,9 +48,10 @@ TUNINGS = tuple((f, a) for f in FAMILIES for a in ACCOUNTINGS if f not in THRESH
 TUNE, SCORE = "generalist_tune", "generalist"              # experiment labels (conf/experiment/)
 SEEDS = 20
 # Training cells (N, speed, supply, rate): every N once, both speeds, every supply, each with a
-# positive gap under both accountings (checked by ``tune``); the other 56 cells are held out.
+# positive gap under both accountings (checked by ``tune``: the scarce supply pays at 0.3 m/s from
+# N = 60 on only); the other 56 cells are held out.
 TRAINING = ((2, 0.1, "respawn", None), (15, 0.1, "rate", 0.05), (40, 0.1, "rate", 0.25), (80, 0.1, "respawn", None),
-            (5, 0.3, "rate", 0.25), (25, 0.3, "respawn", None), (60, 0.3, "rate", 0.05), (10, 0.3, "rate", 0.01))
+            (5, 0.3, "rate", 0.25), (25, 0.3, "respawn", None), (60, 0.3, "rate", 0.01), (10, 0.3, "rate", 0.05))
 LABELS = ["family", "tuned_under", "cell", "seed", "role", "run_id"]
 
 

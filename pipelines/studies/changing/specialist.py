@@ -10,6 +10,7 @@ fixed P1 (``table``): does the rule at its best reach the oracle, and was the VD
 """
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Sequence
 
@@ -21,6 +22,7 @@ from ...base.load import MissingData
 from . import objective
 from .families import chosen, single_duration, tune_dir, tune_one
 
+log = logging.getLogger(__name__)
 FAMILIES = ("vdr", "threshold_step", "threshold_sigmoid")
 ACCOUNTING = "resting_cost"
 TUNE, SCORE = "specialist_tune", "specialist"
@@ -52,16 +54,21 @@ def folders(out) -> list[Path]:
 
 
 def tune(root, out, refs: pd.DataFrame, cells: Sequence = CELLS, families: Sequence[str] = FAMILIES, **kw) -> dict:
-    """Each family of ``FAMILIES`` tuned on each cell of ``cells`` (``refs``: ``objective.references``,
-    written beside the tunings already). Raises ValueError for a cell whose gap is <= 0."""
+    """Each family of ``families`` tuned on each cell of ``cells`` (``refs``: ``objective.references``,
+    written beside the tunings already). A cell whose gap is <= 0 under ``ACCOUNTING`` (no foraging
+    pays: nothing to tune for, no share) is left out with a warning, and ``table`` has no row of it;
+    a cell without held-out grid runs is an error (MissingData)."""
     duration = single_duration(refs)
     got = {}
     for c in cells:
         cell = objective.cell_overrides(*c)
         r = refs[(refs["cell"] == cell) & (refs["accounting"] == ACCOUNTING)]
-        if r.empty or not bool(r["gap_positive"].iat[0]):
-            raise ValueError(f"specialist cell {cell!r}: no positive gap under {ACCOUNTING} (best fixed P1 0, or no "
-                             f"held-out grid runs): nothing to tune for")
+        if r.empty:
+            raise MissingData(f"specialist cell {cell!r}: no held-out grid runs of the adaptation study; run: "
+                              f"python -m pipelines.adaptation run")
+        if not bool(r["gap_positive"].iat[0]):
+            log.warning("changing: specialist cell %r left out: its gap is <= 0 under %s (best fixed P1 0)", cell, ACCOUNTING)
+            continue
         for f in families:
             got[name(f, cell)] = tune_one(root, out, name(f, cell), f, ACCOUNTING, [cell], duration, TUNE, **kw)
     return got
