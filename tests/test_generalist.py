@@ -162,3 +162,16 @@ def test_settings_give_the_chosen_overrides_and_rebuild_the_scored_runs(tiny):
     # Scoring again runs nothing: the settings rebuild the same run ids.
     again = generalist.run(tiny["root"], tiny["out"], seeds=2, n_jobs=1, tunings=tiny["tunings"])
     assert set(again) <= {"skipped", "seconds"}
+
+
+def test_the_configs_of_a_setting_are_hydras_composition_of_each_cell():
+    from pipelines.base.compose import compose
+
+    setting = families.fixed_overrides("threshold_sigmoid") + ["algorithm.threshold.range.1=7.5",
+                                                               "algorithm.threshold.learn=true"]
+    cells = [objective.cell_overrides(10, 0.3, "rate", 0.01), objective.cell_overrides(2, 0.1, "respawn", None),
+             objective.cell_overrides(80, 0.1, "rate", 0.25)]
+    got = families.configs(generalist.SCORE, setting, cells, 60.0, "store")
+    for cell in cells:
+        assert got[cell] == compose(generalist.SCORE, *setting, *cell.split(), "timing.duration=60.0", "store.root=store")
+    assert got[cells[0]]["algorithm"]["threshold"]["range"] == [0.0, 7.5] and got[cells[0]]["nest"]["cost_resting"] == 0.0025

@@ -80,9 +80,10 @@ def markdown(gen: pd.DataFrame, tun: pd.DataFrame, spec: Optional[pd.DataFrame])
         lines.append("")
         for f, h in g.groupby("family", sort=False):
             pos = h[h["gap_positive"]]
+            held = pos.loc[~pos["training"], "share"]
             parts = [f"- {NAMES[f]}{' (tuned with a resting cost)' if h['tuned_under'].iat[0] != acc else ''}: "
-                     f"{_quartiles(pos['share'])} over all cells, {_quartiles(pos.loc[~pos['training'], 'share'])} "
-                     f"over the held-out cells"]
+                     f"{_quartiles(pos['share'])} over the {len(pos)} cells with a gap, {_quartiles(held)} over the "
+                     f"{len(held)} held-out ones"]
             if f != "fixed":
                 parts.append(f"against the fixed generalist {_counts(h['vs_fixed_verdict'])}")
             parts.append(f"against the oracle {_counts(h['vs_oracle_verdict'])}")

@@ -150,3 +150,28 @@ def single_duration(refs) -> float:
     if len(durations) != 1:
         raise ValueError(f"the adaptation study's runs have several durations {durations}: one expected")
     return float(durations[0])
+
+
+def configs(experiment: str, overrides: Sequence[str], cells: Sequence[str], duration: float, root) -> dict:
+    """cell -> the config of ``+experiment=<experiment> *overrides *cell timing.duration store.root`` as
+    Hydra composes it, composed once for the setting and once per distinct supply (a cell sets only
+    swarm.robots, robot.speed and the supply block: ``objective.cell_overrides``), since composing
+    costs about a second a call and a design has 64 cells per setting."""
+    from ...base.compose import compose
+    from ...base.nested import copy
+
+    frame = (f"timing.duration={float(duration)!r}", f"store.root={root}")
+    base = compose(experiment, *overrides, *frame)
+    supplies: dict = {}
+    out = {}
+    for cell in cells:
+        items = dict(o.split("=", 1) for o in cell.split())
+        supply = tuple(o for o in cell.split() if o.startswith("supply"))
+        if supply not in supplies:
+            supplies[supply] = compose(experiment, *overrides, *supply, *frame)["supply"]
+        d = copy(base)
+        d["swarm"]["robots"] = int(items["swarm.robots"])
+        d["robot"]["speed"] = float(items["robot.speed"])
+        d["supply"] = copy(supplies[supply])
+        out[cell] = d
+    return out

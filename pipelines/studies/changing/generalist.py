@@ -35,11 +35,10 @@ from forage.config import from_dict
 from forage.measures import ACCOUNTINGS
 
 from ...base import cli, files
-from ...base.compose import compose
 from ...base.load import MissingData
 from . import extension, objective, specialist
 from .families import (FAMILIES, HELD_OUT, REPO, THRESHOLD_ACCOUNTING, THRESHOLDS, TOP, TRIALS, TUNING_SEEDS, chosen,
-                       single_duration, tune_dir, tune_one, write_references)
+                       configs, single_duration, tune_dir, tune_one, write_references)
 
 log = logging.getLogger(__name__)
 __all__ = ["FAMILIES", "TUNINGS", "TRAINING", "tune", "settings", "run", "analyse"]
@@ -109,9 +108,7 @@ def scored_rows(root, refs: pd.DataFrame, chosen_settings: dict, seeds: int, tun
     duration = single_duration(refs)
     rows = []
     for f, a in tunings:
-        for cell in sorted(set(refs["cell"])):
-            base = compose(experiment, *chosen_settings[(f, a)], *cell.split(), f"timing.duration={duration!r}",
-                           f"store.root={root}")
+        for cell, base in configs(experiment, chosen_settings[(f, a)], sorted(set(refs["cell"])), duration, root).items():
             rows += [({"family": f, "tuned_under": a, "cell": cell, "seed": s, "role": "scored"}, dict(base, seed=s))
                      for s in range(seeds)]
     return rows

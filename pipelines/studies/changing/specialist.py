@@ -17,10 +17,9 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from ...base.compose import compose
 from ...base.load import MissingData
 from . import objective
-from .families import chosen, single_duration, tune_dir, tune_one
+from .families import chosen, configs, single_duration, tune_dir, tune_one
 
 log = logging.getLogger(__name__)
 FAMILIES = ("vdr", "threshold_step", "threshold_sigmoid")
@@ -79,8 +78,7 @@ def scored_rows(root, out, refs: pd.DataFrame, seeds: int) -> list:
     duration = single_duration(refs)
     rows = []
     for f, cell in tuned(out):
-        base = compose(SCORE, *chosen(tune_dir(out) / name(f, cell)), *cell.split(), f"timing.duration={duration!r}",
-                       f"store.root={root}")
+        base = configs(SCORE, chosen(tune_dir(out) / name(f, cell)), [cell], duration, root)[cell]
         rows += [({"family": f, "tuned_under": ACCOUNTING, "cell": cell, "seed": s, "role": "scored"},
                   dict(base, seed=s)) for s in range(seeds)]
     return rows
