@@ -37,8 +37,11 @@ def plot_map(gen: pd.DataFrame, path) -> Path:
     def heat(data, **kw):
         m = data.pivot(index="supply_label", columns="n_robots", values="share").reindex(order)
         txt = data.pivot(index="supply_label", columns="n_robots", values="text").reindex(order)
-        sns.heatmap(m, annot=txt, fmt="", cmap="RdYlGn", vmin=-0.5, vmax=1.0, cbar=False, annot_kws={"fontsize": 6},
-                    ax=plt.gca())
+        ax = plt.gca()
+        ax.set_facecolor("lightgrey")            # no share (gap <= 0): grey, marked x
+        sns.heatmap(m, annot=txt, fmt="", cmap="RdYlGn", vmin=-0.5, vmax=1.0, cbar=False, annot_kws={"fontsize": 6}, ax=ax)
+        for i, j in zip(*np.nonzero(m.isna().to_numpy() & txt.notna().to_numpy())):
+            ax.text(j + 0.5, i + 0.5, txt.iat[i, j], ha="center", va="center", fontsize=6)
 
     grid = sns.FacetGrid(d, row="family", col="panel", height=2.2, aspect=1.6,
                          row_order=[f for f in NAMES if f in set(d["family"])])
