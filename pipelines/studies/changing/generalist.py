@@ -12,8 +12,12 @@ same runs. ``run`` scores every chosen setting on every cell of the adaptation s
 seeds 0..19 (``experiment=generalist``), with the best fixed P1 of each cell and accounting where the
 adaptation study has not run it (its stage 2 chose for ``no_resting_cost``); ``analyse`` writes
 ``<out>/changing/``: ``generalist.parquet``, ``tuning.parquet``, ``generalist_map.png``,
-``specialist.parquet`` and ``adaptation_extension.md`` (``report``), and each tuning's
-``best_value.png`` (``python -m pipelines.tuning``).
+``specialist.parquet`` and ``adaptation_extension.md`` (``extension``: the map and the text the
+report appends to "When adaptation pays"), and each tuning's ``best_value.png`` (``python -m
+pipelines.tuning``). ``tune``, ``run`` and ``analyse`` do the specialists' part too (``specialist``;
+``specialists=False`` leaves it out). The module layout: ``objective`` (references, the share, the
+tuner's combine function, the comparisons), ``families`` (search spaces, one tuning's process, the
+chosen setting, configs), ``generalist``, ``specialist``, ``extension``.
 
 Outputs of the tunings: ``<out>/changing/tune/<family>-<accounting>/`` (trials.parquet, best.yaml,
 journal.log: forage/tune/outputs.py), with ``references-<accounting>.parquet`` beside them (the
@@ -44,14 +48,13 @@ log = logging.getLogger(__name__)
 __all__ = ["FAMILIES", "TUNINGS", "TRAINING", "tune", "settings", "run", "analyse"]
 # (family, accounting) of every tuning: the thresholds under the resting cost only.
 TUNINGS = tuple((f, a) for f in FAMILIES for a in ACCOUNTINGS if f not in THRESHOLDS or a == THRESHOLD_ACCOUNTING)
-TUNE, SCORE = "generalist_tune", "generalist"              # experiment labels (conf/experiment/)
+TUNE, SCORE = "generalist_tune", objective.ORACLE_EXPERIMENT   # experiment labels (conf/experiment/)
 SEEDS = 20
 # Training cells (N, speed, supply, rate): every N once, both speeds, every supply, each with a
 # positive gap under both accountings (checked by ``tune``: the scarce supply pays at 0.3 m/s from
 # N = 60 on only); the other 56 cells are held out.
 TRAINING = ((2, 0.1, "respawn", None), (15, 0.1, "rate", 0.05), (40, 0.1, "rate", 0.25), (80, 0.1, "respawn", None),
             (5, 0.3, "rate", 0.25), (25, 0.3, "respawn", None), (60, 0.3, "rate", 0.01), (10, 0.3, "rate", 0.05))
-LABELS = ["family", "tuned_under", "cell", "seed", "role", "run_id"]
 
 
 def training_cells(refs: pd.DataFrame, cells: Sequence) -> list[str]:
@@ -123,7 +126,7 @@ def run(root, out, seeds: int = SEEDS, n_jobs: Optional[int] = None, tunings: Se
     start = time.perf_counter()
     fixed, refs = objective.adaptation_fixed(root)
     rows = (scored_rows(root, refs, settings(out, tunings), seeds, tunings)
-            + objective.oracle_rows(root, refs, fixed, seeds, SCORE))
+            + objective.oracle_rows(root, refs, fixed, seeds))
     if specialists:
         rows += specialist.scored_rows(root, out, refs, seeds)
     done = runs.execute([from_dict(d) for _, d in rows], n_jobs=cli.jobs(n_jobs))
@@ -142,7 +145,7 @@ def table(root, out, seeds: int = SEEDS, seed: int = 0, tunings: Sequence = TUNI
     duration = single_duration(refs)
     gen = objective.readouts(root, objective.with_ids(scored_rows(root, refs, settings(out, tunings), seeds, tunings)),
                              SCORE)
-    oracle = objective.oracle(root, fixed, refs, seeds, SCORE)
+    oracle = objective.oracle(root, fixed, refs, seeds)
     train = {f"{f}-{a}": set(pd.read_parquet(tune_dir(out) / f"{f}-{a}" / "trials.parquet", columns=["cell"])["cell"])
              for f, a in tunings}
     rng = np.random.default_rng(np.random.SeedSequence([seed, 29]))

@@ -53,6 +53,8 @@ from ..adaptation import gain as adaptation_gain
 from ..adaptation.design import EXPERIMENT as ADAPTATION, SELECTION_SEED, SPAN, Design
 
 REFERENCES_ENV = "FORAGE_CHANGING_REFERENCES"
+# The label of the best fixed P1 runs the adaptation study lacks (``oracle_rows``): the generalists' scoring.
+ORACLE_EXPERIMENT = "generalist"
 BOOTSTRAP = 2000
 ENERGY_PER_ITEM = {name: c.energy_per_item / (c.cost_out - c.cost_resting) for name, c in ACCOUNTINGS.items()}
 CELL = ["n_robots", "speed", "supply", "supply_rate"]
@@ -224,7 +226,7 @@ def readouts(root, ids: pd.DataFrame, experiment: str) -> pd.DataFrame:
     return ids.merge(e[["run_id", "delivered", "robot_seconds_out"]], on="run_id", validate="many_to_one")
 
 
-def oracle_rows(root, refs: pd.DataFrame, fixed: pd.DataFrame, seeds: int, experiment: str) -> list:
+def oracle_rows(root, refs: pd.DataFrame, fixed: pd.DataFrame, seeds: int, experiment: str = ORACLE_EXPERIMENT) -> list:
     """(labels, config) of the best fixed P1 of each cell and accounting on the scored seeds 0..seeds-1
     where the adaptation study has not run it (its stage 2 chose for ``no_resting_cost`` only): the
     study's own stage 2 config (``adaptation.design.Design.stage2``) labelled ``experiment``."""
@@ -245,7 +247,7 @@ def oracle_rows(root, refs: pd.DataFrame, fixed: pd.DataFrame, seeds: int, exper
     return rows
 
 
-def oracle(root, fixed: pd.DataFrame, refs: pd.DataFrame, seeds: int, experiment: str) -> pd.DataFrame:
+def oracle(root, fixed: pd.DataFrame, refs: pd.DataFrame, seeds: int, experiment: str = ORACLE_EXPERIMENT) -> pd.DataFrame:
     """The runs of each cell's best fixed P1 per accounting on the scored seeds: the adaptation study's,
     else those of ``oracle_rows`` in ``experiment``. Columns: accounting, cell, best_p1, seed,
     delivered, robot_seconds_out."""
