@@ -175,3 +175,14 @@ def test_the_configs_of_a_setting_are_hydras_composition_of_each_cell():
     for cell in cells:
         assert got[cell] == compose(generalist.SCORE, *setting, *cell.split(), "timing.duration=60.0", "store.root=store")
     assert got[cells[0]]["algorithm"]["threshold"]["range"] == [0.0, 7.5] and got[cells[0]]["nest"]["cost_resting"] == 0.0025
+
+
+def test_bad_input_is_refused_before_anything_is_written(tiny, tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match="trials=0: must be an integer >= 1"):
+        generalist.tune(tiny["root"], out, trials=0)
+    with pytest.raises(generalist.MissingData, match="training cell .*swarm.robots=80"):
+        generalist.tune(tiny["root"], out, cells=[(80, 0.1, "rate", 0.01)])
+    assert not out.exists()
+    with pytest.raises(generalist.MissingData, match="python -m pipelines.changing run"):
+        generalist.settings(out)

@@ -79,9 +79,12 @@ def tune(root, out, n_jobs: Optional[int] = None, trials: int = TRIALS, seeds: i
     """Every tuning of ``tunings`` (``families.tune_one``, one process each; resumable) and, with
     ``specialists``, ``specialist.tune``: the references from the adaptation study's grid first
     (``objective.references``, written beside the tunings). Returns name -> folder and seconds."""
+    for key, value, low in (("trials", trials, 1), ("seeds", seeds, 1), ("held_out", held_out, 0), ("top", top, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{key}={value!r}: must be an integer >= {low}")
     refs = objective.references(root)
+    texts, duration = training_cells(refs, cells), single_duration(refs)     # checked before anything is written
     write_references(refs, out)
-    texts, duration = training_cells(refs, cells), single_duration(refs)
     kw = dict(n_jobs=n_jobs, trials=trials, seeds=seeds, held_out=held_out, top=top, batch=batch)
     got = {f"{f}-{a}": tune_one(root, out, f"{f}-{a}", f, a, texts, duration, TUNE, **kw) for f, a in tunings}
     if specialists:
