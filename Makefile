@@ -9,7 +9,8 @@ OUT ?= outputs
 SEEDS ?= 20
 PYTEST_ARGS ?=
 # make test runs the test files in this many worker processes (pytest-xdist, a file's tests in one
-# worker, so module fixtures are built once); 0 runs them in one process.
+# worker, so module fixtures are built once; in the order of the collection, which tests/conftest.py
+# makes longest file first, instead of most tests first); 0 runs them in one process.
 PYTEST_WORKERS ?= 2
 
 .PHONY: help install test reproduce sweeps convergence figures check-outputs verify beyond baselines adaptation regime bench clean
@@ -26,7 +27,7 @@ $(STAMP): pyproject.toml Makefile
 install: $(STAMP) ## create .venv and install forage with its test extra (idempotent)
 
 test: install ## run the whole test suite ($(PYTEST_WORKERS) worker processes; PYTEST_WORKERS=0: one process)
-	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder $(PYTEST_ARGS)
 
 sweeps: install ## Set I and Set II, $(SEEDS) seeds each, into $(STORE)
 	$(BIN)/python -m forage +experiment=set1 -m 'seed=range($(SEEDS))' store.root=$(STORE)

@@ -301,3 +301,22 @@ def assert_quiet(res: subprocess.CompletedProcess, *scrub: os.PathLike) -> None:
 def quiet():
     """``quiet(result, *paths_to_scrub)``: assert that a run printed no warning."""
     return assert_quiet
+
+
+# ---------------------------------------------------------------------------------------------
+# The order of the test files. `make test` hands whole files to its worker processes (``--dist
+# loadfile --no-loadscope-reorder``), in the order of the collection; the longest files go first,
+# so no worker is left with a long file while the other one has run out of files (the longest
+# first rule of scheduling). Measured with ``pytest --durations=0`` (docs/performance.md), the
+# files taking 40 s or more of a worker's time under load, longest first; every other file after
+# them, in its own order. The order of the tests inside a file is kept. Only the order changes:
+# the same tests run, in one process (PYTEST_WORKERS=0) too.
+LONGEST_FILES = ("test_compact.py", "test_tune.py", "test_regime.py", "test_faults.py", "test_bench_quick.py",
+                 "test_pipelines.py", "test_job_configs.py", "test_cli.py", "test_pipelines_store.py",
+                 "test_adaptation.py", "test_integrity.py", "test_workers.py", "test_extending.py",
+                 "test_launchers.py", "test_store.py", "test_install.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_FILES)))   # stable: a file's order kept
