@@ -1,5 +1,6 @@
-"""P-values from replicates and their multiplicity: Monte-Carlo and empirical p, Holm's step-down
-adjustment, and ``ALPHA``, the level every verdict of the pipelines uses."""
+"""P-values from replicates and their multiplicity: Monte-Carlo and empirical p, the two-sample
+Mann-Whitney p of the studies' comparisons, Holm's step-down adjustment, and ``ALPHA``, the level
+every verdict of the pipelines uses."""
 from __future__ import annotations
 
 import math
@@ -7,6 +8,19 @@ import math
 import numpy as np
 
 ALPHA = 0.05
+
+
+def mann_whitney(x, y) -> float:
+    """Two-sided Mann-Whitney U p of two samples of runs: NaN where one is empty, 1 where they hold
+    the same values (scipy gives NaN for two identical constant samples)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if not (len(x) and len(y)):
+        return math.nan
+    if np.array_equal(np.sort(x), np.sort(y)):
+        return 1.0
+    from scipy import stats
+
+    return float(stats.mannwhitneyu(x, y, alternative="two-sided").pvalue)
 
 
 def mc_pvalue(observed: float, replicates: np.ndarray) -> float:

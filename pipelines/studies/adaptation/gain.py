@@ -11,7 +11,6 @@ from typing import Optional
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from forage import store
 
@@ -141,8 +140,7 @@ def gain(eff: pd.DataFrame, p_initial: float, seed: int = 0, alpha: float = ALPH
                 x = alloc[a_name][metric].dropna().to_numpy(float)
                 y = alloc[b_name][metric].dropna().to_numpy(float)
                 ci = bootstrap.two_sample_bootstrap_ci(x, y, operator.truediv if how == "ratio" else operator.sub, rng, BOOTSTRAP)
-                same = len(x) and len(y) and np.array_equal(np.sort(x), np.sort(y))
-                p = 1.0 if same else (float(sps.mannwhitneyu(x, y, alternative="two-sided").pvalue) if len(x) and len(y) else math.nan)
+                p = pvalues.mann_whitney(x, y)
                 c = f"{a_name}_vs_{b_name}_{metric}"
                 row.update({f"{c}_{how}": ci["estimate"], f"{c}_low": ci["low"], f"{c}_high": ci["high"], f"{c}_p": p})
         rows.append(row)

@@ -29,7 +29,6 @@ from typing import Optional
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from forage import store
 from forage.measures import ACCOUNTINGS
@@ -165,14 +164,6 @@ def select(w: pd.DataFrame) -> dict:
     return {k: float(g.idxmax()[2]) for k, g in means.groupby(level=[0, 1])}
 
 
-def _mwu(x, y) -> float:
-    if not len(x) or not len(y):
-        return math.nan
-    if np.array_equal(np.sort(x), np.sort(y)):
-        return 1.0
-    return float(sps.mannwhitneyu(x, y, alternative="two-sided").pvalue)
-
-
 def _gap_ci(a, b, o, rng, n_boot: int) -> tuple[float, float, float]:
     """(a - b) / (o - b) of the means and its percentile interval, the three groups resampled apart."""
     def mean(x):
@@ -216,7 +207,7 @@ def summarise(w: pd.DataFrame, seed: int = 0, alpha: float = ALPHA, n_boot: int 
                    "regret": reg["estimate"], "regret_low": reg["low"], "regret_high": reg["high"],
                    "relative_regret": reg["estimate"] / (o.mean() - e_none) if o.mean() - e_none > 0 else math.nan,
                    "vs_best_fixed": diff["estimate"], "vs_best_fixed_low": diff["low"], "vs_best_fixed_high": diff["high"],
-                   "vs_oracle_p": _mwu(x, o), "vs_best_fixed_p": _mwu(x, b), "gap_defined": gap_defined,
+                   "vs_oracle_p": pvalues.mann_whitney(x, o), "vs_best_fixed_p": pvalues.mann_whitney(x, b), "gap_defined": gap_defined,
                    "oracle_minus_best_fixed": gap["estimate"], "oracle_minus_best_fixed_low": gap["low"],
                    "oracle_minus_best_fixed_high": gap["high"]}
             est, low, high = _gap_ci(x, b, o, rng, n_boot) if gap_defined else (math.nan,) * 3

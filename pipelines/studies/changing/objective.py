@@ -39,7 +39,6 @@ from typing import Optional, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy import stats as sps
 
 from forage import store
 from forage.config import config_hash, from_dict
@@ -177,9 +176,7 @@ def compare(x, y, rng: np.random.Generator, how: str = "difference", n_boot: int
     if not (len(x) and len(y)):
         return {"estimate": math.nan, "low": math.nan, "high": math.nan, "p": math.nan}
     ci = bootstrap.two_sample_bootstrap_ci(x, y, operator.truediv if how == "ratio" else operator.sub, rng, n_boot)
-    same = np.array_equal(np.sort(x), np.sort(y))
-    p = 1.0 if same else float(sps.mannwhitneyu(x, y, alternative="two-sided").pvalue)
-    return {"estimate": ci["estimate"], "low": ci["low"], "high": ci["high"], "p": p}
+    return {"estimate": ci["estimate"], "low": ci["low"], "high": ci["high"], "p": pvalues.mann_whitney(x, y)}
 
 
 def verdicts(frame: pd.DataFrame, prefix: str, by: Sequence[str], alpha: float = ALPHA) -> pd.DataFrame:
