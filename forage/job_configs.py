@@ -14,9 +14,11 @@ config overrides, so its jobs share the first stage. ``compose_jobs``:
    the search path (``group_exists``) and its value not a mapping, Hydra's own if it is a
    ``hydra.*`` key, else a config override. A job is *fast* if its config overrides are all plain
    ``key=value`` (values, lists, mappings) at a key that exists in the composed config below
-   mappings only; anything else (``+key=``, ``~key``, ``++key=``, ``key@pkg`` off a group, a
-   sweep, an override of ``hydra.searchpath``, a grammar error) makes the job *slow*: it is
-   composed by Hydra in full, so it gets exactly what Hydra gives, its errors included;
+   mappings only, or at an element of a list there (``algorithm.threshold.range.1=5``: applied
+   to a copy of the list, its effect the new list); anything else (``+key=``, ``~key``,
+   ``++key=``, ``key@pkg`` off a group, a sweep, an override of ``hydra.searchpath``, a grammar
+   error) makes the job *slow*: it is composed by Hydra in full, so it gets exactly what Hydra
+   gives, its errors included;
 2. composes once per distinct tuple of a fast job's group and Hydra overrides (its *base*), with
    Hydra (``load_sweep_config``); the base of the master config's own cell (``master_cell``) is
    the master config itself, not composed again;
@@ -54,8 +56,9 @@ _REFERENCE = re.compile(r"\$\{(\.*[A-Za-z_][\w-]*(?:\.[A-Za-z_][\w-]*)*)\}")
 # forage's own resolvers, pure functions of the task config (forage.config): resolved after the
 # overrides like a plain reference, so ``supply=rate supply.rate=...`` sweeps stay fast.
 _TASK_RESOLVER = re.compile(r"\$\{forage_unscheduled:[^${}]*\}")
-# A dotted key of mappings (no list index).
-_DOTTED = re.compile(r"[A-Za-z_][\w-]*(?:\.[A-Za-z_][\w-]*)*")
+# A dotted key: names of mappings, then list indices where a list holds the rest
+# (``algorithm.threshold.range.1``).
+_DOTTED = re.compile(r"[A-Za-z_][\w-]*(?:\.(?:[A-Za-z_][\w-]*|[0-9]+))*")
 # ``seed=<int>`` as Hydra's grammar reads an int (no leading zeros, optional sign).
 _PLAIN_SEED = re.compile(r"seed=([+-]?(?:0|[1-9][0-9]*))")
 # An override that may touch ``seed`` in any other way (add, delete, package, other value).
@@ -339,6 +342,22 @@ class Composer:
         return self._bases[key]
 
     @staticmethod
+    def _target(base: _Base, path: list) -> list:
+        """The path of the node an override at ``path`` replaces: ``path`` itself, or the path of
+        the first list on the way (an override of a list element, ``range.1=5``, is applied to a
+        copy of the whole list and its effect is the new list)."""
+        from omegaconf import ListConfig
+
+        node = base.cfg
+        for i, k in enumerate(path[:-1]):
+            node = node._get_node(k) if isinstance(node, DictConfig) else None
+            if isinstance(node, ListConfig) and not (node._is_none() or node._is_missing() or node._is_interpolation()):
+                return path[:i + 1]
+            if not isinstance(node, DictConfig):
+                break
+        return path
+
+    @staticmethod
     def _scratch(base: _Base, path: list):
         """A config of the base's struct flag holding, at ``path``, a copy of the base's node there
         (with its type and optionality) below plain mappings, and that node if it is a value node;
@@ -373,7 +392,8 @@ class Composer:
 
         o = self._parse(s)
         key = o.key_or_group
-        path = key.split(".")
+        path = self._target(base, key.split("."))
+        key = ".".join(path)
         out: Any = _SLOW
         try:
             scratch, leaf = base.scratch.pop(key, (None, None))

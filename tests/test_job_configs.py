@@ -71,6 +71,21 @@ CORPUS = {
                       "supply.rate=null,0.05"],
     "threshold": ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range=[0,2],[1,3]",
                   "algorithm.threshold.learn=true,false"],
+    "list_element": ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range.1=2.5,5,null,abc",
+                     "swarm.objects.0=10,11"],
+    "list_element_bad": (["+experiment=set1", "algorithm=threshold"],
+                         [["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range.2=1.0"],
+                          ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range.x=1.0"],
+                          ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range.1.0=1.0"],
+                          ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range=[0,2]",
+                           "algorithm.threshold.range.1=3"],
+                          ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range.1=3",
+                           "algorithm.threshold.range=[0,2]"],
+                          ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range.0=1",
+                           "algorithm.threshold.range.1=3"],
+                          ["+experiment=set1", "algorithm=threshold", "algorithm.threshold=null",
+                           "algorithm.threshold.range.1=3"],
+                          ["+experiment=set1", "swarm.capability.1=0.5", "swarm.capability=[0.1,0.9]"]]),
 }
 
 
@@ -168,6 +183,32 @@ def test_a_rate_supply_sweep_is_composed_once(loader):
     _, composer = _both_ways(loader, ["+experiment=adaptation", "supply=rate", "supply.rate=0.01,0.05,0.25",
                                       "swarm.robots=5,80", "seed=0,1"])
     assert composer.compositions == 1
+
+
+def test_a_list_element_sweep_is_composed_once_per_group_choice(loader):
+    # The threshold tunings search algorithm.threshold.range.1 (issue 29): a list element.
+    _, composer = _both_ways(loader, ["+experiment=adaptation", "algorithm=threshold",
+                                      "algorithm.threshold.range.1=0.5,4.0,20.0", "supply=respawn,rate",
+                                      "swarm.robots=5,80", "seed=0,1"])
+    assert composer.compositions == 2
+
+
+def test_a_tuning_composes_each_choice_of_groups_once_not_once_per_candidate(loader, monkeypatch):
+    from types import SimpleNamespace
+
+    from forage.tune.sweeper import Tuner
+
+    master, jobs = _jobs(loader, ["+experiment=adaptation", "algorithm=threshold", "supply=respawn,rate",
+                                  "swarm.robots=5,80", "seed=0,1"])
+    tuner = Tuner()
+    tuner.config, tuner.hydra_context = master, SimpleNamespace(config_loader=loader)
+    calls = []
+    real = loader.load_sweep_config
+    monkeypatch.setattr(loader, "load_sweep_config", lambda m, o: calls.append(tuple(o)) or real(m, o))
+    for value in (0.5, 4.0, 20.0):             # three candidates, each over the same cells and seeds
+        got = tuner.compose([list(j) + [f"algorithm.threshold.range.1={value}"] for j in jobs])
+        assert {c["algorithm"]["threshold"]["range"][1] for c in got} == {value}
+    assert len(calls) == 2                     # supply=respawn and supply=rate, once each
 
 
 def test_group_choices_are_composed_once_each_and_slow_jobs_every_time(loader):

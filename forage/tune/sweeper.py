@@ -48,6 +48,7 @@ from optuna.trial import TrialState
 
 from .. import launcher as forage_launcher
 from ..config import ConfigError, config_hash, from_dict
+from ..job_configs import Composer
 from . import outputs
 from . import space as sp
 from .objective import Objective
@@ -277,8 +278,12 @@ class Tuner:
 
     def compose(self, jobs: list[list[str]]) -> list[dict]:
         """The task configs of a candidate's jobs, as the launcher composes a sweep's
-        (``forage.launcher.compose_jobs``: once per cell, the trial's values applied to it)."""
-        return forage_launcher.compose_jobs(self.hydra_context.config_loader, self.config, jobs)
+        (``forage.job_configs.Composer``: once per choice of config groups, the trial's values
+        applied to it). One composer for the whole tuning, so each choice of groups is composed
+        once per tuning, not once per candidate."""
+        if getattr(self, "composer", None) is None:
+            self.composer = Composer(self.hydra_context.config_loader, self.config)
+        return self.composer.jobs(jobs)
 
     # -----------------------------------------------------------------------------------------
     # Selection and outputs
