@@ -29,7 +29,7 @@ simulator; importing any module of pipelines loads neither (tests/test_pipelines
   (the paper's claims judged; the one report module a study may use), ``page`` (the report,
   HTML and Markdown) and ``check`` (every output present).
 - ``studies``: beyond one experiment, each never importing another (but ``changing``, which builds
-  on ``adaptation``'s results): ``regime`` (where the claims hold), ``baselines`` and ``adaptation``
+  on ``adaptation``'s results and draws its tunings with ``tuning``): ``regime`` (where the claims hold), ``baselines`` and ``adaptation``
   (does adaptation pay), ``changing`` (when the environment is unknown or changes),
   ``sensitivity_map``, ``drift``, ``animation``, ``tuning`` (the figure of a tuning of ``hydra/sweeper=tune``).
 

@@ -22,8 +22,9 @@ ENTRY = len(LAYERS)      # pipelines/__init__, __main__ and the command-line shi
 REPORT_PUBLIC = {"pipelines.report.verdicts"}
 MAX_LINES = 400
 # A study that builds on another's results may import it (and nothing else of another study): the
-# changing environments study (issue 29) takes its per-phase oracle and P1 grid from the adaptation study.
-BUILDS_ON = {"changing": {"adaptation"}}
+# changing environments study (issue 29) takes its per-phase oracle and P1 grid from the adaptation study,
+# and draws each of its tunings with the tuning figure (pipelines.studies.tuning).
+BUILDS_ON = {"changing": {"adaptation", "tuning"}}
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:

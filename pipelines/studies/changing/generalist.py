@@ -26,8 +26,6 @@ references ``objective.combine`` reads, named by ``objective.REFERENCES_ENV``).
 from __future__ import annotations
 
 import logging
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -40,8 +38,9 @@ from forage.measures import ACCOUNTINGS
 
 from ...base import cli, files
 from ...base.load import MissingData
+from .. import tuning as tuning_figure
 from . import extension, objective, specialist
-from .families import (FAMILIES, HELD_OUT, REPO, THRESHOLD_ACCOUNTING, THRESHOLDS, TOP, TRIALS, TUNING_SEEDS, chosen,
+from .families import (FAMILIES, HELD_OUT, THRESHOLD_ACCOUNTING, THRESHOLDS, TOP, TRIALS, TUNING_SEEDS, chosen,
                        configs, single_duration, tune_dir, tune_one, write_references)
 
 log = logging.getLogger(__name__)
@@ -138,13 +137,15 @@ def run(root, out, seeds: int = SEEDS, n_jobs: Optional[int] = None, tunings: Se
     return counts
 
 
-def table(root, out, seeds: int = SEEDS, seed: int = 0, tunings: Sequence = TUNINGS) -> pd.DataFrame:
+def table(root, out, seeds: int = SEEDS, seed: int = 0, tunings: Sequence = TUNINGS,
+          adaptation: Optional[tuple] = None) -> pd.DataFrame:
     """generalist.parquet: per family, accounting and cell, the share of the gap (``objective``) of the
     generalist's mean net' with its interval (ratio of means, run bootstrap), the raw energies, the
     training flag (a cell of the family's tuning), ``gap_positive``, and two comparisons in net energy:
     against the fixed generalist (``vs_fixed``) and against the cell's best fixed P1 (``vs_oracle``),
-    each a difference of means with its interval, Mann-Whitney p, Holm across the cells, verdict."""
-    fixed, refs = objective.adaptation_fixed(root)
+    each a difference of means with its interval, Mann-Whitney p, Holm across the cells, verdict.
+    ``adaptation``: ``objective.adaptation_fixed(root)`` if the caller has read it already."""
+    fixed, refs = adaptation or objective.adaptation_fixed(root)
     duration = single_duration(refs)
     gen = objective.readouts(root, objective.with_ids(scored_rows(root, refs, settings(out, tunings), seeds, tunings)),
                              SCORE)
@@ -211,15 +212,9 @@ def tuning_summary(out, gen: pd.DataFrame, tunings: Sequence = TUNINGS) -> pd.Da
 
 
 def draw_tunings(out, folders: Sequence[Path]) -> dict:
-    """Each tuning's best_value.png (``python -m pipelines.tuning <folder>``, the tuning figure's command)."""
-    got = {}
-    for folder in folders:
-        done = subprocess.run([sys.executable, "-m", "pipelines.tuning", str(folder)], cwd=REPO, capture_output=True,
-                              text=True)
-        if done.returncode != 0:
-            raise RuntimeError(f"python -m pipelines.tuning {folder} failed: {done.stderr.strip()[-300:]}")
-        got[f"best_value_{Path(folder).name}"] = Path(folder) / "best_value.png"
-    return got
+    """Each tuning's best_value.png (``pipelines.studies.tuning.draw``, what ``python -m pipelines.tuning
+    <folder>`` draws), in this process: a process per figure cost about 2.5 s of imports each."""
+    return {f"best_value_{Path(folder).name}": tuning_figure.draw(Path(folder)) for folder in folders}
 
 
 def analyse(root, out, seeds: int = SEEDS, seed: int = 0, tunings: Sequence = TUNINGS, specialists: bool = True) -> dict:
@@ -227,7 +222,8 @@ def analyse(root, out, seeds: int = SEEDS, seed: int = 0, tunings: Sequence = TU
     specialist.parquet and adaptation_extension.md in ``<out>/changing/``."""
     d = Path(out) / "changing"
     start = time.perf_counter()
-    gen = table(root, out, seeds, seed, tunings)
+    adaptation = objective.adaptation_fixed(root)       # read once for both tables
+    gen = table(root, out, seeds, seed, tunings, adaptation)
     tun = tuning_summary(out, gen, tunings)
     written = {"generalist": files.write_parquet(gen, d / "generalist.parquet"),
                "tuning": files.write_parquet(tun, d / "tuning.parquet"),
@@ -235,7 +231,7 @@ def analyse(root, out, seeds: int = SEEDS, seed: int = 0, tunings: Sequence = TU
     folders = [tune_dir(out) / f"{f}-{a}" for f, a in tunings]
     spec = None
     if specialists:
-        spec = specialist.table(root, out, seeds, seed)
+        spec = specialist.table(root, out, seeds, seed, adaptation)
         written["specialist"] = files.write_parquet(spec, d / "specialist.parquet")
         folders += specialist.folders(out)
     written.update(draw_tunings(out, folders))

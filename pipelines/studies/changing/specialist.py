@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 import pandas as pd
@@ -96,12 +96,13 @@ def parameters(folder: Path) -> dict:
     return got
 
 
-def table(root, out, seeds: int, seed: int = 0) -> pd.DataFrame:
+def table(root, out, seeds: int, seed: int = 0, adaptation: Optional[tuple] = None) -> pd.DataFrame:
     """specialist.parquet: per family and cell, the share of the gap with its interval, the comparison
     with the cell's best fixed P1 (difference of mean net', interval, Mann-Whitney, Holm across the
     cells of a family, verdict), the chosen parameters, and for the VDR whether its p_min lies below
-    the paper's 0.002 and how it compares with the best fixed P1 (``p_min_over_best_p1``)."""
-    fixed, refs = objective.adaptation_fixed(root)
+    the paper's 0.002 and how it compares with the best fixed P1 (``p_min_over_best_p1``).
+    ``adaptation``: ``objective.adaptation_fixed(root)`` if the caller has read it already."""
+    fixed, refs = adaptation or objective.adaptation_fixed(root)
     duration = single_duration(refs)
     runs = objective.readouts(root, objective.with_ids(scored_rows(root, out, refs, seeds)), SCORE)
     oracle = objective.oracle(root, fixed, refs, seeds)
