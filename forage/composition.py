@@ -4,7 +4,9 @@
 ``forage_schema`` (forage.config.ForageConfig) in Hydra's config store and puts forage's launcher
 plugin (``forage/_plugins``, the ``hydra_plugins`` namespace) on ``sys.path``. It is safe to call
 any number of times. ``compose(*overrides)`` is the resolved config of a command line composed
-from the package's own ``conf/`` exactly as ``python -m forage`` composes it, as a plain dict.
+from the package's own ``conf/`` exactly as ``python -m forage`` composes it, as a plain dict;
+``compose_many(jobs)`` is that of many command lines, composed as the launcher composes a sweep's
+jobs (``forage.job_configs``: Hydra composes once per choice of config groups).
 
 Hydra discovers its plugins when it first composes: every module of the ``hydra_plugins``
 namespace is imported then, forage's launcher plugin among them, and through it
@@ -17,6 +19,7 @@ import copy
 import functools
 import sys
 from pathlib import Path
+from typing import Sequence
 
 PLUGINS = str(Path(__file__).resolve().parent / "_plugins")
 _registered = False
@@ -49,3 +52,21 @@ def _composed(overrides: tuple[str, ...]) -> dict:
     register()
     with initialize_config_module(version_base="1.3", config_module="forage.conf"):
         return OmegaConf.to_container(hydra_compose("config", overrides=list(overrides)), resolve=True)
+
+
+def compose_many(jobs: Sequence[Sequence[str]]) -> list[dict]:
+    """``compose(*job)`` of every job, composed as the launcher composes the jobs of a sweep
+    (``forage.job_configs.Composer``: Hydra composes once per distinct choice of config groups,
+    the other overrides applied to that composition as Hydra applies them), so a design of many
+    cells costs a few compositions instead of one per cell (about 0.4 s each)."""
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    from .job_configs import Composer
+
+    register()
+    with initialize_config_module(version_base="1.3", config_module="forage.conf"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("config", overrides=["hydra.mode=MULTIRUN"], run_mode=RunMode.MULTIRUN)
+        return Composer(loader, master).jobs([list(j) for j in jobs])

@@ -400,3 +400,20 @@ def test_cli_rejects_before_creating_a_new_store(forage_rejects, tmp_path):
     code, _, err = forage_rejects(*SMALL, "-m", "seed=range(3)", "timing.search_time=30", f"store.root={root}", cwd=tmp_path)
     assert code == 2 and "timing.search_time=30.0" in err
     assert not root.exists()
+
+
+def test_compose_many_is_compose_of_each_job():
+    """forage.composition.compose_many (a design's cells, composed once per choice of groups) gives
+    each job what compose gives it alone: values, list elements, group choices, a rate supply."""
+    from forage import composition
+
+    jobs = [["+experiment=set1"], ["+experiment=set2", "algorithm.leave.delta=0.001", "seed=3"],
+            ["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "supply.initial=0", "swarm.robots=7"],
+            ["+experiment=adaptation", "supply=rate", "supply.rate=0.25", "supply.initial=0", "swarm.robots=80"],
+            ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range.1=3.0", "robot.speed=0.3"],
+            ["+experiment=set1", "algorithm=threshold", "nest.cost_resting=0.0025"]]
+    got = composition.compose_many(jobs)
+    assert got == [composition.compose(*j) for j in jobs]
+    assert got[4]["algorithm"]["threshold"]["range"][1] == 3.0 and got[3]["swarm"]["robots"] == 80
+    got[0]["seed"] = -1                                  # fresh dicts: nothing shared with the next call
+    assert composition.compose_many(jobs[:1])[0]["seed"] != -1

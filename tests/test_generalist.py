@@ -175,6 +175,12 @@ def test_the_configs_of_a_setting_are_hydras_composition_of_each_cell():
     for cell in cells:
         assert got[cell] == compose(generalist.SCORE, *setting, *cell.split(), "timing.duration=60.0", "store.root=store")
     assert got[cells[0]]["algorithm"]["threshold"]["range"] == [0.0, 7.5] and got[cells[0]]["nest"]["cost_resting"] == 0.0025
+    # Several settings in one call: each the same as alone.
+    other = families.fixed_overrides("vdr") + ["algorithm.leave.p_min=1e-05"]
+    both = families.configs_of(generalist.SCORE, {"a": (setting, cells), "b": (other, cells[1:])}, 60.0, "store")
+    assert both["a"] == got and list(both["b"]) == cells[1:]
+    for cell in cells[1:]:
+        assert both["b"][cell] == compose(generalist.SCORE, *other, *cell.split(), "timing.duration=60.0", "store.root=store")
 
 
 def test_bad_input_is_refused_before_anything_is_written(tiny, tmp_path):

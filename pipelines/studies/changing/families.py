@@ -154,24 +154,21 @@ def single_duration(refs) -> float:
 
 def configs(experiment: str, overrides: Sequence[str], cells: Sequence[str], duration: float, root) -> dict:
     """cell -> the config of ``+experiment=<experiment> *overrides *cell timing.duration store.root`` as
-    Hydra composes it, composed once for the setting and once per distinct supply (a cell sets only
-    swarm.robots, robot.speed and the supply block: ``objective.cell_overrides``), since composing
-    costs about a second a call and a design has 64 cells per setting."""
-    from ...base.compose import compose
-    from ...base.nested import copy
+    Hydra composes it (``configs_of`` of one setting)."""
+    return configs_of(experiment, {0: (overrides, cells)}, duration, root)[0]
+
+
+def configs_of(experiment: str, settings: dict, duration: float, root) -> dict:
+    """key -> cell -> the config of ``+experiment=<experiment> *overrides *cell timing.duration
+    store.root`` for each ``key: (overrides, cells)`` of ``settings``, all composed in one call of
+    ``base.compose.compose_many`` (Hydra composes once per choice of config groups, not once per
+    setting and cell: composing costs about 0.4 s a call, and a design has 64 cells per setting)."""
+    from ...base.compose import compose_many
 
     frame = (f"timing.duration={float(duration)!r}", f"store.root={root}")
-    base = compose(experiment, *overrides, *frame)
-    supplies: dict = {}
-    out = {}
-    for cell in cells:
-        items = dict(o.split("=", 1) for o in cell.split())
-        supply = tuple(o for o in cell.split() if o.startswith("supply"))
-        if supply not in supplies:
-            supplies[supply] = compose(experiment, *overrides, *supply, *frame)["supply"]
-        d = copy(base)
-        d["swarm"]["robots"] = int(items["swarm.robots"])
-        d["robot"]["speed"] = float(items["robot.speed"])
-        d["supply"] = copy(supplies[supply])
-        out[cell] = d
+    keys = [(k, cell) for k, (_, cells) in settings.items() for cell in cells]
+    got = compose_many(experiment, [[*settings[k][0], *cell.split(), *frame] for k, cell in keys])
+    out: dict = {k: {} for k in settings}
+    for (k, cell), d in zip(keys, got):
+        out[k][cell] = d
     return out

@@ -41,7 +41,7 @@ from ...base.load import MissingData
 from .. import tuning as tuning_figure
 from . import extension, objective, specialist
 from .families import (FAMILIES, HELD_OUT, THRESHOLD_ACCOUNTING, THRESHOLDS, TOP, TRIALS, TUNING_SEEDS, chosen,
-                       configs, single_duration, tune_dir, tune_one, write_references)
+                       configs_of, single_duration, tune_dir, tune_one, write_references)
 
 log = logging.getLogger(__name__)
 __all__ = ["FAMILIES", "TUNINGS", "TRAINING", "tune", "settings", "run", "analyse"]
@@ -110,10 +110,12 @@ def settings(out, tunings: Sequence = TUNINGS) -> dict:
 def scored_rows(root, refs: pd.DataFrame, chosen_settings: dict, seeds: int, tunings: Sequence = TUNINGS,
                 experiment: str = SCORE) -> list[tuple[dict, dict]]:
     """(labels, config) of every tuned setting on every cell of ``refs`` and scored seed 0..seeds-1."""
-    duration = single_duration(refs)
+    cells = sorted(set(refs["cell"]))
+    every = configs_of(experiment, {(f, a): (chosen_settings[(f, a)], cells) for f, a in tunings}, single_duration(refs),
+                       root)
     rows = []
     for f, a in tunings:
-        for cell, base in configs(experiment, chosen_settings[(f, a)], sorted(set(refs["cell"])), duration, root).items():
+        for cell, base in every[(f, a)].items():
             rows += [({"family": f, "tuned_under": a, "cell": cell, "seed": s, "role": "scored"}, dict(base, seed=s))
                      for s in range(seeds)]
     return rows

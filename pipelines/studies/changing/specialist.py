@@ -19,7 +19,7 @@ import pandas as pd
 
 from ...base.load import MissingData
 from . import objective
-from .families import chosen, configs, single_duration, tune_dir, tune_one
+from .families import chosen, configs_of, single_duration, tune_dir, tune_one
 
 log = logging.getLogger(__name__)
 FAMILIES = ("vdr", "threshold_step", "threshold_sigmoid")
@@ -75,10 +75,12 @@ def tune(root, out, refs: pd.DataFrame, cells: Sequence = CELLS, families: Seque
 
 def scored_rows(root, out, refs: pd.DataFrame, seeds: int) -> list:
     """(labels, config) of every specialist on its cell and the scored seeds 0..seeds-1."""
-    duration = single_duration(refs)
+    pairs = list(tuned(out))
+    every = configs_of(SCORE, {(f, cell): (chosen(tune_dir(out) / name(f, cell)), [cell]) for f, cell in pairs},
+                       single_duration(refs), root)
     rows = []
-    for f, cell in tuned(out):
-        base = configs(SCORE, chosen(tune_dir(out) / name(f, cell)), [cell], duration, root)[cell]
+    for f, cell in pairs:
+        base = every[(f, cell)][cell]
         rows += [({"family": f, "tuned_under": ACCOUNTING, "cell": cell, "seed": s, "role": "scored"},
                   dict(base, seed=s)) for s in range(seeds)]
     return rows
