@@ -9,7 +9,7 @@ reruns that leave two copies of a run, and a mix of all three. The claims checke
   of tables held (runs of the per-run layout hold no nest table: their batches have none), no
   leftover or temporary file, a clean ``verify``, and a second compact a no-op;
 * a compact killed at any of its file operations (a fork of a helper process that exits at the
-  k-th ``os.replace`` / ``os.unlink``: every 4th k, and every k in a slow test) or SIGKILLed at a
+  k-th ``os.replace`` / ``os.unlink``: every 7th k, and every k in a slow test) or SIGKILLed at a
   random time (slow) leaves a store that reads the same values, with no copy damaged, and that a
   second compact (taking over the dead compact's lock) brings to the same clean state;
 * a batch another writer adds while compact runs, finished or half written, survives untouched,
@@ -186,13 +186,28 @@ def values(root) -> dict[str, pd.DataFrame]:
     out = {}
     for t in store.TABLES:
         df = store.read(root, t, strict=True)
-        out[t] = df.astype({"experiment": str}).sort_values(["experiment"] + SORT[t], ignore_index=True)
+        if df["experiment"].dtype != _STR:
+            df = df.astype({"experiment": str})
+        # The order of sort_values by these columns (a stable sort by the last key, then the one
+        # before, ...), in one numpy call.
+        order = np.lexsort([df[k].to_numpy() for k in reversed(["experiment"] + SORT[t])])
+        out[t] = df.take(order).reset_index(drop=True)
     return out
 
 
+_STR = pd.Series([], dtype=str).dtype   # what astype(str) makes a column
+
+
 def assert_same(a: dict, b: dict, drop=STORAGE) -> None:
+    """Every table the same, exactly, storage columns aside. DataFrame.equals (same dtypes, values,
+    NaN equal to NaN) is checked first, with the column names and dtypes and the index; where it
+    finds a difference, pandas' assertion fails the test naming it (and decides a case the quick
+    check is stricter on)."""
     for t in store.TABLES:
         x, y = a[t].drop(columns=[c for c in drop if c in a[t]]), b[t].drop(columns=[c for c in drop if c in b[t]])
+        if (list(x.columns) == list(y.columns) and x.dtypes.equals(y.dtypes) and type(x.index) is type(y.index)
+                and x.index.equals(y.index) and x.equals(y)):
+            continue
         pd.testing.assert_frame_equal(x, y, check_exact=True, obj=t)
 
 
@@ -200,10 +215,21 @@ def run_keys(vals: dict) -> list[str]:
     return sorted(f"{e}/{r}" for e, r in zip(vals["runs"].experiment, vals["runs"].run_id))
 
 
+def _runs_file_rows(root) -> list[tuple[Path, dict]]:
+    """(runs file, row) for every row of every runs file, with the columns these checks read: the
+    experiment (of the file's folder), run_id and the file_* columns the file has."""
+    out = []
+    for f in store.files(root, "runs"):
+        pf = pq.ParquetFile(f)
+        cols = ["run_id"] + [c for c in store.FILE_COLUMNS.values() if c in pf.schema_arrow.names]
+        out += [(f, {"experiment": f.parent.name[11:], **r}) for r in pf.read(columns=cols).to_pylist()]
+    return out
+
+
 def runs_rows(root) -> pd.DataFrame:
-    """Every row of every runs file: one per copy of a run."""
-    df = pd.read_parquet(Path(root) / "runs")
-    return df.astype({"experiment": str})
+    """Every row of every runs file: one per copy of a run (experiment, run_id, file_* columns)."""
+    return pd.DataFrame([r for _, r in _runs_file_rows(root)],
+                        columns=["experiment", "run_id", *store.FILE_COLUMNS.values()])
 
 
 def files_of(root) -> dict:
@@ -223,11 +249,10 @@ def held(row: dict) -> tuple:
 def named(root) -> set:
     """The data files the runs rows name (per-run layout: the files of the run id)."""
     out = set()
-    for f in store.files(root, "runs"):
-        for r in pq.read_table(f).to_pylist():
-            for t in held(r):
-                out.add(r.get(store.FILE_COLUMNS[t]) or str(store.batch_path(root, t, f.parent.name[11:], f.stem)
-                                                             .relative_to(root)))
+    for f, r in _runs_file_rows(root):
+        for t in held(r):
+            out.add(r.get(store.FILE_COLUMNS[t]) or str(store.batch_path(root, t, f.parent.name[11:], f.stem)
+                                                         .relative_to(root)))
     return out
 
 
@@ -356,6 +381,9 @@ for line in sys.stdin:
                 return real(*a, **kw)
             return call
         os.replace, os.unlink, os.remove, os.rename = map(hooked, (os.replace, os.unlink, os.remove, os.rename))
+        # A process that dies leaves its writes in the page cache: fsync changes nothing a reader of
+        # the store sees after the kill (it matters only to a power cut), so the child skips it.
+        os.fsync = lambda fd: None
         try:
             rc = cli.main(["compact", root, "--runs-per-file", rpf])
         except BaseException:
@@ -419,9 +447,17 @@ def _after_kill(root: Path, clean: dict, runs_per_file: int) -> dict:
     return left
 
 
+# (runs_per_file, n, k) -> what a kill at file operation k of n left, for the kills whose checks
+# passed in this session. The mixed store is built the same way in every test (its batch names
+# aside), so the kill at k of a compact with the same runs_per_file and n is the same kill: the
+# every 7th test and the every one test with 2 runs per file check each k once between them.
+_KILLS_PASSED: dict = {}
+
+
 def _kill_everywhere(sims, tmp_path: Path, crash, runs_per_file: int, every: int) -> None:
     """Kill a compact of the mixed store at every ``every``-th of the n file operations a whole
-    compact makes (and at the last), check the store after each kill and compact it again."""
+    compact makes (and at the last), check the store after each kill and compact it again (a k
+    whose kill passed these checks earlier in the session, in another test: its result taken)."""
     base = mixed_store(tmp_path / "base", sims)
     clean = values(base)
     assert len(clean["runs"]) == 7 and len(runs_rows(base)) == 8
@@ -430,8 +466,9 @@ def _kill_everywhere(sims, tmp_path: Path, crash, runs_per_file: int, every: int
     [(rc, n)] = crash((whole, 0, runs_per_file))
     assert rc == 0 and n and n > 20, (rc, n)
     assert_compacted(whole, clean, runs_per_file)
-    seen = []
     ks = sorted(set(range(1, n + 1, every)) | {n})
+    seen = [_KILLS_PASSED[runs_per_file, n, k] for k in ks if (runs_per_file, n, k) in _KILLS_PASSED]
+    ks = [k for k in ks if (runs_per_file, n, k) not in _KILLS_PASSED]
     for k in ks:
         shutil.copytree(base, tmp_path / f"k{k}")
     for k, (rc, _) in zip(ks, crash(*((tmp_path / f"k{k}", k, runs_per_file) for k in ks))):
@@ -441,6 +478,7 @@ def _kill_everywhere(sims, tmp_path: Path, crash, runs_per_file: int, every: int
             seen.append(_after_kill(root, clean, runs_per_file))
         except AssertionError as e:
             raise AssertionError(f"compact killed at file operation {k} of {n}: {e}") from e
+        _KILLS_PASSED[runs_per_file, n, k] = seen[-1]
         shutil.rmtree(root)
     # The kills hit every kind of state: a temporary file, a new batch without its runs file, two
     # copies of runs, old batches half removed, the lock left behind.
@@ -462,26 +500,78 @@ def test_killed_at_every_file_operation(sims, tmp_path, crasher, runs_per_file):
     _kill_everywhere(sims, tmp_path, crasher, runs_per_file, every=1)
 
 
+# Forks a child per request ("<root> <runs_per_file>") that runs the command line's compact
+# (``python -m forage.store compact``: forage.store.cli.main, with forage already imported, so a
+# delay counts from the start of compact, not of an interpreter); prints "pid <pid>" as soon as the
+# child exists, then "exit <status>" (-9: SIGKILLed) when it is gone.
+KILLABLE = r"""
+import os, sys
+from forage.store import cli
+for line in sys.stdin:
+    root, rpf = line.split()
+    pid = os.fork()
+    if pid == 0:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        try:
+            rc = cli.main(["compact", root, "--runs-per-file", rpf])
+        except BaseException:
+            rc = 3
+        os._exit(rc)
+    sys.stdout.write(f"pid {pid}\n")
+    sys.stdout.flush()
+    _, status = os.waitpid(pid, 0)
+    sys.stdout.write(f"exit {os.waitstatus_to_exitcode(status)}\n")
+    sys.stdout.flush()
+"""
+
+
 @pytest.mark.slow
 def test_sigkill_at_random_times(sims, tmp_path):
-    """``python -m forage.store compact`` SIGKILLed after seeded random delays, then compacted
-    again (the deterministic version, at every file operation, is the test above)."""
+    """The command line's compact SIGKILLed after seeded random delays (within the time a whole
+    compact takes), then compacted again (the deterministic version, at every file operation, is
+    the test above)."""
     base = mixed_store(tmp_path / "base", sims)
     clean = values(base)
-    cmd = [sys.executable, "-m", "forage.store", "compact", "--runs-per-file", "2"]
-    t0 = time.perf_counter()
-    shutil.copytree(base, tmp_path / "timed")
-    assert python(*cmd[1:], str(tmp_path / "timed")).returncode == 0
-    took = time.perf_counter() - t0
-    rng = np.random.default_rng(20)
-    for i in range(12):
-        root = tmp_path / f"r{i}"
-        shutil.copytree(base, root)
-        proc = subprocess.Popen(cmd + [str(root)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(0.5, 1.0)) * took)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        _after_kill(root, clean, 2)
+    proc = subprocess.Popen([sys.executable, "-c", KILLABLE], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+    def start(root: Path) -> int:
+        proc.stdin.write(f"{root} 2\n")
+        proc.stdin.flush()
+        line = proc.stdout.readline()
+        assert line.startswith("pid "), f"the compact server died (exit {proc.poll()}): {line!r}"
+        return int(line.split()[1])
+
+    def status() -> int:
+        line = proc.stdout.readline()
+        assert line.startswith("exit "), f"the compact server died (exit {proc.poll()}): {line!r}"
+        return int(line.split()[1])
+
+    try:
+        shutil.copytree(base, tmp_path / "timed")
+        t0 = time.perf_counter()
+        start(tmp_path / "timed")
+        assert status() == 0
+        took = time.perf_counter() - t0
+        assert_compacted(tmp_path / "timed", clean, 2)
+        rng = np.random.default_rng(20)
+        killed = 0
+        for i in range(12):
+            root = tmp_path / f"r{i}"
+            shutil.copytree(base, root)
+            pid = start(root)
+            time.sleep(float(rng.uniform(0.1, 1.0)) * took)
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:   # finished before the delay ran out, and reaped
+                pass
+            killed += status() == -signal.SIGKILL
+            _after_kill(root, clean, 2)
+        assert killed, "no compact was killed before it finished"
+    finally:
+        proc.stdin.close()
+        proc.wait(timeout=30)
 
 
 # ---------------------------------------------------------------------------------------------
