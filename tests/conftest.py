@@ -313,7 +313,7 @@ def quiet():
 # the same tests run, in one process (PYTEST_WORKERS=0) too.
 LONGEST_FILES = ("test_compact.py", "test_tune.py", "test_regime.py", "test_faults.py", "test_bench_quick.py",
                  "test_pipelines.py", "test_job_configs.py", "test_cli.py", "test_pipelines_store.py",
-                 "test_adaptation.py", "test_integrity.py", "test_workers.py", "test_extending.py",
+                 "test_adaptation.py", "test_generalist.py", "test_integrity.py", "test_workers.py", "test_extending.py",
                  "test_launchers.py", "test_store.py", "test_install.py")
 
 
