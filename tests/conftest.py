@@ -192,13 +192,9 @@ class Store:
                 pytest.fail(f"writing experiment {name} to the store failed: {self.errors[name]}")
 
 
-@pytest.fixture(scope="session")
-def shared_store(tmp_path_factory) -> Store:
-    """A store holding the runs of STORE_RUNS, written once (treat as read-only).
-
-    Each experiment is written separately, so a failure in one fails only the tests that need it.
-    """
-    root = tmp_path_factory.mktemp("store")
+def write_shared_store(root: Path) -> Store:
+    """Write the runs of STORE_RUNS into ``root``, each experiment separately, so a failure in one
+    fails only the tests that need it."""
     errors = {}
     for name in STORE_RUNS:
         try:
@@ -207,6 +203,34 @@ def shared_store(tmp_path_factory) -> Store:
         except Exception as e:  # reported by Store.require in the tests that read it
             errors[name] = f"{type(e).__name__}: {e}"
     return Store(root, errors)
+
+
+@pytest.fixture(scope="session")
+def shared_store(tmp_path_factory) -> Store:
+    """A store holding the runs of STORE_RUNS, written once (treat as read-only).
+
+    Under ``make test``'s worker processes it is written once for the whole run, by the first
+    worker that needs it, into the folder the workers' temporary folders share; a worker that
+    needs it meanwhile waits on a lock and then reads it (with the errors of the writing one).
+    """
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return write_shared_store(tmp_path_factory.mktemp("store"))
+    import fcntl
+    import json
+
+    common = tmp_path_factory.getbasetemp().parent / "shared-store"
+    common.mkdir(exist_ok=True)
+    with open(common / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)   # released when the file closes (or the worker dies)
+        written = common / "errors.json"
+        if written.exists():
+            return Store(common / "store", json.loads(written.read_text()))
+        if (common / "store").exists():   # left half written by a worker that died: written again
+            import shutil
+            shutil.rmtree(common / "store")
+        got = write_shared_store(common / "store")
+        written.write_text(json.dumps(got.errors))
+        return got
 
 
 # ---------------------------------------------------------------------------------------------
