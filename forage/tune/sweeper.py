@@ -78,6 +78,7 @@ class Tuner:
     def __init__(self, **conf) -> None:
         self.conf = {k: _plain(v) for k, v in conf.items()}
         self.job_idx = 0
+        self.composer = None   # one forage.job_configs.Composer for the whole tuning (``compose``)
 
     def setup(self, *, hydra_context, task_function, config) -> None:
         self.config, self.hydra_context = config, hydra_context
@@ -125,7 +126,7 @@ class Tuner:
         for cell in self.cells:   # the fixed part of the config, in every cell
             job = self.fixed + list(cell)
             try:
-                from_dict(forage_launcher.compose_jobs(self.hydra_context.config_loader, master, [job])[0])
+                from_dict(self.compose([job])[0])
             except (HydraException, OmegaConfBaseException, AssertionError) as e:
                 raise ConfigError("overrides", " ".join(job), f"does not compose: {_first_line(e)}") from None
         experiment = str(master.get("experiment", "forage"))
@@ -281,7 +282,7 @@ class Tuner:
         (``forage.job_configs.Composer``: once per choice of config groups, the trial's values
         applied to it). One composer for the whole tuning, so each choice of groups is composed
         once per tuning, not once per candidate."""
-        if getattr(self, "composer", None) is None:
+        if self.composer is None:
             self.composer = Composer(self.hydra_context.config_loader, self.config)
         return self.composer.jobs(jobs)
 
