@@ -192,3 +192,50 @@ def test_bad_input_is_refused_before_anything_is_written(tiny, tmp_path):
     assert not out.exists()
     with pytest.raises(generalist.MissingData, match="python -m pipelines.changing run"):
         generalist.settings(out)
+
+
+def test_tune_many_runs_two_chains_at_once_and_a_familys_tunings_in_turn(monkeypatch):
+    """The lanes: tunings of one family and experiment one after the other in the order given (the
+    second finds the first's runs in the store), different families at the same time; a failure is
+    raised and stops the tunings not started."""
+    import threading
+    import time
+
+    log, lock = [], threading.Lock()
+
+    def fake(root, out, name, family, accounting, cells, duration, experiment, **kw):
+        with lock:
+            log.append(("start", name))
+        time.sleep(0.05 if name == "bad" else 0.3)
+        if name == "bad":
+            raise RuntimeError("tuning bad failed (exit 1): boom")
+        with lock:
+            log.append(("end", name))
+        return {"folder": name, "kw": kw}
+
+    monkeypatch.setattr(families, "tune_one", fake)
+    jobs = [("fixed-a", "fixed", "a", [], 60.0, "g"), ("vdr-a", "vdr", "a", [], 60.0, "g"),
+            ("fixed-b", "fixed", "b", [], 60.0, "g"), ("fixed-s", "fixed", "b", [], 60.0, "s")]
+    got = families.tune_many("root", "out", jobs, lanes=2, trials=3)
+    assert list(got) == ["fixed-a", "vdr-a", "fixed-b", "fixed-s"] and got["vdr-a"] == {"folder": "vdr-a", "kw": {"trials": 3}}
+    # One family's tunings in turn; the first two chains started before either ended.
+    assert log.index(("end", "fixed-a")) < log.index(("start", "fixed-b"))
+    assert log[:2] == [("start", "fixed-a"), ("start", "vdr-a")] or log[:2] == [("start", "vdr-a"), ("start", "fixed-a")]
+    # Two lanes: the third chain waits for a lane.
+    assert log.index(("start", "fixed-s")) > min(log.index(("end", "fixed-a")), log.index(("end", "vdr-a")))
+    # One lane: one after the other in the order given.
+    log.clear()
+    families.tune_many("root", "out", jobs, lanes=1)
+    assert [n for k, n in log if k == "start"] == ["fixed-a", "fixed-b", "vdr-a", "fixed-s"]
+    assert all(log[2 * i][1] == log[2 * i + 1][1] for i in range(4))
+    # A failure: raised; the tunings running beside it finish, the ones not started never start (the
+    # failed tuning's lane takes the next chain before the failure is seen, the last one waits).
+    log.clear()
+    bad = [("bad", "vdr", "a", [], 60.0, "g"), ("fixed-a", "fixed", "a", [], 60.0, "g"),
+           ("vdr-b", "constant", "a", [], 60.0, "g"), ("late", "threshold_step", "a", [], 60.0, "g")]
+    with pytest.raises(RuntimeError, match="tuning bad failed"):
+        families.tune_many("root", "out", bad, lanes=2)
+    started = {n for k, n in log if k == "start"}
+    assert {"bad", "fixed-a"} <= started and "late" not in started and ("end", "fixed-a") in log
+    with pytest.raises(ValueError, match="lanes=0: must be an integer >= 1"):
+        families.tune_many("root", "out", jobs, lanes=0)

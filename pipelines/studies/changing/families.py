@@ -21,6 +21,7 @@ import os
 import subprocess
 import sys
 import time
+from concurrent import futures
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -38,6 +39,11 @@ FAMILIES = ("fixed", "vdr", "constant", "threshold_step", "threshold_sigmoid")
 THRESHOLDS = ("threshold_step", "threshold_sigmoid")
 THRESHOLD_ACCOUNTING = "resting_cost"
 TRIALS, TUNING_SEEDS, HELD_OUT, TOP = 32, 3, 3, 4
+# Tunings run at once (``tune_many``). One tuning leaves its workers idle while it asks, composes and
+# tells, and at the end of each launch while the last batch runs; a second tuning fills those gaps.
+# Measured: docs/analysis.md, "Budget" of "When the environment changes". Not a result knob: a
+# tuning's trials depend on its own seeds and on the store alone.
+TUNING_LANES = 2
 COMBINE = "pipelines.studies.changing.objective:combine"
 _LOG = lambda a, b: f"tag(log,interval({a!r},{b!r}))"
 _RULE = {"algorithm.leave.p_initial": _LOG(1e-4, 0.5), "algorithm.leave.delta": _LOG(1e-5, 0.05),
@@ -122,6 +128,44 @@ def tune_one(root, out, name: str, family: str, accounting: str, cells: Sequence
         raise RuntimeError(f"tuning {name} failed (exit {done.returncode}): {last}")
     log.info("changing: tuning %s done in %.1f s", name, seconds)
     return {"folder": str(tune_dir(out) / name), "seconds": seconds}
+
+
+def tune_many(root, out, tunings: Sequence[tuple], lanes: int = TUNING_LANES, **kw) -> dict:
+    """``tune_one`` of each ``(name, family, accounting, cells, duration, experiment)`` of ``tunings``,
+    ``lanes`` at a time; the same tunings, trials and choices as one after the other.
+
+    Tunings of one family and experiment run in turn, in one lane, in the order given: they can ask
+    the same runs (``fixed``, ``vdr`` and ``constant`` under both accountings: their runs do not read
+    the nest), which the second then finds in the store instead of simulating them a second time.
+    Tunings of different families or experiments share no run. The lanes take the chains in the
+    order of their first tuning.
+
+    Returns:
+        name -> ``tune_one``'s result, in the order of ``tunings``.
+    Raises:
+        RuntimeError: a tuning failed (the first to fail); the tunings running then are finished,
+            the ones not started are not started.
+    """
+    if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
+        raise ValueError(f"lanes={lanes!r}: must be an integer >= 1")
+    chains: dict = {}
+    for t in tunings:
+        chains.setdefault((t[1], t[5]), []).append(t)
+
+    def chain(items: list) -> dict:
+        return {t[0]: tune_one(root, out, *t, **kw) for t in items}
+
+    got: dict = {}
+    with futures.ThreadPoolExecutor(min(lanes, max(len(chains), 1))) as pool:
+        pending = [pool.submit(chain, items) for items in chains.values()]
+        try:
+            for f in futures.as_completed(pending):
+                got.update(f.result())
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
+    return {t[0]: got[t[0]] for t in tunings}
 
 
 def chosen(folder: Path) -> list[str]:

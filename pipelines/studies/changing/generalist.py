@@ -40,8 +40,8 @@ from ...base import cli, files
 from ...base.load import MissingData
 from .. import tuning as tuning_figure
 from . import extension, objective, specialist
-from .families import (FAMILIES, HELD_OUT, THRESHOLD_ACCOUNTING, THRESHOLDS, TOP, TRIALS, TUNING_SEEDS, chosen,
-                       configs_of, single_duration, tune_dir, tune_one, write_references)
+from .families import (FAMILIES, HELD_OUT, THRESHOLD_ACCOUNTING, THRESHOLDS, TOP, TRIALS, TUNING_LANES, TUNING_SEEDS,
+                       chosen, configs_of, single_duration, tune_dir, tune_many, write_references)
 
 log = logging.getLogger(__name__)
 __all__ = ["FAMILIES", "TUNINGS", "TRAINING", "tune", "settings", "run", "analyse"]
@@ -74,21 +74,27 @@ def training_cells(refs: pd.DataFrame, cells: Sequence) -> list[str]:
 def tune(root, out, n_jobs: Optional[int] = None, trials: int = TRIALS, seeds: int = TUNING_SEEDS,
          held_out: int = HELD_OUT, top: int = TOP, cells: Sequence = TRAINING, tunings: Sequence = TUNINGS,
          batch: Optional[int] = None, specialists: bool = True, specialist_cells: Sequence = specialist.CELLS,
-         specialist_families: Sequence[str] = specialist.FAMILIES) -> dict:
-    """Every tuning of ``tunings`` (``families.tune_one``, one process each; resumable) and, with
-    ``specialists``, ``specialist.tune``: the references from the adaptation study's grid first
-    (``objective.references``, written beside the tunings). Returns name -> folder and seconds."""
+         specialist_families: Sequence[str] = specialist.FAMILIES, lanes: int = TUNING_LANES) -> dict:
+    """Every tuning of ``tunings`` and, with ``specialists``, ``specialist.tunings`` (``families.tune_many``,
+    ``lanes`` at a time, one process each; resumable): the references from the adaptation study's grid
+    first (``objective.references``, written beside the tunings). The lanes take the generalists
+    before the specialists and, of each, the thresholds first: their runs are the longest (every robot
+    searches), so the short tunings come last and the lanes finish together. Returns name -> folder
+    and seconds, the generalists in the order of ``tunings``, then the specialists."""
     for key, value, low in (("trials", trials, 1), ("seeds", seeds, 1), ("held_out", held_out, 0), ("top", top, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{key}={value!r}: must be an integer >= {low}")
     refs = objective.references(root)
     texts, duration = training_cells(refs, cells), single_duration(refs)     # checked before anything is written
-    write_references(refs, out)
-    kw = dict(n_jobs=n_jobs, trials=trials, seeds=seeds, held_out=held_out, top=top, batch=batch)
-    got = {f"{f}-{a}": tune_one(root, out, f"{f}-{a}", f, a, texts, duration, TUNE, **kw) for f, a in tunings}
+    jobs = [(f"{f}-{a}", f, a, texts, duration, TUNE) for f, a in tunings]
     if specialists:
-        got.update(specialist.tune(root, out, refs, cells=specialist_cells, families=specialist_families, **kw))
-    return got
+        jobs += specialist.tunings(refs, specialist_cells, specialist_families)
+    write_references(refs, out)
+    threshold_first = lambda job: job[1] not in THRESHOLDS
+    order = sorted(jobs[:len(tunings)], key=threshold_first) + sorted(jobs[len(tunings):], key=threshold_first)
+    got = tune_many(root, out, order, lanes, n_jobs=n_jobs, trials=trials, seeds=seeds, held_out=held_out, top=top,
+                    batch=batch)
+    return {job[0]: got[job[0]] for job in jobs}
 
 
 def settings(out, tunings: Sequence = TUNINGS) -> dict:

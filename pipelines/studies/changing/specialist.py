@@ -19,7 +19,7 @@ import pandas as pd
 
 from ...base.load import MissingData
 from . import objective
-from .families import chosen, configs_of, single_duration, tune_dir, tune_one
+from .families import chosen, configs_of, single_duration, tune_dir, tune_many
 
 log = logging.getLogger(__name__)
 FAMILIES = ("vdr", "threshold_step", "threshold_sigmoid")
@@ -52,13 +52,14 @@ def folders(out) -> list[Path]:
     return [tune_dir(out) / name(f, c) for f, c in tuned(out)]
 
 
-def tune(root, out, refs: pd.DataFrame, cells: Sequence = CELLS, families: Sequence[str] = FAMILIES, **kw) -> dict:
-    """Each family of ``families`` tuned on each cell of ``cells`` (``refs``: ``objective.references``,
-    written beside the tunings already). A cell whose gap is <= 0 under ``ACCOUNTING`` (no foraging
-    pays: nothing to tune for, no share) is left out with a warning, and ``table`` has no row of it;
-    a cell without held-out grid runs is an error (MissingData)."""
+def tunings(refs: pd.DataFrame, cells: Sequence = CELLS, families: Sequence[str] = FAMILIES) -> list[tuple]:
+    """The specialist tunings, as ``families.tune_many`` takes them: ``(name, family, ACCOUNTING,
+    [cell], duration, TUNE)`` for each family of ``families`` on each cell of ``cells`` (``refs``:
+    ``objective.references``). A cell whose gap is <= 0 under ``ACCOUNTING`` (no foraging pays:
+    nothing to tune for, no share) is left out with a warning, and ``table`` has no row of it; a cell
+    without held-out grid runs is an error (MissingData)."""
     duration = single_duration(refs)
-    got = {}
+    got = []
     for c in cells:
         cell = objective.cell_overrides(*c)
         r = refs[(refs["cell"] == cell) & (refs["accounting"] == ACCOUNTING)]
@@ -68,9 +69,14 @@ def tune(root, out, refs: pd.DataFrame, cells: Sequence = CELLS, families: Seque
         if not bool(r["gap_positive"].iat[0]):
             log.warning("changing: specialist cell %r left out: its gap is <= 0 under %s (best fixed P1 0)", cell, ACCOUNTING)
             continue
-        for f in families:
-            got[name(f, cell)] = tune_one(root, out, name(f, cell), f, ACCOUNTING, [cell], duration, TUNE, **kw)
+        got += [(name(f, cell), f, ACCOUNTING, [cell], duration, TUNE) for f in families]
     return got
+
+
+def tune(root, out, refs: pd.DataFrame, cells: Sequence = CELLS, families: Sequence[str] = FAMILIES, **kw) -> dict:
+    """Every tuning of ``tunings`` (``families.tune_many``; the references written beside the tunings
+    already). Returns name -> folder and seconds."""
+    return tune_many(root, out, tunings(refs, cells, families), **kw)
 
 
 def scored_rows(root, out, refs: pd.DataFrame, seeds: int) -> list:
