@@ -30,7 +30,8 @@ config overrides, so its jobs share the first stage. ``compose_jobs``:
    since an update only reads and writes the node at its key. Where the base or a value
    interpolates (plain references to task keys, ``${timing.dt}``, and forage's own resolver of
    the task config, ``${forage_unscheduled:0.1}`` of ``supply=rate``), the overrides are applied
-   to a copy of the base's task part and resolved after, as Hydra does. An interpolation through
+   to a copy of the base's task part and resolved after, as Hydra does, once for the jobs that
+   differ in a plain ``seed=<int>`` alone (``Composer._resolved``). An interpolation through
    another resolver (``${now:...}``, ``${hydra:...}``) or into ``hydra``, or an override Hydra
    rejects, makes the job slow.
 
@@ -223,6 +224,10 @@ class _Base:
         self.plain = raw if self.refs is None else None
         self.effects: dict = {}   # override string -> (path, value) or _SLOW
         self.scratch: dict = {}   # key -> (config, the value node at the key) to apply overrides to
+        # Interpolating bases: the resolved task config of each job's config overrides but its seed
+        # (``Composer._resolved``), where no interpolation of the base mentions ``seed``.
+        self.seed_free = not any("seed" in t for t in _strings(raw) if "${" in t)
+        self.resolved: dict = {}
 
 
 class Composer:
@@ -233,6 +238,7 @@ class Composer:
         self.loader, self.master = loader, master
         self.parser = OverridesParser.create()
         self.compositions = 0
+        self.resolutions = 0   # task configs resolved on the fast path (``_resolved``)
         self._parsed: dict = {}
         self._bases: dict = {}
         self._group: dict = {}
@@ -277,16 +283,43 @@ class Composer:
             return out
         if base.refs is False or any(_interpolation(e[1]) is False for e in effects):
             return self.compose(overrides)
-        # Interpolations (plain references to task keys): the overrides applied to a copy of the
-        # base's task part, then resolved, as Hydra does.
+        out = self._resolved(base, values, effects)
+        return self.compose(overrides) if out is None else out
+
+    def _resolved(self, base: _Base, values: list[str], effects: list) -> Optional[dict]:
+        """The task config of an interpolating base with the config overrides ``values`` (their
+        ``effects``), None where Hydra rejects them. Interpolations (plain references to task keys,
+        forage's own resolver): the overrides applied to a copy of the base's task part, then
+        resolved, as Hydra does; a copy and a resolution cost about 10 ms, the most of a tuning's
+        composing.
+
+        Jobs that differ in their seed alone share that work: where the job sets ``seed`` once, by
+        a plain ``seed=<int>``, and neither the base's interpolations nor the overrides mention it,
+        the seed is a top-level value nothing resolves from, so the task config of another seed is
+        this one with that value (the override's effect) in place of the seed.
+        """
         from hydra._internal.config_loader_impl import ConfigLoaderImpl
 
+        seeds = [i for i, v in enumerate(values) if _ANY_SEED.match(v)]
+        key = None
+        if (base.seed_free and len(seeds) == 1 and _PLAIN_SEED.fullmatch(values[seeds[0]])
+                and effects[seeds[0]][0] == ("seed",) and not any("${" in v for v in values)):
+            key = tuple(v for i, v in enumerate(values) if i != seeds[0])
+            known = base.resolved.get(key)
+            if known is not None:
+                out = _plain_copy(known)
+                out["seed"] = effects[seeds[0]][1]
+                return out
+        self.resolutions += 1
         cfg = copy.deepcopy(base.cfg)
         try:
             ConfigLoaderImpl._apply_overrides_to_config([self._parse(s) for s in values], cfg)
-            return OmegaConf.to_container(cfg, resolve=True)
+            out = OmegaConf.to_container(cfg, resolve=True)
         except Exception:   # noqa: BLE001  Hydra's own error, from Hydra
-            return self.compose(overrides)
+            return None
+        if key is not None:
+            base.resolved[key] = _plain_copy(out)
+        return out
 
     # -- the parts ------------------------------------------------------------------------
 

@@ -216,8 +216,9 @@ def test_tune_many_runs_two_chains_at_once_and_a_familys_tunings_in_turn(monkeyp
     monkeypatch.setattr(families, "tune_one", fake)
     jobs = [("fixed-a", "fixed", "a", [], 60.0, "g"), ("vdr-a", "vdr", "a", [], 60.0, "g"),
             ("fixed-b", "fixed", "b", [], 60.0, "g"), ("fixed-s", "fixed", "b", [], 60.0, "s")]
-    got = families.tune_many("root", "out", jobs, lanes=2, trials=3)
-    assert list(got) == ["fixed-a", "vdr-a", "fixed-b", "fixed-s"] and got["vdr-a"] == {"folder": "vdr-a", "kw": {"trials": 3}}
+    got = families.tune_many("root", "out", jobs, lanes=2, n_jobs=4, trials=3)
+    assert list(got) == ["fixed-a", "vdr-a", "fixed-b", "fixed-s"]
+    assert got["vdr-a"] == {"folder": "vdr-a", "kw": {"trials": 3, "n_jobs": 2}}     # the cores shared by the lanes
     # One family's tunings in turn; the first two chains started before either ended.
     assert log.index(("end", "fixed-a")) < log.index(("start", "fixed-b"))
     assert log[:2] == [("start", "fixed-a"), ("start", "vdr-a")] or log[:2] == [("start", "vdr-a"), ("start", "fixed-a")]
@@ -225,7 +226,7 @@ def test_tune_many_runs_two_chains_at_once_and_a_familys_tunings_in_turn(monkeyp
     assert log.index(("start", "fixed-s")) > min(log.index(("end", "fixed-a")), log.index(("end", "vdr-a")))
     # One lane: one after the other in the order given.
     log.clear()
-    families.tune_many("root", "out", jobs, lanes=1)
+    assert families.tune_many("root", "out", jobs, lanes=1, n_jobs=2)["fixed-a"]["kw"] == {"n_jobs": 2}
     assert [n for k, n in log if k == "start"] == ["fixed-a", "fixed-b", "vdr-a", "fixed-s"]
     assert all(log[2 * i][1] == log[2 * i + 1][1] for i in range(4))
     # A failure: raised; the tunings running beside it finish, the ones not started never start (the
@@ -234,7 +235,7 @@ def test_tune_many_runs_two_chains_at_once_and_a_familys_tunings_in_turn(monkeyp
     bad = [("bad", "vdr", "a", [], 60.0, "g"), ("fixed-a", "fixed", "a", [], 60.0, "g"),
            ("vdr-b", "constant", "a", [], 60.0, "g"), ("late", "threshold_step", "a", [], 60.0, "g")]
     with pytest.raises(RuntimeError, match="tuning bad failed"):
-        families.tune_many("root", "out", bad, lanes=2)
+        families.tune_many("root", "out", bad, n_jobs=2)      # lanes: one per core
     started = {n for k, n in log if k == "start"}
     assert {"bad", "fixed-a"} <= started and "late" not in started and ("end", "fixed-a") in log
     with pytest.raises(ValueError, match="lanes=0: must be an integer >= 1"):

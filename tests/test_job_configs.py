@@ -67,6 +67,16 @@ CORPUS = {
     "experiments": ["+experiment=set1,set2,sensitivity,baselines_set1,regime_set2,adaptation", "seed=0"],
     "rate_values": ["+experiment=adaptation", "supply=rate", "supply.initial=0", "supply.rate=0.01,0.25",
                     "swarm.robots=5,80"],
+    "rate_seeds": ["+experiment=adaptation", "supply=rate", "seed=0,1,2", "supply.rate=0.01,0.25", "swarm.robots=5,80"],
+    "rate_seed_forms": (["+experiment=adaptation", "supply=rate"],
+                        [["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "seed=1"],
+                         ["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "seed=2"],
+                         ["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "seed=2.0"],
+                         ["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "seed=3", "seed=4"],
+                         ["+experiment=adaptation", "supply=rate", "seed=5", "supply.rate=0.05"],
+                         ["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "seed=abc"],
+                         ["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "store.root='s/${seed}'", "seed=6"],
+                         ["+experiment=adaptation", "supply=rate", "supply.rate=0.05", "store.root='s/${seed}'", "seed=7"]]),
     "rate_schedule": ["+experiment=set1", "supply=rate", "supply.schedule=[[0,0.2],[30,0.01]],null",
                       "supply.rate=null,0.05"],
     "threshold": ["+experiment=set1", "algorithm=threshold", "algorithm.threshold.range=[0,2],[1,3]",
@@ -183,6 +193,8 @@ def test_a_rate_supply_sweep_is_composed_once(loader):
     _, composer = _both_ways(loader, ["+experiment=adaptation", "supply=rate", "supply.rate=0.01,0.05,0.25",
                                       "swarm.robots=5,80", "seed=0,1"])
     assert composer.compositions == 1
+    # The jobs that differ in their seed alone share one resolution (Composer._resolved): 6, not 12.
+    assert composer.resolutions == 6
 
 
 def test_a_list_element_sweep_is_composed_once_per_group_choice(loader):

@@ -39,11 +39,13 @@ FAMILIES = ("fixed", "vdr", "constant", "threshold_step", "threshold_sigmoid")
 THRESHOLDS = ("threshold_step", "threshold_sigmoid")
 THRESHOLD_ACCOUNTING = "resting_cost"
 TRIALS, TUNING_SEEDS, HELD_OUT, TOP = 32, 3, 3, 4
-# Tunings run at once (``tune_many``). One tuning leaves its workers idle while it asks, composes and
-# tells, and at the end of each launch while the last batch runs; a second tuning fills those gaps.
-# Measured: docs/analysis.md, "Budget" of "When the environment changes". Not a result knob: a
-# tuning's trials depend on its own seeds and on the store alone.
-TUNING_LANES = 2
+# Tunings run at once (``tune_many``): None, one per core, each with one worker. A tuning's worker
+# waits while its tuner asks, composes, reads the store and scores, and the tuner waits while its
+# worker simulates, so one tuning keeps about one core busy; two side by side keep two busy, without
+# the idle core of one tuning on two workers (its tuner's turns, the end of each launch). Measured:
+# docs/analysis.md, "Budget" of "When the environment changes". Not a result knob: a tuning's
+# trials depend on its own seeds and on the store alone.
+TUNING_LANES = None
 COMBINE = "pipelines.studies.changing.objective:combine"
 _LOG = lambda a, b: f"tag(log,interval({a!r},{b!r}))"
 _RULE = {"algorithm.leave.p_initial": _LOG(1e-4, 0.5), "algorithm.leave.delta": _LOG(1e-5, 0.05),
@@ -130,9 +132,11 @@ def tune_one(root, out, name: str, family: str, accounting: str, cells: Sequence
     return {"folder": str(tune_dir(out) / name), "seconds": seconds}
 
 
-def tune_many(root, out, tunings: Sequence[tuple], lanes: int = TUNING_LANES, **kw) -> dict:
+def tune_many(root, out, tunings: Sequence[tuple], lanes: Optional[int] = TUNING_LANES, n_jobs: Optional[int] = None,
+              **kw) -> dict:
     """``tune_one`` of each ``(name, family, accounting, cells, duration, experiment)`` of ``tunings``,
-    ``lanes`` at a time; the same tunings, trials and choices as one after the other.
+    ``lanes`` at a time (None: one per core of ``n_jobs``, ``cli.jobs``), each with ``n_jobs // lanes``
+    workers (at least one); the same tunings, trials and choices as one after the other.
 
     Tunings of one family and experiment run in turn, in one lane, in the order given: they can ask
     the same runs (``fixed``, ``vdr`` and ``constant`` under both accountings: their runs do not read
@@ -146,8 +150,11 @@ def tune_many(root, out, tunings: Sequence[tuple], lanes: int = TUNING_LANES, **
         RuntimeError: a tuning failed (the first to fail); the tunings running then are finished,
             the ones not started are not started.
     """
+    cores = cli.jobs(n_jobs)
+    lanes = cores if lanes is None else lanes
     if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
         raise ValueError(f"lanes={lanes!r}: must be an integer >= 1")
+    kw["n_jobs"] = max(1, cores // lanes)
     chains: dict = {}
     for t in tunings:
         chains.setdefault((t[1], t[5]), []).append(t)

@@ -26,6 +26,7 @@ references ``objective.combine`` reads, named by ``objective.REFERENCES_ENV``).
 from __future__ import annotations
 
 import logging
+import re
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -74,13 +75,14 @@ def training_cells(refs: pd.DataFrame, cells: Sequence) -> list[str]:
 def tune(root, out, n_jobs: Optional[int] = None, trials: int = TRIALS, seeds: int = TUNING_SEEDS,
          held_out: int = HELD_OUT, top: int = TOP, cells: Sequence = TRAINING, tunings: Sequence = TUNINGS,
          batch: Optional[int] = None, specialists: bool = True, specialist_cells: Sequence = specialist.CELLS,
-         specialist_families: Sequence[str] = specialist.FAMILIES, lanes: int = TUNING_LANES) -> dict:
-    """Every tuning of ``tunings`` and, with ``specialists``, ``specialist.tunings`` (``families.tune_many``,
-    ``lanes`` at a time, one process each; resumable): the references from the adaptation study's grid
-    first (``objective.references``, written beside the tunings). The lanes take the generalists
-    before the specialists and, of each, the thresholds first: their runs are the longest (every robot
-    searches), so the short tunings come last and the lanes finish together. Returns name -> folder
-    and seconds, the generalists in the order of ``tunings``, then the specialists."""
+         specialist_families: Sequence[str] = specialist.FAMILIES, lanes: Optional[int] = TUNING_LANES) -> dict:
+    """Every tuning of ``tunings`` and, with ``specialists``, ``specialist.tunings`` (``families.tune_many``:
+    ``lanes`` at a time, by default one per core, one process each; resumable): the references from
+    the adaptation study's grid first (``objective.references``, written beside the tunings). The
+    lanes take the longest tunings first, so the short ones come last and the lanes finish together:
+    the generalists (8 cells) before the specialists (1 cell), the specialists of the crowded cells
+    first, and of each the thresholds first (every robot searches, the longest runs). Returns name ->
+    folder and seconds, the generalists in the order of ``tunings``, then the specialists."""
     for key, value, low in (("trials", trials, 1), ("seeds", seeds, 1), ("held_out", held_out, 0), ("top", top, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{key}={value!r}: must be an integer >= {low}")
@@ -91,7 +93,8 @@ def tune(root, out, n_jobs: Optional[int] = None, trials: int = TRIALS, seeds: i
         jobs += specialist.tunings(refs, specialist_cells, specialist_families)
     write_references(refs, out)
     threshold_first = lambda job: job[1] not in THRESHOLDS
-    order = sorted(jobs[:len(tunings)], key=threshold_first) + sorted(jobs[len(tunings):], key=threshold_first)
+    crowded_first = lambda job: (-int(re.search(r"swarm\.robots=(\d+)", job[3][0]).group(1)), threshold_first(job))
+    order = sorted(jobs[:len(tunings)], key=threshold_first) + sorted(jobs[len(tunings):], key=crowded_first)
     got = tune_many(root, out, order, lanes, n_jobs=n_jobs, trials=trials, seeds=seeds, held_out=held_out, top=top,
                     batch=batch)
     return {job[0]: got[job[0]] for job in jobs}
