@@ -64,7 +64,7 @@ adaptation: sweeps ## when adaptation pays: VDR and response thresholds vs the b
 	$(BIN)/python -m pipelines.adaptation analyse --store $(STORE) --out $(OUT)
 	$(BIN)/python -m pipelines --store $(STORE) --out $(OUT)
 
-changing: sweeps ## when the environment changes or is unknown: generalist settings, 10 schedules vs the per-phase oracle, $(SEEDS) seeds, after make adaptation's store (tunings, ~10,700 scored runs of 900 s, ~2,700 of 2400 s: 46 min on 2 cores measured; docs/analysis.md)
+changing: sweeps ## when the environment changes or is unknown: generalist settings, 10 schedules vs the per-phase oracle, $(SEEDS) seeds, after make adaptation's store (tunings, ~10,700 scored runs of 900 s, ~2,700 of 2400 s: 39 min on 2 cores measured; docs/analysis.md)
 	$(BIN)/python -m pipelines.adaptation run --store $(STORE) --seeds $(SEEDS)
 	$(BIN)/python -m pipelines.adaptation analyse --store $(STORE) --out $(OUT)
 	$(BIN)/python -m pipelines.changing run --store $(STORE) --out $(OUT) --seeds $(SEEDS)

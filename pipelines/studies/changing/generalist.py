@@ -1,23 +1,23 @@
 """Generalist settings: one setting per allocation family, chosen without knowing the cell (issue 29, item 2).
 
 Each family (``FAMILIES``) is tuned with forage's sweeper (``hydra/sweeper=tune``, one process of
-``python -m forage -m`` per tuning, ``tune``) over the ``TRAINING`` cells of the adaptation design
-(``pipelines.studies.adaptation.design``: N x speed x supply in the Set I arena, runs of its full
-900 s), on the tuning seeds 10000.., the top trials re-scored on the held-out seeds 20000..; the
-trial's value is the mean over the cells of the share of each cell's gap from nobody foraging to
-its best fixed P1 (``objective``). ``fixed``, ``vdr`` and ``constant`` are tuned once per
-accounting (``forage.measures.ACCOUNTINGS``), the thresholds under ``resting_cost`` only (their
-stimulus is the nest's energy: without a resting cost it never grows) and scored under both from the
-same runs. ``run`` scores every chosen setting on every cell of the adaptation study on the scored
-seeds 0..19 (``experiment=generalist``), with the best fixed P1 of each cell and accounting where the
-adaptation study has not run it (its stage 2 chose for ``no_resting_cost``); ``analyse`` writes
-``<out>/changing/``: ``generalist.parquet``, ``tuning.parquet``, ``generalist_map.png``,
-``specialist.parquet`` and ``adaptation_extension.md`` (``extension``: the map and the text the
-report appends to "When adaptation pays"), and each tuning's ``best_value.png`` (``python -m
-pipelines.tuning``). ``tune``, ``run`` and ``analyse`` do the specialists' part too (``specialist``;
-``specialists=False`` leaves it out). The module layout: ``objective`` (references, the share, the
-tuner's combine function, the comparisons), ``families`` (search spaces, one tuning's process, the
-chosen setting, configs), ``generalist``, ``specialist``, ``extension``.
+``python -m forage -m`` per tuning, one per core at a time, ``tune``) over the ``TRAINING`` cells of
+the adaptation design (``pipelines.studies.adaptation.design``: N x speed x supply in the Set I
+arena, runs of its full 900 s), on the tuning seeds 10000.., the top trials re-scored on the
+held-out seeds 20000..; the trial's value is the mean over the cells of the share of each cell's gap
+from nobody foraging to its best fixed P1 (``objective``). ``fixed``, ``vdr`` and ``constant`` are
+tuned once per accounting (``forage.measures.ACCOUNTINGS``), the thresholds under ``resting_cost``
+only (their stimulus is the nest's energy: without a resting cost it never grows) and scored under
+both from the same runs. ``run`` scores every chosen setting on every cell of the adaptation study
+on the scored seeds 0..19 (``experiment=generalist``), with the best fixed P1 of each cell and
+accounting where the adaptation study has not run it (its stage 2 chose for ``no_resting_cost``);
+``analyse`` writes ``<out>/changing/``: ``generalist.parquet``, ``tuning.parquet``,
+``generalist_map.png``, ``specialist.parquet`` and ``adaptation_extension.md`` (``extension``: the
+map and the text the report appends to "When adaptation pays"), and each tuning's ``best_value.png``
+(``python -m pipelines.tuning``). ``tune``, ``run`` and ``analyse`` do the specialists' part too
+(``specialist``; ``specialists=False`` leaves it out). The module layout: ``objective`` (references,
+the share, the tuner's combine function, the comparisons), ``families`` (search spaces, one tuning's
+process, the chosen setting, configs), ``generalist``, ``specialist``, ``extension``.
 
 Outputs of the tunings: ``<out>/changing/tune/<family>-<accounting>/`` (trials.parquet, best.yaml,
 journal.log: forage/tune/outputs.py), with ``references-<accounting>.parquet`` beside them (the
