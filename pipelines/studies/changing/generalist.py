@@ -26,7 +26,6 @@ references ``objective.combine`` reads, named by ``objective.REFERENCES_ENV``).
 from __future__ import annotations
 
 import logging
-import re
 import time
 from pathlib import Path
 from typing import Optional, Sequence
@@ -93,7 +92,8 @@ def tune(root, out, n_jobs: Optional[int] = None, trials: int = TRIALS, seeds: i
         jobs += specialist.tunings(refs, specialist_cells, specialist_families)
     write_references(refs, out)
     threshold_first = lambda job: job[1] not in THRESHOLDS
-    crowded_first = lambda job: (-int(re.search(r"swarm\.robots=(\d+)", job[3][0]).group(1)), threshold_first(job))
+    robots = dict(zip(refs["cell"], refs["n_robots"]))
+    crowded_first = lambda job: (-robots[job[3][0]], threshold_first(job))
     order = sorted(jobs[:len(tunings)], key=threshold_first) + sorted(jobs[len(tunings):], key=crowded_first)
     got = tune_many(root, out, order, lanes, n_jobs=n_jobs, trials=trials, seeds=seeds, held_out=held_out, top=top,
                     batch=batch)

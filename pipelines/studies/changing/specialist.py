@@ -2,7 +2,7 @@
 
 On ``CELLS`` (crowded N = 80 and uncrowded N = 10; scarce, 0.01 objects/s at 0.3 m/s, where foraging
 still pays, and plentiful, 0.25/s at 0.1 m/s), each family of ``FAMILIES`` is tuned on that cell
-alone (``families.tune_one``: the same search space, trials and seeds as the generalists, the
+alone (``tunings``, run by ``generalist.tune``: the same search space, trials and seeds as the generalists, the
 ``resting_cost`` accounting only: the thresholds need it, and one accounting halves the cost),
 scored there on the scored seeds (``experiment=specialist``) and compared with the cell's best
 fixed P1 (``table``): does the rule at its best reach the oracle, and was the VDR's p_min
@@ -19,7 +19,7 @@ import pandas as pd
 
 from ...base.load import MissingData
 from . import objective
-from .families import chosen, configs_of, single_duration, tune_dir, tune_many
+from .families import chosen, configs_of, single_duration, tune_dir
 
 log = logging.getLogger(__name__)
 FAMILIES = ("vdr", "threshold_step", "threshold_sigmoid")
@@ -71,12 +71,6 @@ def tunings(refs: pd.DataFrame, cells: Sequence = CELLS, families: Sequence[str]
             continue
         got += [(name(f, cell), f, ACCOUNTING, [cell], duration, TUNE) for f in families]
     return got
-
-
-def tune(root, out, refs: pd.DataFrame, cells: Sequence = CELLS, families: Sequence[str] = FAMILIES, **kw) -> dict:
-    """Every tuning of ``tunings`` (``families.tune_many``; the references written beside the tunings
-    already). Returns name -> folder and seconds."""
-    return tune_many(root, out, tunings(refs, cells, families), **kw)
 
 
 def scored_rows(root, out, refs: pd.DataFrame, seeds: int) -> list:
